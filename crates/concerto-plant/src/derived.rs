@@ -3,7 +3,7 @@
 
 use std::f64::consts::PI;
 
-use crate::membrane::kws_raw;
+use crate::membrane::{kws_offset, kws_raw};
 use crate::quadrature::integrate;
 use crate::{Condition, PerWing, PlantError, PlantParams};
 
@@ -39,6 +39,8 @@ pub struct Derived {
     pub ls_add: f64,
     /// k_ws(θ_tat), the normaliser of eq (75).
     pub kws_ref: f64,
+    /// ((k1 − g(0))/k1)², the constant part of k_ws.
+    pub kws_offset: f64,
     /// Motor spring K_motor = K_ref f² (eq 94).
     pub k_motor: f64,
     /// Amplitudes (rad) and ω = 2πf of the condition: the tandem model normalises by them.
@@ -92,7 +94,8 @@ impl Derived {
             ls_rot: 0.993 * r2,
             lc_add: 0.500 * c_bar,
             ls_add: 1.078 * r2,
-            kws_ref: kws_raw(p, p.theta_tat),
+            kws_ref: kws_raw(p, p.theta_tat, kws_offset(p)),
+            kws_offset: kws_offset(p),
             k_motor: k_ref * f * f,
             amplitudes,
             omega: condition.omega(),

@@ -30,12 +30,14 @@ fn pair_coefficients(d: &Derived, pf: f64, pdf: f64, ph: f64, pdh: f64, fore: us
     let x3 = pf / af;
     let x4 = ph / ah;
     let x5 = (pf - ph) / cam;
-    let x6 = (2.0 * PI * x3).sin();
-    let x7 = (2.0 * PI * x4).sin();
-    let x8 = (4.0 * PI * x3).sin();
-    let x9 = (4.0 * PI * x4).sin();
-    let x10 = (8.0 * PI * x3).sin();
-    let x11 = (8.0 * PI * x4).sin();
+    // sin(2πx), sin(4πx), sin(8πx) by the double-angle identities: one sin_cos per regressor.
+    let harmonics = |x: f64| {
+        let (s2, c2) = (2.0 * PI * x).sin_cos();
+        let (s4, c4) = (2.0 * s2 * c2, 1.0 - 2.0 * s2 * s2);
+        (s2, s4, 2.0 * s4 * c4)
+    };
+    let (x6, x8, x10) = harmonics(x3);
+    let (x7, x9, x11) = harmonics(x4);
     let k = 11.453;
     // (92)
     let ctf = x0 * x8 * (-k * x0 * (-5.0 * x6 + x7) - 2.0 * k * x1 + k * x2 - k * x4 + k * x5 - k * x7 - k * x8.sin().sin())

@@ -1,0 +1,59 @@
+//! Building the classical-only loops of the baselines: "1000 Hz" and "2000 Hz" PID/PI/PD.
+
+use concerto_plant::{BenchRealism, Condition, DT, PlantParams, RealisticBench, Reference, TandemWingPlant};
+
+use crate::{ClosedLoop, ControlError, ControllerKind, Pid, PidGains, Schedule};
+
+/// The rate of a classical-only loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ClassicalRate {
+    /// Updates on even slots (1 ms period), zero torque on odd slots (the empty RL slot).
+    Hz1000,
+    /// Updates every slot (0.5 ms period).
+    Hz2000,
+}
+
+impl ClassicalRate {
+    pub fn from_hz(hz: u32) -> Result<Self, ControlError> {
+        match hz {
+            1000 => Ok(ClassicalRate::Hz1000),
+            2000 => Ok(ClassicalRate::Hz2000),
+            other => Err(ControlError::Invalid { field: "rate", reason: format!("{other} Hz is not 1000 or 2000") }),
+        }
+    }
+
+    pub fn hz(self) -> u32 {
+        match self {
+            ClassicalRate::Hz1000 => 1000,
+            ClassicalRate::Hz2000 => 2000,
+        }
+    }
+
+    pub fn schedule(self) -> Schedule {
+        match self {
+            ClassicalRate::Hz1000 => Schedule::Classical1000,
+            ClassicalRate::Hz2000 => Schedule::Classical2000,
+        }
+    }
+}
+
+/// The simulated bench (with optional realism) behind a loop.
+pub type SimBench = RealisticBench<TandemWingPlant>;
+
+/// A simulated bench under a classical controller alone. `gains` defaults to Table 2 for `kind`.
+pub fn classical_loop(
+    params: &PlantParams,
+    realism: &BenchRealism,
+    condition: &Condition,
+    kind: ControllerKind,
+    gains: Option<PidGains>,
+    rate: ClassicalRate,
+    clamp: Option<f64>,
+) -> Result<ClosedLoop<SimBench>, ControlError> {
+    let params = realism.perturb_params(params)?;
+    let plant = RealisticBench::new(TandemWingPlant::new(&params, condition)?, realism.clone())?;
+    let schedule = rate.schedule();
+    let dt_c = DT * schedule.classical_period_steps() as f64;
+    let pid = Pid::new(gains.unwrap_or(kind.default_gains()), dt_c, clamp)?;
+    ClosedLoop::new(plant, Reference::new(condition), schedule, Some(pid), None)
+}
