@@ -1,6 +1,8 @@
 //! Building the classical-only loops of the baselines: "1000 Hz" and "2000 Hz" PID/PI/PD.
 
-use concerto_plant::{BenchRealism, Condition, DT, PlantParams, RealisticBench, Reference, TandemWingPlant};
+use concerto_plant::{
+    BenchRealism, Condition, DT, PlantParams, RealisticBench, Reference, TandemWingPlant,
+};
 
 use crate::{ClosedLoop, ControlError, ControllerKind, Pid, PidGains, Schedule};
 
@@ -18,7 +20,10 @@ impl ClassicalRate {
         match hz {
             1000 => Ok(ClassicalRate::Hz1000),
             2000 => Ok(ClassicalRate::Hz2000),
-            other => Err(ControlError::Invalid { field: "rate", reason: format!("{other} Hz is not 1000 or 2000") }),
+            other => Err(ControlError::Invalid {
+                field: "rate",
+                reason: format!("{other} Hz is not 1000 or 2000"),
+            }),
         }
     }
 

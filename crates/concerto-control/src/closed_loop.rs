@@ -54,9 +54,20 @@ impl<P: Plant> ClosedLoop<P> {
         supervisor: Option<SafetySupervisor>,
     ) -> Result<Self, ControlError> {
         if schedule.uses_classical() && classical.is_none() {
-            return Err(ControlError::Invalid { field: "controller", reason: format!("schedule {schedule:?} needs a classical controller") });
+            return Err(ControlError::Invalid {
+                field: "controller",
+                reason: format!("schedule {schedule:?} needs a classical controller"),
+            });
         }
-        Ok(ClosedLoop { plant, reference, schedule, classical, supervisor, last_classical: [0.0; 4], ended_at: None })
+        Ok(ClosedLoop {
+            plant,
+            reference,
+            schedule,
+            classical,
+            supervisor,
+            last_classical: [0.0; 4],
+            ended_at: None,
+        })
     }
 
     /// Index of the next step.
@@ -115,7 +126,10 @@ impl<P: Plant> ClosedLoop<P> {
         }
         let torque = match owner {
             SlotOwner::Classical => {
-                let pid = self.classical.as_mut().ok_or(ControlError::Invalid { field: "controller", reason: "missing".into() })?;
+                let pid = self.classical.as_mut().ok_or(ControlError::Invalid {
+                    field: "controller",
+                    reason: "missing".into(),
+                })?;
                 self.last_classical = pid.update(e);
                 self.last_classical
             }
@@ -136,7 +150,15 @@ impl<P: Plant> ClosedLoop<P> {
         if terminated {
             self.ended_at = Some(k + 1);
         }
-        Ok(StepOutcome { step: k, owner, overridden, torque, errors, cost, terminated })
+        Ok(StepOutcome {
+            step: k,
+            owner,
+            overridden,
+            torque,
+            errors,
+            cost,
+            terminated,
+        })
     }
 
     /// Start a new episode from rest.

@@ -36,12 +36,23 @@ pub struct EpisodeSummary {
 
 impl EpisodeStats {
     pub fn new(window_start: u64) -> Self {
-        EpisodeStats { window_start, sum_cost: 0.0, sum_abs_error: [0.0; 4], count: 0, steps: 0, terminated_at: None }
+        EpisodeStats {
+            window_start,
+            sum_cost: 0.0,
+            sum_abs_error: [0.0; 4],
+            count: 0,
+            steps: 0,
+            terminated_at: None,
+        }
     }
 
     /// The Table 3 window for an episode of `steps` steps: 1000..N, or the whole run if it is shorter.
     pub fn table3(steps: u64) -> Self {
-        Self::new(if steps > TABLE3_WINDOW_START { TABLE3_WINDOW_START } else { 0 })
+        Self::new(if steps > TABLE3_WINDOW_START {
+            TABLE3_WINDOW_START
+        } else {
+            0
+        })
     }
 
     pub fn record(&mut self, o: &StepOutcome) {

@@ -17,12 +17,19 @@ pub struct PidGains {
 
 impl PidGains {
     /// Table 2.
-    pub const TABLE2: PidGains = PidGains { p: 0.48, i: 2.0e-5, d: 7.0e-4 };
+    pub const TABLE2: PidGains = PidGains {
+        p: 0.48,
+        i: 2.0e-5,
+        d: 7.0e-4,
+    };
 
     pub fn validate(&self) -> Result<(), ControlError> {
         for (field, v) in [("p", self.p), ("i", self.i), ("d", self.d)] {
             if !v.is_finite() {
-                return Err(ControlError::Invalid { field, reason: format!("gain must be finite, got {v}") });
+                return Err(ControlError::Invalid {
+                    field,
+                    reason: format!("gain must be finite, got {v}"),
+                });
             }
         }
         Ok(())
@@ -39,7 +46,8 @@ pub enum ControllerKind {
 }
 
 impl ControllerKind {
-    pub const ALL: [ControllerKind; 3] = [ControllerKind::Pid, ControllerKind::Pi, ControllerKind::Pd];
+    pub const ALL: [ControllerKind; 3] =
+        [ControllerKind::Pid, ControllerKind::Pi, ControllerKind::Pd];
 
     /// Table 2's gains with the absent terms zeroed.
     pub fn default_gains(self) -> PidGains {
@@ -72,6 +80,9 @@ impl FromStr for ControllerKind {
         Self::ALL
             .into_iter()
             .find(|k| k.as_str().eq_ignore_ascii_case(s))
-            .ok_or_else(|| ControlError::Invalid { field: "controller", reason: format!("`{s}` is not pid, pi or pd") })
+            .ok_or_else(|| ControlError::Invalid {
+                field: "controller",
+                reason: format!("`{s}` is not pid, pi or pd"),
+            })
     }
 }

@@ -35,7 +35,7 @@ pub enum Schedule {
 
 impl Schedule {
     pub fn owner(self, step: u64) -> SlotOwner {
-        let even = step % 2 == 0;
+        let even = step.is_multiple_of(2);
         match self {
             Schedule::Classical1000 if even => SlotOwner::Classical,
             Schedule::Classical1000 => SlotOwner::Empty,
@@ -80,7 +80,15 @@ mod tests {
     #[test]
     fn slots_alternate_as_algorithm_1() {
         let owners: Vec<_> = (0..4).map(|k| Schedule::Interleaved.owner(k)).collect();
-        assert_eq!(owners, [SlotOwner::Classical, SlotOwner::Policy, SlotOwner::Classical, SlotOwner::Policy]);
+        assert_eq!(
+            owners,
+            [
+                SlotOwner::Classical,
+                SlotOwner::Policy,
+                SlotOwner::Classical,
+                SlotOwner::Policy
+            ]
+        );
         assert_eq!(Schedule::Classical1000.owner(1), SlotOwner::Empty);
         assert_eq!(Schedule::Classical2000.owner(1), SlotOwner::Classical);
         assert!((0..10).all(|k| Schedule::PolicyOnly.owner(k) == SlotOwner::Policy));

@@ -6,7 +6,10 @@ use concerto_plant::{NamedCondition, PlantParams, Reference, TandemWingPlant};
 use serde_json::Value;
 
 fn golden() -> Value {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../concerto-plant/tests/data/plant-golden.json");
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../concerto-plant/tests/data/plant-golden.json"
+    );
     serde_json::from_str(&std::fs::read_to_string(path).expect("golden file")).expect("golden json")
 }
 
@@ -28,17 +31,33 @@ fn pid1000_zero_slot_matches_reference() {
         let cond = named.condition().unwrap();
         let plant = TandemWingPlant::new(&PlantParams::default(), &cond).unwrap();
         let pid = Pid::new(ControllerKind::Pid.default_gains(), 1e-3, None).unwrap();
-        let mut cl = ClosedLoop::new(plant, Reference::new(&cond), Schedule::Classical1000, Some(pid), None).unwrap();
+        let mut cl = ClosedLoop::new(
+            plant,
+            Reference::new(&cond),
+            Schedule::Classical1000,
+            Some(pid),
+            None,
+        )
+        .unwrap();
         let rec = g["conditions"][key]["pid1000"].as_object().unwrap();
         let mut last_cost = None;
         for k in 0..=1000u64 {
             if let Some(r) = rec.get(&k.to_string()) {
-                let want: Vec<f64> = r["state"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+                let want: Vec<f64> = r["state"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|v| v.as_f64().unwrap())
+                    .collect();
                 for (i, (got, w)) in cl.plant().state().iter().zip(want).enumerate() {
                     close(&format!("{key} pid k={k} x[{i}]"), *got, w);
                 }
                 if let Some(c) = last_cost {
-                    close(&format!("{key} pid reward k={k}"), c, r["reward"].as_f64().unwrap());
+                    close(
+                        &format!("{key} pid reward k={k}"),
+                        c,
+                        r["reward"].as_f64().unwrap(),
+                    );
                 }
             }
             if k == 1000 {

@@ -24,7 +24,13 @@ pub struct AddedMass {
 
 /// Eqs (15)–(71) for wing `wing` at (φ̇, θ, θ̇): translational, rotational-circulation and
 /// rotational-damping torques, and the added-mass matrix.
-pub fn single_wing_aero(d: &Derived, wing: usize, phi_dot: f64, theta: f64, theta_dot: f64) -> (AeroTorques, AddedMass) {
+pub fn single_wing_aero(
+    d: &Derived,
+    wing: usize,
+    phi_dot: f64,
+    theta: f64,
+    theta_dot: f64,
+) -> (AeroTorques, AddedMass) {
     let rho = d.params.rho;
     let (sth, cth) = theta.sin_cos();
     // Translational force (21), (24), (26)–(28): C_N = 3.48 sin α, opposing the normal velocity.
@@ -33,7 +39,11 @@ pub fn single_wing_aero(d: &Derived, wing: usize, phi_dot: f64, theta: f64, thet
     let mut t_y = -kt * 0.388 * d.i_c2r2;
     // Rotational circulation (35) with c² (dimension fix), f_r = 1; f_α from α = 90° − |θ|.
     let cos_alpha = sth.abs();
-    let f_alpha = if cos_alpha > std::f64::consts::FRAC_1_SQRT_2 { 1.0 } else { std::f64::consts::SQRT_2 * cos_alpha };
+    let f_alpha = if cos_alpha > std::f64::consts::FRAC_1_SQRT_2 {
+        1.0
+    } else {
+        std::f64::consts::SQRT_2 * cos_alpha
+    };
     let f_rot = f_alpha * d.c_rot1[wing] * rho * phi_dot.abs() * theta_dot * d.i_c2r;
     t_y -= f_rot * d.lc_rot; // lever arm (46)
     t_z -= f_rot * d.ls_rot; // lever arm (45)
@@ -45,9 +55,19 @@ pub fn single_wing_aero(d: &Derived, wing: usize, phi_dot: f64, theta: f64, thet
     let added = if d.params.added_mass {
         let m_phi = d.f_add[wing] * cth * d.i_c2r;
         let m_theta = d.f_add[wing] * d.i_c3 / 2.0;
-        AddedMass { a11: d.ls_add * m_phi, a12: d.ls_add * m_theta, a21: d.lc_add * m_phi, a22: d.lc_add * m_theta }
+        AddedMass {
+            a11: d.ls_add * m_phi,
+            a12: d.ls_add * m_theta,
+            a21: d.lc_add * m_phi,
+            a22: d.lc_add * m_theta,
+        }
     } else {
-        AddedMass { a11: 0.0, a12: 0.0, a21: 0.0, a22: 0.0 }
+        AddedMass {
+            a11: 0.0,
+            a12: 0.0,
+            a21: 0.0,
+            a22: 0.0,
+        }
     };
     (AeroTorques { t_y, t_z }, added)
 }

@@ -29,28 +29,49 @@ pub struct BenchRealism {
 
 impl Default for BenchRealism {
     fn default() -> Self {
-        BenchRealism { seed: 0, angle_noise_deg: 0.0, actuation_delay_steps: 0, torque_limit: None, perturb: BTreeMap::new() }
+        BenchRealism {
+            seed: 0,
+            angle_noise_deg: 0.0,
+            actuation_delay_steps: 0,
+            torque_limit: None,
+            perturb: BTreeMap::new(),
+        }
     }
 }
 
 impl BenchRealism {
     /// True when nothing is enabled (the paper's ideal bench).
     pub fn is_ideal(&self) -> bool {
-        self.angle_noise_deg == 0.0 && self.actuation_delay_steps == 0 && self.torque_limit.is_none() && self.perturb.is_empty()
+        self.angle_noise_deg == 0.0
+            && self.actuation_delay_steps == 0
+            && self.torque_limit.is_none()
+            && self.perturb.is_empty()
     }
 
     pub fn validate(&self) -> Result<(), PlantError> {
         if !(self.angle_noise_deg.is_finite() && self.angle_noise_deg >= 0.0) {
-            return Err(PlantError::invalid("realism.angle_noise_deg", self.angle_noise_deg, "must be a non-negative number"));
+            return Err(PlantError::invalid(
+                "realism.angle_noise_deg",
+                self.angle_noise_deg,
+                "must be a non-negative number",
+            ));
         }
         if let Some(l) = self.torque_limit
             && !(l.is_finite() && l > 0.0)
         {
-            return Err(PlantError::invalid("realism.torque_limit", l, "must be positive"));
+            return Err(PlantError::invalid(
+                "realism.torque_limit",
+                l,
+                "must be positive",
+            ));
         }
         for (k, s) in &self.perturb {
             if !(s.is_finite() && *s >= 0.0) {
-                return Err(PlantError::invalid(format!("realism.perturb.{k}"), *s, "must be a non-negative σ"));
+                return Err(PlantError::invalid(
+                    format!("realism.perturb.{k}"),
+                    *s,
+                    "must be a non-negative σ",
+                ));
             }
         }
         Ok(())
@@ -63,8 +84,11 @@ impl BenchRealism {
         if self.perturb.is_empty() {
             return Ok(params.clone());
         }
-        let mut value = serde_json::to_value(params).map_err(|_| PlantError::UnknownPerturbation(String::new()))?;
-        let map = value.as_object_mut().ok_or_else(|| PlantError::UnknownPerturbation(String::new()))?;
+        let mut value = serde_json::to_value(params)
+            .map_err(|_| PlantError::UnknownPerturbation(String::new()))?;
+        let map = value
+            .as_object_mut()
+            .ok_or_else(|| PlantError::UnknownPerturbation(String::new()))?;
         let mut rng = StdRng::seed_from_u64(self.seed ^ 0x9e37_79b9_7f4a_7c15);
         for (name, sigma) in &self.perturb {
             let v = map.get_mut(name).and_then(|v| v.as_f64().map(|x| (v, x)));
@@ -74,7 +98,8 @@ impl BenchRealism {
             let z: f64 = StandardNormal.sample(&mut rng);
             *slot = serde_json::json!(x * (sigma * z).exp());
         }
-        let out: PlantParams = serde_json::from_value(value).map_err(|_| PlantError::UnknownPerturbation(String::new()))?;
+        let out: PlantParams = serde_json::from_value(value)
+            .map_err(|_| PlantError::UnknownPerturbation(String::new()))?;
         out.validate()?;
         Ok(out)
     }
@@ -94,9 +119,16 @@ impl<P: Plant> RealisticBench<P> {
     pub fn new(inner: P, realism: BenchRealism) -> Result<Self, PlantError> {
         realism.validate()?;
         let rng = StdRng::seed_from_u64(realism.seed);
-        let pending = std::iter::repeat_n([0.0; 4], realism.actuation_delay_steps as usize).collect();
+        let pending =
+            std::iter::repeat_n([0.0; 4], realism.actuation_delay_steps as usize).collect();
         let measured = inner.measure();
-        let mut b = RealisticBench { inner, realism, rng, pending, measured };
+        let mut b = RealisticBench {
+            inner,
+            realism,
+            rng,
+            pending,
+            measured,
+        };
         b.measured = b.noisy(measured);
         Ok(b)
     }
@@ -145,7 +177,8 @@ impl<P: Plant> Plant for RealisticBench<P> {
 
     fn reset(&mut self) {
         self.inner.reset();
-        self.pending = std::iter::repeat_n([0.0; 4], self.realism.actuation_delay_steps as usize).collect();
+        self.pending =
+            std::iter::repeat_n([0.0; 4], self.realism.actuation_delay_steps as usize).collect();
         let m = self.inner.measure();
         self.measured = self.noisy(m);
     }
@@ -157,7 +190,11 @@ mod tests {
     use crate::{NamedCondition, TandemWingPlant};
 
     fn plant() -> TandemWingPlant {
-        TandemWingPlant::new(&PlantParams::default(), &NamedCondition::Hz40Standard.condition().unwrap()).unwrap()
+        TandemWingPlant::new(
+            &PlantParams::default(),
+            &NamedCondition::Hz40Standard.condition().unwrap(),
+        )
+        .unwrap()
     }
 
     #[test]
@@ -176,7 +213,10 @@ mod tests {
 
     #[test]
     fn delay_shifts_torque_by_whole_steps() {
-        let r = BenchRealism { actuation_delay_steps: 2, ..Default::default() };
+        let r = BenchRealism {
+            actuation_delay_steps: 2,
+            ..Default::default()
+        };
         let mut b = RealisticBench::new(plant(), r).unwrap();
         b.apply_torque([0.1; 4]);
         b.advance().unwrap();
@@ -191,7 +231,11 @@ mod tests {
 
     #[test]
     fn noise_is_seeded() {
-        let r = BenchRealism { angle_noise_deg: 0.5, seed: 7, ..Default::default() };
+        let r = BenchRealism {
+            angle_noise_deg: 0.5,
+            seed: 7,
+            ..Default::default()
+        };
         let mut a = RealisticBench::new(plant(), r.clone()).unwrap();
         let mut b = RealisticBench::new(plant(), r).unwrap();
         a.advance().unwrap();
@@ -208,6 +252,8 @@ mod tests {
         assert_ne!(p.c_c1, PlantParams::default().c_c1);
         assert_eq!(p.rho, PlantParams::default().rho);
         r.perturb.insert("no_such".into(), 0.1);
-        assert!(matches!(r.perturb_params(&PlantParams::default()), Err(PlantError::UnknownPerturbation(n)) if n == "no_such"));
+        assert!(
+            matches!(r.perturb_params(&PlantParams::default()), Err(PlantError::UnknownPerturbation(n)) if n == "no_such")
+        );
     }
 }

@@ -51,7 +51,12 @@ impl NamedCondition {
             NamedCondition::Hz60Standard => (60.0, std60),
             NamedCondition::Custom => return None,
         };
-        Some(Condition { name: self, frequency_hz: f, amplitudes_deg: a, phases_rad: Condition::DEFAULT_PHASES })
+        Some(Condition {
+            name: self,
+            frequency_hz: f,
+            amplitudes_deg: a,
+            phases_rad: Condition::DEFAULT_PHASES,
+        })
     }
 }
 
@@ -91,7 +96,11 @@ impl Condition {
     pub const DEFAULT_PHASES: PerWing = [0.0, 0.0, PI, PI];
 
     /// A custom condition, validated.
-    pub fn custom(frequency_hz: f64, amplitudes_deg: PerWing, phases_rad: Option<PerWing>) -> Result<Self, PlantError> {
+    pub fn custom(
+        frequency_hz: f64,
+        amplitudes_deg: PerWing,
+        phases_rad: Option<PerWing>,
+    ) -> Result<Self, PlantError> {
         let c = Condition {
             name: NamedCondition::Custom,
             frequency_hz,
@@ -105,7 +114,11 @@ impl Condition {
     /// Frequency positive, every amplitude in (0°, 90°) in magnitude, phases finite.
     pub fn validate(&self) -> Result<(), PlantError> {
         if !self.frequency_hz.is_finite() || self.frequency_hz <= 0.0 {
-            return Err(PlantError::invalid("frequency", self.frequency_hz, "must be a positive number of Hz"));
+            return Err(PlantError::invalid(
+                "frequency",
+                self.frequency_hz,
+                "must be a positive number of Hz",
+            ));
         }
         for (i, a) in self.amplitudes_deg.iter().enumerate() {
             let field = format!("amplitudes[{}]", i + 1);
@@ -113,15 +126,27 @@ impl Condition {
                 return Err(PlantError::invalid(field, *a, "must be finite"));
             }
             if a.abs() >= 90.0 {
-                return Err(PlantError::invalid(field, *a, "|amplitude| must be below the 90° damage limit"));
+                return Err(PlantError::invalid(
+                    field,
+                    *a,
+                    "|amplitude| must be below the 90° damage limit",
+                ));
             }
             if *a == 0.0 {
-                return Err(PlantError::invalid(field, *a, "must be non-zero (the tandem model normalises by it)"));
+                return Err(PlantError::invalid(
+                    field,
+                    *a,
+                    "must be non-zero (the tandem model normalises by it)",
+                ));
             }
         }
         for (i, p) in self.phases_rad.iter().enumerate() {
             if !p.is_finite() {
-                return Err(PlantError::invalid(format!("phases[{}]", i + 1), *p, "must be finite"));
+                return Err(PlantError::invalid(
+                    format!("phases[{}]", i + 1),
+                    *p,
+                    "must be finite",
+                ));
             }
         }
         Ok(())

@@ -72,7 +72,8 @@ impl Derived {
         let f_lambda = 47.7 * lambda.powf(-0.0019) - 46.7; // eq (54)
         let f_ar = 1.294 - 0.590 * aspect_ratio.powf(-0.662); // eq (55)
         // eq (56): the printed exponent "-06876" is read as -0.6876.
-        let f_add = reynolds.map(|re| f_lambda * f_ar * (0.776 + 1.911 * re.powf(-0.6876)) * p.rho * PI / 4.0);
+        let f_add = reynolds
+            .map(|re| f_lambda * f_ar * (0.776 + 1.911 * re.powf(-0.6876)) * p.rho * PI / 4.0);
         let m11 = p.m11();
         let k_ref = p.k_ref_fac * m11 * (2.0 * PI).powi(2);
         Ok(Derived {

@@ -32,7 +32,9 @@ pub struct Dynamics {
 
 impl Dynamics {
     pub fn new(params: &PlantParams, condition: &Condition) -> Result<Self, PlantError> {
-        Ok(Dynamics { derived: Derived::new(params, condition)? })
+        Ok(Dynamics {
+            derived: Derived::new(params, condition)?,
+        })
     }
 
     /// Loads on every wing at state `x`.
@@ -41,7 +43,11 @@ impl Dynamics {
         let p = &d.params;
         let phi: PerWing = [x[0], x[1], x[2], x[3]];
         let phi_dot: PerWing = [x[4], x[5], x[6], x[7]];
-        let c_t = if p.tandem_on { tandem_coefficients(d, &phi, &phi_dot) } else { [0.0; 4] };
+        let c_t = if p.tandem_on {
+            tandem_coefficients(d, &phi, &phi_dot)
+        } else {
+            [0.0; 4]
+        };
         std::array::from_fn(|i| {
             let (single, added_mass) = single_wing_aero(d, i, phi_dot[i], x[8 + i], x[12 + i]);
             let (c_t_percent, tandem_factor) = if p.tandem_on {
@@ -53,7 +59,13 @@ impl Dynamics {
             } else {
                 (0.0, 1.0)
             };
-            WingLoads { single, added_mass, c_t_percent, tandem_factor, membrane: membrane(d, x[8 + i], x[12 + i], phi_dot[i]) }
+            WingLoads {
+                single,
+                added_mass,
+                c_t_percent,
+                tandem_factor,
+                membrane: membrane(d, x[8 + i], x[12 + i], phi_dot[i]),
+            }
         })
     }
 
@@ -91,6 +103,10 @@ impl Dynamics {
 
     /// The bias torque that cancels the preload of wings 2 and 3 (used by open-loop tests).
     pub fn preload_torque(&self) -> PerWing {
-        if self.derived.params.preload { PRELOAD_MASK.map(|m| m * PI * self.derived.k_motor) } else { [0.0; 4] }
+        if self.derived.params.preload {
+            PRELOAD_MASK.map(|m| m * PI * self.derived.k_motor)
+        } else {
+            [0.0; 4]
+        }
     }
 }

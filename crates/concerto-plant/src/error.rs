@@ -14,7 +14,9 @@ pub enum PlantError {
     #[error("plant state became non-finite at step {step} (wing {wing})")]
     NonFinite { step: u64, wing: usize },
     /// A condition name that is not one of Table 1's.
-    #[error("unknown condition `{0}` (expected 20hz-standard, 40hz-standard, 40hz-maneuvering, 60hz-standard or custom)")]
+    #[error(
+        "unknown condition `{0}` (expected 20hz-standard, 40hz-standard, 40hz-maneuvering, 60hz-standard or custom)"
+    )]
     UnknownCondition(String),
     /// A perturbation names a parameter that does not exist or is not a number.
     #[error("cannot perturb `{0}`: not a numeric plant parameter")]

@@ -40,5 +40,8 @@ pub fn membrane(d: &Derived, theta: f64, theta_dot: f64, phi_dot: f64) -> Membra
     let c_tens = p.c_scale1 * (theta_dot * phi_dot) - p.c_move; // (72)
     let c_tension = p.c_c1 / (1.0 + (-(c_tens * c_tens)).exp()); // (73), literal square
     let kws = kws_raw(p, theta, d.kws_offset) / d.kws_ref; // (75)-(78)
-    MembraneTerms { k_wing: c_tension * kws, c_wing: c_tension * p.c_wing_ref } // (74), (79)
+    MembraneTerms {
+        k_wing: c_tension * kws,
+        c_wing: c_tension * p.c_wing_ref,
+    } // (74), (79)
 }

@@ -151,25 +151,49 @@ impl PlantParams {
             }
         }
         if self.b > self.r {
-            return Err(PlantError::invalid("b", self.b, "span must not exceed the tip radius r"));
+            return Err(PlantError::invalid(
+                "b",
+                self.b,
+                "span must not exceed the tip radius r",
+            ));
         }
         if self.c_wing_ref < 0.0 {
-            return Err(PlantError::invalid("c_wing_ref", self.c_wing_ref, "must be non-negative"));
+            return Err(PlantError::invalid(
+                "c_wing_ref",
+                self.c_wing_ref,
+                "must be non-negative",
+            ));
         }
         if self.k_ref_fac < 0.0 {
-            return Err(PlantError::invalid("k_ref_fac", self.k_ref_fac, "must be non-negative"));
+            return Err(PlantError::invalid(
+                "k_ref_fac",
+                self.k_ref_fac,
+                "must be non-negative",
+            ));
         }
         if let Some(c) = self.tandem_clip
             && !(c.is_finite() && c >= 0.0)
         {
-            return Err(PlantError::invalid("tandem_clip", c, "must be a non-negative percentage"));
+            return Err(PlantError::invalid(
+                "tandem_clip",
+                c,
+                "must be a non-negative percentage",
+            ));
         }
         if self.nsub == 0 {
-            return Err(PlantError::invalid("nsub", 0.0, "needs at least one RK4 substep"));
+            return Err(PlantError::invalid(
+                "nsub",
+                0.0,
+                "needs at least one RK4 substep",
+            ));
         }
         let det = (self.j_motor + self.j_zz) * self.j_yy - self.j_yz * self.j_yz;
         if det <= 0.0 {
-            return Err(PlantError::invalid("j_yz", self.j_yz, "mass matrix must be positive definite"));
+            return Err(PlantError::invalid(
+                "j_yz",
+                self.j_yz,
+                "mass matrix must be positive definite",
+            ));
         }
         Ok(())
     }
@@ -200,7 +224,10 @@ mod tests {
 
     #[test]
     fn nan_names_the_field() {
-        let p = PlantParams { rho: f64::NAN, ..Default::default() };
+        let p = PlantParams {
+            rho: f64::NAN,
+            ..Default::default()
+        };
         match p.validate() {
             Err(PlantError::InvalidParameter { field, .. }) => assert_eq!(field, "rho"),
             other => panic!("expected invalid rho, got {other:?}"),

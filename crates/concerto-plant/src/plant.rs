@@ -41,7 +41,14 @@ impl TandemWingPlant {
     pub fn new(params: &PlantParams, condition: &Condition) -> Result<Self, PlantError> {
         let dynamics = Dynamics::new(params, condition)?;
         let nsub = params.nsub;
-        Ok(TandemWingPlant { dynamics, state: [0.0; STATE_DIM], torque: [0.0; 4], steps: 0, h: DT / nsub as f64, nsub })
+        Ok(TandemWingPlant {
+            dynamics,
+            state: [0.0; STATE_DIM],
+            torque: [0.0; 4],
+            steps: 0,
+            h: DT / nsub as f64,
+            nsub,
+        })
     }
 
     /// The full 16-state (including the passive pitch angles a real bench may not measure).
@@ -68,7 +75,10 @@ impl TandemWingPlant {
 impl Plant for TandemWingPlant {
     fn measure(&self) -> Measurement {
         let s = &self.state;
-        Measurement { phi: [s[0], s[1], s[2], s[3]], phi_dot: [s[4], s[5], s[6], s[7]] }
+        Measurement {
+            phi: [s[0], s[1], s[2], s[3]],
+            phi_dot: [s[4], s[5], s[6], s[7]],
+        }
     }
 
     fn apply_torque(&mut self, torque: PerWing) {
@@ -81,7 +91,10 @@ impl Plant for TandemWingPlant {
             x = self.rk4(&x, &self.torque, self.h);
         }
         if let Some(i) = x.iter().position(|v| !v.is_finite()) {
-            return Err(PlantError::NonFinite { step: self.steps + 1, wing: i % 4 + 1 });
+            return Err(PlantError::NonFinite {
+                step: self.steps + 1,
+                wing: i % 4 + 1,
+            });
         }
         self.state = x;
         self.steps += 1;

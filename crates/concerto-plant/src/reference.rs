@@ -12,7 +12,11 @@ pub struct Reference {
 
 impl Reference {
     pub fn new(c: &Condition) -> Self {
-        Reference { amplitudes: c.amplitudes_rad(), phases: c.phases_rad, omega: c.omega() }
+        Reference {
+            amplitudes: c.amplitudes_rad(),
+            phases: c.phases_rad,
+            omega: c.omega(),
+        }
     }
 
     /// φ_ref at time `t` seconds, rad (eq 1).

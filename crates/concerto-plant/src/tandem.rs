@@ -12,14 +12,30 @@ const PAIRS: [(usize, usize); 2] = [(0, 3), (1, 2)];
 pub fn tandem_coefficients(d: &Derived, phi: &PerWing, phi_dot: &PerWing) -> PerWing {
     let mut out = [0.0; 4];
     for (fore, hind) in PAIRS {
-        let (ctf, cth) = pair_coefficients(d, phi[fore], phi_dot[fore], phi[hind], phi_dot[hind], fore, hind);
+        let (ctf, cth) = pair_coefficients(
+            d,
+            phi[fore],
+            phi_dot[fore],
+            phi[hind],
+            phi_dot[hind],
+            fore,
+            hind,
+        );
         out[fore] = ctf;
         out[hind] = cth;
     }
     out
 }
 
-fn pair_coefficients(d: &Derived, pf: f64, pdf: f64, ph: f64, pdh: f64, fore: usize, hind: usize) -> (f64, f64) {
+fn pair_coefficients(
+    d: &Derived,
+    pf: f64,
+    pdf: f64,
+    ph: f64,
+    pdh: f64,
+    fore: usize,
+    hind: usize,
+) -> (f64, f64) {
     let (af, ah) = (d.amplitudes[fore], d.amplitudes[hind]);
     let w = d.omega;
     let cam = 0.5 * (af + ah);
@@ -40,7 +56,11 @@ fn pair_coefficients(d: &Derived, pf: f64, pdf: f64, ph: f64, pdh: f64, fore: us
     let (x7, x9, x11) = harmonics(x4);
     let k = 11.453;
     // (92)
-    let ctf = x0 * x8 * (-k * x0 * (-5.0 * x6 + x7) - 2.0 * k * x1 + k * x2 - k * x4 + k * x5 - k * x7 - k * x8.sin().sin())
+    let ctf = x0
+        * x8
+        * (-k * x0 * (-5.0 * x6 + x7) - 2.0 * k * x1 + k * x2 - k * x4 + k * x5
+            - k * x7
+            - k * x8.sin().sin())
         + x0 * x9 * (k * x10 + k * x11 + k * x2 - 2.0 * k * x4 - k * x5 * (x1 - x11 - x5) - k * x7)
         + 9.0 * x1
         - 7.892 * x2

@@ -2,7 +2,9 @@
 //! reference `shared/reference/plant.py`: every state, reward, aerodynamic torque, added-mass matrix,
 //! membrane term and derivative must match to 1e-9 relative (1e-12 absolute near zero).
 
-use concerto_plant::{Condition, Dynamics, NamedCondition, Plant, PlantParams, Reference, TandemWingPlant, DT};
+use concerto_plant::{
+    Condition, DT, Dynamics, NamedCondition, Plant, PlantParams, Reference, TandemWingPlant,
+};
 use serde_json::Value;
 
 pub fn golden() -> Value {
@@ -12,11 +14,19 @@ pub fn golden() -> Value {
 
 fn close(what: &str, got: f64, want: f64) {
     let ok = (got - want).abs() <= 1e-12 || (got - want).abs() <= 1e-9 * want.abs();
-    assert!(ok, "{what}: got {got:e}, want {want:e}, rel {:e}", ((got - want) / want).abs());
+    assert!(
+        ok,
+        "{what}: got {got:e}, want {want:e}, rel {:e}",
+        ((got - want) / want).abs()
+    );
 }
 
 fn vec_of(v: &Value) -> Vec<f64> {
-    v.as_array().expect("array").iter().map(|x| x.as_f64().expect("number")).collect()
+    v.as_array()
+        .expect("array")
+        .iter()
+        .map(|x| x.as_f64().expect("number"))
+        .collect()
 }
 
 pub fn condition_for(name: &str) -> Condition {
@@ -43,7 +53,11 @@ fn open_loop_trajectories_match() {
     for (name, entry) in g["conditions"].as_object().unwrap() {
         let cond = condition_for(name);
         let mut plant = TandemWingPlant::new(&PlantParams::default(), &cond).unwrap();
-        close(&format!("{name} K_motor"), plant.dynamics().derived.k_motor, entry["K_motor"].as_f64().unwrap());
+        close(
+            &format!("{name} K_motor"),
+            plant.dynamics().derived.k_motor,
+            entry["K_motor"].as_f64().unwrap(),
+        );
         let reference = Reference::new(&cond);
         let bias = plant.dynamics().preload_torque();
         let rec = entry["open_loop"].as_object().unwrap();
@@ -54,14 +68,23 @@ fn open_loop_trajectories_match() {
                 }
                 let t = k as f64 * DT;
                 let phi_ref = reference.angles(t);
-                let cost = 0.25 * (0..4).map(|i| (phi_ref[i] - plant.state()[i]).abs()).sum::<f64>();
-                close(&format!("{name} open loop reward k={k}"), cost, r["reward"].as_f64().unwrap());
+                let cost = 0.25
+                    * (0..4)
+                        .map(|i| (phi_ref[i] - plant.state()[i]).abs())
+                        .sum::<f64>();
+                close(
+                    &format!("{name} open loop reward k={k}"),
+                    cost,
+                    r["reward"].as_f64().unwrap(),
+                );
             }
             if k == 1000 {
                 break;
             }
             let t = k as f64 * DT;
-            let u: [f64; 4] = std::array::from_fn(|i| bias[i] + 0.05 * (cond.omega() * t + cond.phases_rad[i]).sin());
+            let u: [f64; 4] = std::array::from_fn(|i| {
+                bias[i] + 0.05 * (cond.omega() * t + cond.phases_rad[i]).sin()
+            });
             plant.apply_torque(u);
             plant.advance().unwrap();
         }
@@ -78,18 +101,50 @@ fn aerodynamic_test_states_match() {
         let x: [f64; 16] = xs.try_into().unwrap();
         let loads = dyn_.loads(&x);
         let field = |k: &str| vec_of(&t[k]);
-        for i in 0..4 {
-            let l = &loads[i];
+        for (i, l) in loads.iter().enumerate() {
             let w = format!("test {n} wing {}", i + 1);
-            close(&format!("{w} Ty_single"), l.single.t_y, field("Ty_single")[i]);
-            close(&format!("{w} Tz_single"), l.single.t_z, field("Tz_single")[i]);
-            close(&format!("{w} C_T"), l.c_t_percent, field("C_T_percent_clipped")[i]);
-            close(&format!("{w} Ty_tandem"), l.single.t_y * l.tandem_factor, field("Ty_tandem")[i]);
-            close(&format!("{w} Tz_tandem"), l.single.t_z * l.tandem_factor, field("Tz_tandem")[i]);
-            close(&format!("{w} K_wing"), l.membrane.k_wing, field("K_wing")[i]);
-            close(&format!("{w} C_wing"), l.membrane.c_wing, field("C_wing")[i]);
+            close(
+                &format!("{w} Ty_single"),
+                l.single.t_y,
+                field("Ty_single")[i],
+            );
+            close(
+                &format!("{w} Tz_single"),
+                l.single.t_z,
+                field("Tz_single")[i],
+            );
+            close(
+                &format!("{w} C_T"),
+                l.c_t_percent,
+                field("C_T_percent_clipped")[i],
+            );
+            close(
+                &format!("{w} Ty_tandem"),
+                l.single.t_y * l.tandem_factor,
+                field("Ty_tandem")[i],
+            );
+            close(
+                &format!("{w} Tz_tandem"),
+                l.single.t_z * l.tandem_factor,
+                field("Tz_tandem")[i],
+            );
+            close(
+                &format!("{w} K_wing"),
+                l.membrane.k_wing,
+                field("K_wing")[i],
+            );
+            close(
+                &format!("{w} C_wing"),
+                l.membrane.c_wing,
+                field("C_wing")[i],
+            );
             let m = t["added_mass_matrix_single"].as_array().unwrap();
-            let am = [l.added_mass.a11, l.added_mass.a12, l.added_mass.a21, l.added_mass.a22];
+            let am = [
+                l.added_mass.a11,
+                l.added_mass.a12,
+                l.added_mass.a21,
+                l.added_mass.a22,
+            ];
             for (j, got) in am.iter().enumerate() {
                 close(&format!("{w} added mass [{j}]"), *got, vec_of(&m[j])[i]);
             }

@@ -27,7 +27,12 @@ pub struct ConditionArgs {
 }
 
 fn four(name: &str, v: &[f64]) -> Result<[f64; 4]> {
-    v.try_into().map_err(|_| anyhow::anyhow!("--{name} needs exactly four comma-separated values, got {}", v.len()))
+    v.try_into().map_err(|_| {
+        anyhow::anyhow!(
+            "--{name} needs exactly four comma-separated values, got {}",
+            v.len()
+        )
+    })
 }
 
 impl ConditionArgs {
@@ -35,14 +40,26 @@ impl ConditionArgs {
         match self.condition.condition() {
             Some(c) => {
                 if self.frequency.is_some() || self.amplitudes.is_some() || self.phases.is_some() {
-                    bail!("--frequency/--amplitudes/--phases apply to `--condition custom` only (got `{}`)", self.condition);
+                    bail!(
+                        "--frequency/--amplitudes/--phases apply to `--condition custom` only (got `{}`)",
+                        self.condition
+                    );
                 }
                 Ok(c)
             }
             None => {
-                let f = self.frequency.context("`--condition custom` needs --frequency HZ")?;
-                let a = self.amplitudes.as_deref().context("`--condition custom` needs --amplitudes A1,A2,A3,A4")?;
-                let p = self.phases.as_deref().map(|p| four("phases", p)).transpose()?;
+                let f = self
+                    .frequency
+                    .context("`--condition custom` needs --frequency HZ")?;
+                let a = self
+                    .amplitudes
+                    .as_deref()
+                    .context("`--condition custom` needs --amplitudes A1,A2,A3,A4")?;
+                let p = self
+                    .phases
+                    .as_deref()
+                    .map(|p| four("phases", p))
+                    .transpose()?;
                 Ok(Condition::custom(f, four("amplitudes", a)?, p)?)
             }
         }
@@ -52,10 +69,16 @@ impl ConditionArgs {
         let Some(path) = &self.params else {
             return Ok(PlantFile::default());
         };
-        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-        let file: PlantFile = toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.message()))?;
-        file.plant.validate().with_context(|| format!("{}: [plant]", path.display()))?;
-        file.realism.validate().with_context(|| format!("{}: [realism]", path.display()))?;
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read {}", path.display()))?;
+        let file: PlantFile = toml::from_str(&text)
+            .map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.message()))?;
+        file.plant
+            .validate()
+            .with_context(|| format!("{}: [plant]", path.display()))?;
+        file.realism
+            .validate()
+            .with_context(|| format!("{}: [realism]", path.display()))?;
         Ok(file)
     }
 

@@ -72,10 +72,16 @@ pub fn rows(params: &PlantParams, steps: u64) -> Result<Vec<Row>> {
 pub fn run(a: BaselineArgs) -> Result<()> {
     let rows = rows(&PlantParams::default(), a.steps)?;
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "rows": rows }))?);
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&serde_json::json!({ "rows": rows }))?
+        );
         return Ok(());
     }
-    println!("{:<18} {:<10} {:>8} {:>10} {:>8} {:>7}", "condition", "controller", "rate_hz", "avg_reward", "paper", "ratio");
+    println!(
+        "{:<18} {:<10} {:>8} {:>10} {:>8} {:>7}",
+        "condition", "controller", "rate_hz", "avg_reward", "paper", "ratio"
+    );
     for r in &rows {
         let avg = r.avg_reward.map_or("-".into(), |v| format!("{v:.4}"));
         let paper = r.paper.map_or("-".into(), |v| format!("{v:.4}"));
@@ -84,7 +90,15 @@ pub fn run(a: BaselineArgs) -> Result<()> {
             _ => "-".into(),
         };
         let term = if r.terminated { "  TERMINATED" } else { "" };
-        println!("{:<18} {:<10} {:>8} {:>10} {:>8} {:>7}{term}", r.condition, r.controller.as_str(), r.rate_hz, avg, paper, ratio);
+        println!(
+            "{:<18} {:<10} {:>8} {:>10} {:>8} {:>7}{term}",
+            r.condition,
+            r.controller.as_str(),
+            r.rate_hz,
+            avg,
+            paper,
+            ratio
+        );
     }
     Ok(())
 }

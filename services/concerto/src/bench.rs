@@ -46,7 +46,10 @@ fn plant(a: PlantBench) -> Result<()> {
     if a.json {
         println!("{}", serde_json::json!({ "steps_per_second": sps }));
     } else {
-        println!("plant: {sps:.0} steps/s on one thread ({:.2} µs per 0.5 ms step)", 1e6 / sps);
+        println!(
+            "plant: {sps:.0} steps/s on one thread ({:.2} µs per 0.5 ms step)",
+            1e6 / sps
+        );
     }
     Ok(())
 }

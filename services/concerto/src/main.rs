@@ -11,7 +11,11 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
-#[command(name = "concerto", version, about = "ConcertoRL: time-interleaved RL control of a direct-drive tandem-wing bench")]
+#[command(
+    name = "concerto",
+    version,
+    about = "ConcertoRL: time-interleaved RL control of a direct-drive tandem-wing bench"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

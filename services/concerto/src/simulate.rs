@@ -5,7 +5,9 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Args;
-use concerto_control::{ClassicalRate, ControllerKind, EpisodeStats, EpisodeSummary, classical_loop};
+use concerto_control::{
+    ClassicalRate, ControllerKind, EpisodeStats, EpisodeSummary, classical_loop,
+};
 use concerto_plant::{DEG, DT, Plant};
 use serde::Serialize;
 
@@ -46,10 +48,19 @@ struct Report {
 pub fn run(a: SimulateArgs) -> Result<()> {
     let (condition, params, realism) = a.condition.resolve()?;
     let rate = ClassicalRate::from_hz(a.rate)?;
-    let mut cl = classical_loop(&params, &realism, &condition, a.controller, None, rate, None)?;
+    let mut cl = classical_loop(
+        &params,
+        &realism,
+        &condition,
+        a.controller,
+        None,
+        rate,
+        None,
+    )?;
     let mut trace = match &a.trace {
         Some(p) => {
-            let f = std::fs::File::create(p).with_context(|| format!("cannot create {}", p.display()))?;
+            let f = std::fs::File::create(p)
+                .with_context(|| format!("cannot create {}", p.display()))?;
             let mut w = BufWriter::new(f);
             writeln!(w, "{}", trace_header())?;
             Some(w)
@@ -96,13 +107,22 @@ pub fn run(a: SimulateArgs) -> Result<()> {
 
 fn print_text(r: &Report) {
     let s = &r.summary;
-    println!("condition {}  controller {} at {} Hz  steps {}", r.condition, r.controller, r.rate_hz, s.steps);
+    println!(
+        "condition {}  controller {} at {} Hz  steps {}",
+        r.condition, r.controller, r.rate_hz, s.steps
+    );
     match s.avg_reward {
-        Some(v) => println!("average reward (cost, steps {}..{}): {v:.4}", s.window[0], s.window[1]),
+        Some(v) => println!(
+            "average reward (cost, steps {}..{}): {v:.4}",
+            s.window[0], s.window[1]
+        ),
         None => println!("average reward: no steps in the window"),
     }
     if let Some(e) = s.mean_abs_error_deg {
-        println!("mean |E| per wing (deg): {:.2} / {:.2} / {:.2} / {:.2}", e[0], e[1], e[2], e[3]);
+        println!(
+            "mean |E| per wing (deg): {:.2} / {:.2} / {:.2} / {:.2}",
+            e[0], e[1], e[2], e[3]
+        );
     }
     println!("max |theta| (deg): {:.1}", r.max_abs_theta_deg);
     match s.terminated_at {
@@ -120,7 +140,13 @@ fn trace_header() -> String {
     cols.join(",")
 }
 
-fn write_row(w: &mut impl Write, k: u64, state: &[f64; 16], torque: &[f64; 4], cost: f64) -> Result<()> {
+fn write_row(
+    w: &mut impl Write,
+    k: u64,
+    state: &[f64; 16],
+    torque: &[f64; 4],
+    cost: f64,
+) -> Result<()> {
     // `{}` prints the shortest decimal that parses back to the same f64.
     write!(w, "{k},{}", k as f64 * DT)?;
     for v in state.iter().chain(torque.iter()) {
