@@ -1,0 +1,184 @@
+//! The burn actor (training path): tanh-squashed Gaussian policy of SAC, two network kinds
+//! (§3.6). Its parameters are laid out exactly as [`ActorSpec`] documents, so the flat vector
+//! of `Sac::actor_weights` drives the plain-f32 [`Policy`](crate::Policy) too.
+
+use burn::module::{Module, Param};
+use burn::nn::Linear;
+use burn::tensor::activation::{relu, sigmoid};
+use burn::tensor::{Device, Tensor, TensorData};
+
+use crate::config::ActorKind;
+use crate::spec::ActorSpec;
+
+/// `½·ln(2π)`.
+pub(crate) const HALF_LN_2PI: f32 = 0.918_938_5;
+/// ε inside `log(1 − tanh²u + ε)` of the squashing correction.
+pub(crate) const TANH_EPS: f32 = 1e-6;
+
+/// Plain ReLU MLP on the raw observation.
+#[derive(Module, Debug)]
+pub struct MlpNet {
+    layers: Vec<Linear>,
+    head: Linear,
+}
+
+/// The Concerto actor (§3.6, Fig. 7 re-designed; see docs/actor.md): feature map of
+/// differences, a gated-tanh multiplicative layer, a ReLU mixing layer, the Gaussian head.
+#[derive(Module, Debug)]
+pub struct ConcertoNet {
+    gate_value: Linear,
+    mix: Linear,
+    head: Linear,
+    n_ref: usize,
+    m_hist: usize,
+    wings: usize,
+    hidden: usize,
+}
+
+/// Either network.
+#[allow(clippy::large_enum_variant)] // one per agent, never moved in a hot loop
+#[derive(Module, Debug)]
+pub enum ActorNet {
+    /// Plain MLP.
+    Mlp(MlpNet),
+    /// Concerto network.
+    Concerto(ConcertoNet),
+}
+
+/// The SAC actor: a network producing `[mean | raw log σ]`, squashed by tanh.
+#[derive(Module, Debug)]
+pub struct Actor {
+    net: ActorNet,
+    act_dim: usize,
+    log_std_min: f32,
+    log_std_max: f32,
+}
+
+fn linear(w: &[f32], i: usize, o: usize, device: &Device) -> Linear {
+    let (wm, b) = w.split_at(i * o);
+    Linear {
+        weight: Param::from_data(TensorData::new(wm.to_vec(), [i, o]), device),
+        bias: Some(Param::from_data(TensorData::new(b.to_vec(), [o]), device)),
+    }
+}
+
+impl Actor {
+    /// Builds the actor of `spec` from flat weights (`w.len() == spec.num_params()`, checked
+    /// by the caller) on `device`.
+    pub(crate) fn from_flat(spec: &ActorSpec, w: &[f32], device: &Device) -> Self {
+        let mut pos = 0;
+        let mut layers: Vec<Linear> = spec
+            .layers()
+            .into_iter()
+            .map(|(i, o)| {
+                let l = linear(&w[pos..pos + i * o + o], i, o, device);
+                pos += i * o + o;
+                l
+            })
+            .collect();
+        let head = layers.pop().expect("at least the head layer");
+        let net = match spec.kind {
+            ActorKind::Mlp => ActorNet::Mlp(MlpNet { layers, head }),
+            ActorKind::Concerto => {
+                let mix = layers.pop().expect("mix layer");
+                let gate_value = layers.pop().expect("gate/value layer");
+                ActorNet::Concerto(ConcertoNet {
+                    gate_value,
+                    mix,
+                    head,
+                    n_ref: spec.layout.n_ref,
+                    m_hist: spec.layout.m_hist,
+                    wings: spec.layout.wings,
+                    hidden: spec.concerto_hidden,
+                })
+            }
+        };
+        Actor {
+            net,
+            act_dim: spec.act_dim,
+            log_std_min: spec.log_std_min,
+            log_std_max: spec.log_std_max,
+        }
+    }
+
+    /// Network output `[B, 2·act_dim]`.
+    fn head_out(&self, obs: Tensor<2>) -> Tensor<2> {
+        match &self.net {
+            ActorNet::Mlp(net) => {
+                let mut x = obs;
+                for l in &net.layers {
+                    x = relu(l.forward(x));
+                }
+                net.head.forward(x)
+            }
+            ActorNet::Concerto(net) => net.forward(obs),
+        }
+    }
+
+    /// Gaussian parameters `(mean u, log σ)`, each `[B, act_dim]`; log σ is squashed into
+    /// `[log_std_min, log_std_max]` by `min + ½(max − min)(tanh(x) + 1)` (CleanRL).
+    pub fn gaussian(&self, obs: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+        let a = self.act_dim;
+        let out = self.head_out(obs);
+        let mean = out.clone().narrow(1, 0, a);
+        let raw = out.narrow(1, a, a);
+        let half = 0.5 * (self.log_std_max - self.log_std_min);
+        let log_std = raw
+            .tanh()
+            .add_scalar(1.0)
+            .mul_scalar(half)
+            .add_scalar(self.log_std_min);
+        (mean, log_std)
+    }
+
+    /// Reparameterised sample `a = tanh(μ + σ·ε)` with `eps = ε ~ N(0, I)` given by the caller,
+    /// and its log-density with the tanh change of variables (SAC paper, appendix C, eq. 21):
+    ///
+    /// `log π(a|s) = Σ_k [ log N(u_k; μ_k, σ_k) − log(1 − tanh² u_k + 1e-6) ]`,
+    /// `log N(u; μ, σ) = −ε²/2 − log σ − ½ log 2π` (since `(u − μ)/σ = ε`).
+    ///
+    /// Returns `(a [B, act_dim], log π [B, 1])`.
+    pub fn sample(&self, obs: Tensor<2>, eps: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+        let (mean, log_std) = self.gaussian(obs);
+        let u = mean + log_std.clone().exp() * eps.clone();
+        let a = u.tanh();
+        let log_n = eps.square().mul_scalar(-0.5) - log_std;
+        let correction = a.clone().square().neg().add_scalar(1.0 + TANH_EPS).log();
+        let logp = (log_n - correction)
+            .sum_dim(1)
+            .sub_scalar(HALF_LN_2PI * self.act_dim as f32);
+        (a, logp)
+    }
+
+    /// Deterministic action `tanh(μ)`, `[B, act_dim]`.
+    pub fn mean_action(&self, obs: Tensor<2>) -> Tensor<2> {
+        self.gaussian(obs).0.tanh()
+    }
+}
+
+impl ConcertoNet {
+    /// Feature map (tensor subtraction, see [`crate::spec::concerto_features`]) → gated tanh
+    /// unit `σ(W_g f) ⊙ tanh(W_v f)` (tensor multiplication) → ReLU mix → head.
+    fn forward(&self, obs: Tensor<2>) -> Tensor<2> {
+        let (w, n, m, h) = (self.wings, self.n_ref, self.m_hist, self.hidden);
+        let refs = obs.clone().narrow(1, 0, n * w);
+        let meas = obs.clone().narrow(1, n * w, m * w);
+        let tq = obs.narrow(1, (n + m) * w, m * w);
+        let meas0 = meas.clone().narrow(1, 0, w);
+        let mut parts = vec![refs.clone() - meas0.clone().repeat_dim(1, n)];
+        if m > 1 {
+            parts.push(meas.clone().narrow(1, 0, (m - 1) * w) - meas.narrow(1, w, (m - 1) * w));
+        }
+        if n > 1 {
+            parts.push(refs.clone().narrow(1, w, (n - 1) * w) - refs.narrow(1, 0, (n - 1) * w));
+        }
+        parts.push(meas0);
+        parts.push(tq);
+        let f = Tensor::cat(parts, 1);
+        let gv = self.gate_value.forward(f);
+        let gate = sigmoid(gv.clone().narrow(1, 0, h));
+        let value = gv.narrow(1, h, h).tanh();
+        let z = relu(self.mix.forward(gate * value));
+        self.head.forward(z)
+    }
+}

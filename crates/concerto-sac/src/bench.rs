@@ -1,0 +1,80 @@
+//! Throughput benchmark the CLI calls.
+//!
+//! **Exception to the crate's no-I/O rule:** this module, and only this function, reads the
+//! clock (`std::time::Instant`). Everything else in the crate is clock-free.
+
+use std::time::Instant;
+
+use rand::Rng;
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+
+use crate::{ObsLayout, Policy, Sac, SacConfig, SacError};
+
+/// What [`bench_updates`] measured.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BenchResult {
+    /// SAC gradient updates per second (batch `cfg.batch_size`).
+    pub updates_per_second: f64,
+    /// Mean time of one deterministic [`Policy::act`] (batch 1), µs.
+    pub inference_us: f64,
+    /// Mean time of one stochastic [`Policy::act`] (batch 1), µs.
+    pub inference_stochastic_us: f64,
+    /// Updates timed.
+    pub updates: u64,
+}
+
+/// Fills a fresh agent with random transitions, times `update()` for about `seconds`, then
+/// times the plain-f32 [`Policy`] at batch 1.
+pub fn bench_updates(
+    cfg: &SacConfig,
+    layout: ObsLayout,
+    seconds: f64,
+) -> Result<BenchResult, SacError> {
+    let act_dim = layout.wings;
+    let mut cfg = cfg.clone();
+    cfg.replay_capacity = cfg.replay_capacity.min(100_000).max(cfg.batch_size);
+    let mut sac = Sac::new(&cfg, layout, act_dim, &burn::tensor::Device::flex())?;
+    let mut rng = StdRng::seed_from_u64(cfg.seed);
+    let od = layout.obs_dim();
+    let n = sac.min_transitions().max(2 * cfg.batch_size);
+    for _ in 0..n {
+        let o: Vec<f32> = (0..od).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let a: Vec<f32> = (0..act_dim).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let o2: Vec<f32> = (0..od).map(|_| rng.random_range(-1.0..1.0)).collect();
+        sac.push(&o, &a, -rng.random::<f32>(), &o2, false)?;
+    }
+    // Warm-up (allocator, optimiser state creation).
+    for _ in 0..20 {
+        sac.update()?;
+    }
+    let start = Instant::now();
+    let mut updates = 0u64;
+    while updates < 10 || start.elapsed().as_secs_f64() < seconds {
+        sac.update()?;
+        updates += 1;
+    }
+    let updates_per_second = updates as f64 / start.elapsed().as_secs_f64();
+
+    let policy = Policy::from_weights(sac.actor_spec(), &sac.actor_weights())?;
+    let obs: Vec<f32> = (0..od).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let reps = 20_000u32;
+    let mut sink = 0.0f32;
+    let t = Instant::now();
+    for _ in 0..reps {
+        sink += policy.act(std::hint::black_box(&obs), None::<&mut StdRng>)[0];
+    }
+    let inference_us = t.elapsed().as_secs_f64() * 1e6 / reps as f64;
+    let t = Instant::now();
+    for _ in 0..reps {
+        sink += policy.act(std::hint::black_box(&obs), Some(&mut rng))[0];
+    }
+    let inference_stochastic_us = t.elapsed().as_secs_f64() * 1e6 / reps as f64;
+    std::hint::black_box(sink);
+    Ok(BenchResult {
+        updates_per_second,
+        inference_us,
+        inference_stochastic_us,
+        updates,
+    })
+}

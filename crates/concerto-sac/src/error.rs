@@ -1,0 +1,65 @@
+//! Typed errors of the learning core. Nothing in this crate panics on caller-provided data.
+
+use thiserror::Error;
+
+/// Every failure the SAC core can report to its caller.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum SacError {
+    /// A slice handed in has the wrong length.
+    #[error("{what}: expected length {expected}, got {got}")]
+    Length {
+        /// Which argument was wrong (`"obs"`, `"action"`, `"weights"`, ...).
+        what: &'static str,
+        /// Length the agent was built for.
+        expected: usize,
+        /// Length received.
+        got: usize,
+    },
+    /// A value handed in is NaN or infinite.
+    #[error("{what}: non-finite value at index {index}")]
+    NonFinite {
+        /// Which argument held the value.
+        what: &'static str,
+        /// Position of the first offending element.
+        index: usize,
+    },
+    /// The configuration (or the layout / action size given with it) is unusable.
+    #[error("invalid configuration: {0}")]
+    Config(String),
+    /// `preset(name)` was called with an unknown name.
+    #[error("unknown preset `{0}` (known: \"default\", \"paper\")")]
+    UnknownPreset(String),
+    /// `update()` was called before the replay buffer held enough transitions.
+    #[error("not ready to update: {have} transitions stored, {need} needed")]
+    NotReady {
+        /// Transitions currently in the buffer.
+        have: usize,
+        /// `max(learning_starts, batch_size)`.
+        need: usize,
+    },
+    /// A checkpoint or replay export could not be decoded.
+    #[error("bad checkpoint: {0}")]
+    Checkpoint(String),
+    /// The update produced a non-finite loss (divergence); the agent state is left as it was
+    /// after the failing step.
+    #[error("training diverged: {0}")]
+    Diverged(String),
+    /// An error reported by burn (record (de)serialisation, tensor read-back).
+    #[error("burn: {0}")]
+    Backend(String),
+}
+
+/// Returns an error if `v.len() != expected` or any element is not finite.
+pub(crate) fn check_slice(what: &'static str, v: &[f32], expected: usize) -> Result<(), SacError> {
+    if v.len() != expected {
+        return Err(SacError::Length {
+            what,
+            expected,
+            got: v.len(),
+        });
+    }
+    match v.iter().position(|x| !x.is_finite()) {
+        Some(index) => Err(SacError::NonFinite { what, index }),
+        None => Ok(()),
+    }
+}

@@ -1,0 +1,50 @@
+//! # concerto-sac — the learning core of concerto
+//!
+//! Online soft actor-critic for the ConcertoRL scheme (paper §3.1–3.6, §4.1): the PID owns the
+//! even 0.5 ms slots, the policy learnt here the odd ones. Pure computation on flat `f32`
+//! vectors: no I/O, no clock (except [`bench`]), no async, no globals, no threads beyond burn's.
+//!
+//! * observations follow [`ObsLayout`] (§3.4, eqs. 95–97), actions are `act_dim` values in
+//!   `[-1, 1]` (the caller scales them to torque);
+//! * rewards are eq. 98's `−λ Σ|E_i|`, scaled by [`SacConfig::reward_scale`];
+//! * [`SacConfig`] holds every hyper-parameter ([`SacConfig::paper`] = §4.1,
+//!   [`SacConfig::default`] = what the prototype found to work);
+//! * [`Sac`] trains with burn 0.22 (flex CPU backend, autodiff); [`Policy`] runs the trained
+//!   actor with plain `f32` loops for the 0.5 ms rollout slots.
+//!
+//! **Determinism.** Every random draw (weight init, minibatch indices, policy noise) comes from
+//! a rand 0.9 `StdRng` derived from `(cfg.seed, stream, counter)` (`rng.rs`). burn's own RNG
+//! (`Device::seed`, a process-global in flex) is never used, and flex's CPU kernels are
+//! single-threaded at these sizes, so one seed gives bit-identical runs in a process.
+
+mod actor;
+mod agent;
+mod alpha;
+pub mod bench;
+mod config;
+mod critic;
+mod error;
+mod flat;
+mod layout;
+mod policy;
+mod replay;
+mod rng;
+mod spec;
+
+#[cfg(test)]
+mod tests;
+
+pub use agent::{Sac, UpdateStats};
+pub use bench::{BenchResult, bench_updates};
+pub use burn::tensor::Device;
+pub use config::{ActorKind, OptimizerKind, SacConfig, preset};
+pub use error::SacError;
+pub use layout::ObsLayout;
+pub use policy::Policy;
+pub use replay::{Batch, ReplayBuffer, ReplayExport};
+pub use spec::{ActorSpec, concerto_features};
+
+/// The CPU device this crate is tuned for (burn's `flex` backend).
+pub fn cpu_device() -> Device {
+    Device::flex()
+}
