@@ -65,7 +65,7 @@ pub struct PlantParams {
     pub tandem_scale: f64,
     /// Enable the tandem interference model (eqs 80–93).
     pub tandem_on: bool,
-    /// Clip |C_T| to this many percent; `None` (omit in TOML) disables the clip (plant-spec §3).
+    /// Clip |C_T| to this many percent (plant-spec §3); `inf` in TOML disables the clip.
     pub tandem_clip: Option<f64>,
     /// Enable the added-mass terms of eq (53).
     pub added_mass: bool,

@@ -10,6 +10,21 @@ use concerto_plant::{NamedCondition, Plant, PlantParams, TandemWingPlant};
 pub enum BenchCommand {
     /// Plant steps per second on one thread (4 wings, RK4, 2 substeps per 0.5 ms step).
     Plant(PlantBench),
+    /// SAC updates per second at batch 128 with the default actor and critics, and actor inference
+    /// latency at batch 1.
+    Sac(SacBench),
+}
+
+#[derive(Args, Debug)]
+pub struct SacBench {
+    /// Seconds to time updates for.
+    #[arg(long, default_value_t = 5.0)]
+    pub seconds: f64,
+    /// Hyper-parameter preset whose networks are timed.
+    #[arg(long, default_value = "default")]
+    pub preset: String,
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Args, Debug)]
@@ -24,7 +39,23 @@ pub struct PlantBench {
 pub fn run(b: BenchCommand) -> Result<()> {
     match b {
         BenchCommand::Plant(a) => plant(a),
+        BenchCommand::Sac(a) => sac(a),
     }
+}
+
+fn sac(a: SacBench) -> Result<()> {
+    let cfg = concerto_sac::preset(&a.preset)?;
+    let layout = concerto_rollout::RolloutConfig::default().layout();
+    let r = concerto_sac::bench_updates(&cfg, layout, a.seconds)?;
+    if a.json {
+        println!("{}", serde_json::json!({ "updates_per_second": r.updates_per_second, "inference_us": r.inference_us }));
+    } else {
+        println!(
+            "sac ({} preset, {:?} actor, batch {}): {:.0} updates/s; inference {:.2} µs deterministic, {:.2} µs stochastic (batch 1)",
+            a.preset, cfg.actor, cfg.batch_size, r.updates_per_second, r.inference_us, r.inference_stochastic_us
+        );
+    }
+    Ok(())
 }
 
 fn plant(a: PlantBench) -> Result<()> {

@@ -4,7 +4,9 @@ mod args;
 mod baseline;
 mod bench;
 mod paper;
+mod policy;
 mod simulate;
+mod train;
 
 use std::process::ExitCode;
 
@@ -27,16 +29,27 @@ enum Command {
     Simulate(simulate::SimulateArgs),
     /// Reproduce the PID-only cells of Table 3 and the PI/PD cells of Table 4.
     Baseline(baseline::BaselineArgs),
+    /// Train the interleaved SAC policy online, learner and workers embedded in this process.
+    Train(train::TrainArgs),
+    /// Inspect a run's policy store: lineage, metadata, weights.
+    #[command(subcommand)]
+    Policy(policy::PolicyCommand),
     /// Throughput benchmarks.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
 }
 
 fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_env("CONCERTO_LOG").unwrap_or_else(|_| "warn".into()))
+        .with_writer(std::io::stderr)
+        .init();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Simulate(a) => simulate::run(a),
         Command::Baseline(a) => baseline::run(a),
+        Command::Train(a) => train::run(a),
+        Command::Policy(c) => policy::run(c),
         Command::Bench(b) => bench::run(b),
     };
     match result {

@@ -21,7 +21,6 @@ pub fn classical_value(condition: NamedCondition, controller: &str, rate_hz: u32
 }
 
 /// Table 3's "1000 Hz PID+RL" best average reward.
-#[allow(dead_code)] // used by `train` (SAC issue)
 pub fn pid_rl_value(condition: NamedCondition) -> Option<f64> {
     match condition {
         NamedCondition::Hz20Standard => Some(0.0265),

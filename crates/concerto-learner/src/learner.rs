@@ -1,0 +1,160 @@
+//! The learner: replay + SAC + the publish step.
+
+use concerto_composer::{Composer, ComposerConfig, RewardWindow};
+use concerto_rollout::Transition;
+use concerto_sac::{Device, ObsLayout, Sac, SacConfig, UpdateStats};
+use serde::{Deserialize, Serialize};
+
+use crate::{LearnerError, Lineage};
+
+/// How often the learner publishes; whether the composer decides.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LearnerConfig {
+    /// Publish SAC's current actor every this many gradient updates (workers act with it).
+    pub publish_every_updates: u64,
+    /// The rule-based policy composer (Algorithm 2); `None` = publish whatever SAC produced.
+    pub composer: Option<ComposerConfig>,
+}
+
+impl Default for LearnerConfig {
+    fn default() -> Self {
+        LearnerConfig { publish_every_updates: 100, composer: Some(ComposerConfig::default()) }
+    }
+}
+
+/// A policy version to store and hand to workers.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Publication {
+    pub weights: Vec<f32>,
+    pub lineage: Lineage,
+}
+
+/// The learner role.
+pub struct Learner {
+    cfg: LearnerConfig,
+    sac: Sac,
+    composer: Option<(Composer, RewardWindow)>,
+    version: u64,
+    updates_at_publish: u64,
+    accepted: u64,
+    last_stats: Option<UpdateStats>,
+    pending_initial: bool,
+}
+
+impl Learner {
+    pub fn new(cfg: LearnerConfig, sac_cfg: &SacConfig, layout: ObsLayout, device: &Device) -> Result<Self, LearnerError> {
+        let sac = Sac::new(sac_cfg, layout, 4, device)?;
+        let composer = match &cfg.composer {
+            Some(c) => {
+                c.validate()?;
+                Some((Composer::new(c.clone()), RewardWindow::from_config(c)))
+            }
+            None => None,
+        };
+        Ok(Learner { cfg, sac, composer, version: 0, updates_at_publish: 0, accepted: 0, last_stats: None, pending_initial: true })
+    }
+
+    pub fn sac(&self) -> &Sac {
+        &self.sac
+    }
+
+    /// Latest published version (0 before the first).
+    pub fn version(&self) -> u64 {
+        self.version
+    }
+
+    /// Transitions accepted into replay so far.
+    pub fn accepted(&self) -> u64 {
+        self.accepted
+    }
+
+    pub fn last_stats(&self) -> Option<UpdateStats> {
+        self.last_stats
+    }
+
+    /// Put a batch into replay. The whole batch is checked first: a malformed transition rejects the
+    /// batch and nothing of it is stored.
+    pub fn ingest(&mut self, batch: &[Transition]) -> Result<usize, LearnerError> {
+        let layout_dim = self.sac.actor_spec().layout.obs_dim();
+        for (index, t) in batch.iter().enumerate() {
+            let bad = |reason: String| LearnerError::BadTransition { index, reason };
+            if t.obs.len() != layout_dim || t.next_obs.len() != layout_dim {
+                return Err(bad(format!("observation length {} / {} (expected {layout_dim})", t.obs.len(), t.next_obs.len())));
+            }
+            if t.action.len() != 4 {
+                return Err(bad(format!("action length {} (expected 4)", t.action.len())));
+            }
+            if !t.reward.is_finite() || t.obs.iter().chain(&t.next_obs).chain(&t.action).any(|v| !v.is_finite()) {
+                return Err(bad("non-finite value".into()));
+            }
+            if t.action.iter().any(|a| a.abs() > 1.0) {
+                return Err(bad("action outside [-1, 1]".into()));
+            }
+        }
+        for t in batch {
+            self.sac.push(&t.obs, &t.action, t.reward, &t.next_obs, t.done)?;
+            if let Some((_, w)) = self.composer.as_mut() {
+                w.push(-f64::from(t.reward));
+            }
+        }
+        self.accepted += batch.len() as u64;
+        Ok(batch.len())
+    }
+
+    /// Run the gradient updates owed by the update-to-data ratio.
+    pub fn train(&mut self) -> Result<Option<UpdateStats>, LearnerError> {
+        let s = self.sac.maybe_update()?;
+        if s.is_some() {
+            self.last_stats = s;
+        }
+        Ok(s)
+    }
+
+    /// The one publish step. The first call publishes the initial actor; afterwards, when a composer
+    /// window is due, Algorithm 2 decides the weights (and SAC's actor is set to them, line 32:
+    /// π ← π_targ); otherwise SAC's actor is published every `publish_every_updates` updates.
+    pub fn maybe_publish(&mut self) -> Result<Option<Publication>, LearnerError> {
+        if self.pending_initial {
+            self.pending_initial = false;
+            return Ok(Some(self.publish(self.sac.actor_weights(), Vec::new(), "init".into(), None)));
+        }
+        if let Some((composer, window)) = self.composer.as_mut()
+            && window.is_due()
+        {
+            let pi = self.sac.actor_weights();
+            let d = composer.compose(window.as_slice(), &pi)?;
+            window.mark_composed();
+            tracing::info!(branch = d.branch.as_str(), v_curr = d.v_curr, slope = d.slope, "composer decision");
+            if d.weights != pi {
+                self.sac.set_actor_weights(&d.weights)?;
+            }
+            let stats = (d.v_curr, d.slope, d.intercept, d.c_sca);
+            let parents = vec![self.version];
+            return Ok(Some(self.publish(d.weights, parents, d.branch.as_str().to_string(), Some(stats))));
+        }
+        let updates = self.sac.num_updates();
+        if updates >= self.updates_at_publish + self.cfg.publish_every_updates {
+            let parents = vec![self.version];
+            return Ok(Some(self.publish(self.sac.actor_weights(), parents, "sac".into(), None)));
+        }
+        Ok(None)
+    }
+
+    fn publish(&mut self, weights: Vec<f32>, parents: Vec<u64>, branch: String, stats: Option<(f64, f64, f64, Option<f64>)>) -> Publication {
+        self.version += 1;
+        self.updates_at_publish = self.sac.num_updates();
+        let lineage = Lineage {
+            version: self.version,
+            parents,
+            branch,
+            v_curr: stats.map(|s| s.0),
+            slope: stats.map(|s| s.1),
+            intercept: stats.map(|s| s.2),
+            c_sca: stats.and_then(|s| s.3),
+            learner_updates: self.sac.num_updates(),
+            transitions: self.accepted,
+        };
+        Publication { weights, lineage }
+    }
+}

@@ -1,0 +1,15 @@
+//! The learner role: it takes transitions from any number of workers into SAC's replay, runs the
+//! updates owed by the update-to-data ratio, and publishes policy versions through one step —
+//! [`Learner::maybe_publish`] — where the rule-based policy composer (Algorithm 2) decides what is
+//! published. The embedded `concerto train` and the gRPC learner run this same code.
+//!
+//! Architecture invariant: no I/O, no clock, no async. Publications are values; storing them (sled)
+//! and sending them (gRPC) is the service's job.
+
+mod error;
+mod learner;
+mod lineage;
+
+pub use error::LearnerError;
+pub use learner::{Learner, LearnerConfig, Publication};
+pub use lineage::Lineage;

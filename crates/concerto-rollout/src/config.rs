@@ -1,0 +1,87 @@
+//! What a worker needs to know beyond the plant: the controller it interleaves with, the observation
+//! shape (n, m of eqs 95–97), the torque scale of an action, and the safety supervisor.
+
+use concerto_control::ControllerKind;
+use serde::{Deserialize, Serialize};
+
+/// The classical partner of the policy, or none (pure SAC, §4.2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TrainController {
+    Pid,
+    Pi,
+    Pd,
+    None,
+}
+
+impl TrainController {
+    pub fn kind(self) -> Option<ControllerKind> {
+        match self {
+            TrainController::Pid => Some(ControllerKind::Pid),
+            TrainController::Pi => Some(ControllerKind::Pi),
+            TrainController::Pd => Some(ControllerKind::Pd),
+            TrainController::None => None,
+        }
+    }
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            TrainController::Pid => "pid",
+            TrainController::Pi => "pi",
+            TrainController::Pd => "pd",
+            TrainController::None => "none",
+        }
+    }
+}
+
+impl std::str::FromStr for TrainController {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s.to_ascii_lowercase().as_str() {
+            "pid" => Ok(TrainController::Pid),
+            "pi" => Ok(TrainController::Pi),
+            "pd" => Ok(TrainController::Pd),
+            "none" => Ok(TrainController::None),
+            _ => Err(format!("`{s}` is not pid, pi, pd or none")),
+        }
+    }
+}
+
+/// Rollout settings; defaults from `shared/rl-prototype.md` (n = m = 3, T = 0.5 N·m).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RolloutConfig {
+    /// Classical partner (`none` = the policy owns every slot, no interleaving).
+    pub controller: TrainController,
+    /// n of eq (95): future reference angles per wing in the observation.
+    pub n_ref: usize,
+    /// m of eq (95): past (angle, torque) pairs per wing.
+    pub m_hist: usize,
+    /// Torque of a unit action, N·m (actions are in [−1, 1]).
+    pub torque_scale: f64,
+    /// Safety supervisor: on a policy slot where some |E| already exceeds this many degrees, the
+    /// classical controller's last command is held instead of the policy's torque (and no transition
+    /// is recorded for that slot). `None` disables it; it never acts without a classical controller.
+    pub supervisor_deg: Option<f64>,
+    /// Torque clamp on the classical controller's output, N·m.
+    pub classical_clamp: Option<f64>,
+}
+
+impl Default for RolloutConfig {
+    fn default() -> Self {
+        RolloutConfig {
+            controller: TrainController::Pid,
+            n_ref: 3,
+            m_hist: 3,
+            torque_scale: 0.5,
+            supervisor_deg: Some(60.0),
+            classical_clamp: None,
+        }
+    }
+}
+
+impl RolloutConfig {
+    pub fn layout(&self) -> concerto_sac::ObsLayout {
+        concerto_sac::ObsLayout::new(self.n_ref, self.m_hist)
+    }
+}

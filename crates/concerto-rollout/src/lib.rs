@@ -1,0 +1,18 @@
+//! The rollout worker role (paper §3.2, Algorithm 1, and §3.4): a bench, the time-interleaved slot
+//! scheduler, the classical controller and a local copy of the policy; it turns slots into SAC
+//! transitions. The embedded `concerto train` and the gRPC worker run this same code.
+//!
+//! Architecture invariant: no I/O, no clock, no async. Where transitions go and where policies come
+//! from is the caller's business (it hands batches on and calls [`Worker::set_policy`]).
+
+mod config;
+mod error;
+mod observation;
+mod transition;
+mod worker;
+
+pub use config::{RolloutConfig, TrainController};
+pub use error::RolloutError;
+pub use observation::ObservationBuilder;
+pub use transition::{Transition, TransitionBatch};
+pub use worker::{SlotReport, Worker, evaluate};

@@ -1,0 +1,199 @@
+//! One worker's loop, one 0.5 ms step per call: the slot owner acts, the plant advances, and every
+//! pair (policy slot → next policy slot) becomes a [`Transition`].
+
+use concerto_control::{ClosedLoop, EpisodeStats, EpisodeSummary, Pid, SafetySupervisor, Schedule, SimBench, SlotOwner};
+use concerto_plant::{BenchRealism, Condition, DEG, DT, PerWing, PlantParams, RealisticBench, Reference, TandemWingPlant};
+use concerto_sac::Policy;
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+
+use crate::{ObservationBuilder, RolloutConfig, RolloutError, Transition};
+
+/// What one step did, for the caller's running averages.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SlotReport {
+    /// The worker's step counter (over all episodes).
+    pub env_step: u64,
+    pub owner: SlotOwner,
+    pub overridden: bool,
+    /// r = ¼Σ|E_i| after the step (rad).
+    pub cost: f64,
+    pub errors: PerWing,
+    pub terminated: bool,
+}
+
+/// A policy slot whose transition is not complete yet.
+#[derive(Debug, Clone)]
+struct Pending {
+    obs: Vec<f32>,
+    action: Vec<f32>,
+    cost_sum: f64,
+    steps: u32,
+    version: u64,
+}
+
+/// A simulated bench under the interleaved controller with a local policy copy.
+#[derive(Debug)]
+pub struct Worker {
+    id: u32,
+    cfg: RolloutConfig,
+    cl: ClosedLoop<SimBench>,
+    obs: ObservationBuilder,
+    policy: Option<(Policy, u64)>,
+    rng: StdRng,
+    pending: Option<Pending>,
+    obs_buf: Vec<f32>,
+    env_steps: u64,
+    terminations: u64,
+    overrides: u64,
+}
+
+/// Build the loop a worker (or an evaluation) runs.
+fn build_loop(cfg: &RolloutConfig, condition: &Condition, params: &PlantParams, realism: &BenchRealism) -> Result<ClosedLoop<SimBench>, RolloutError> {
+    let params = realism.perturb_params(params)?;
+    let plant = RealisticBench::new(TandemWingPlant::new(&params, condition)?, realism.clone())?;
+    let reference = Reference::new(condition);
+    let (schedule, classical, supervisor) = match cfg.controller.kind() {
+        Some(kind) => {
+            let pid = Pid::new(kind.default_gains(), 2.0 * DT, cfg.classical_clamp)?;
+            let sup = cfg.supervisor_deg.map(|d| SafetySupervisor { threshold_rad: d * DEG });
+            (Schedule::Interleaved, Some(pid), sup)
+        }
+        None => (Schedule::PolicyOnly, None, None),
+    };
+    Ok(ClosedLoop::new(plant, reference, schedule, classical, supervisor)?)
+}
+
+impl Worker {
+    pub fn new(
+        id: u32,
+        cfg: &RolloutConfig,
+        condition: &Condition,
+        params: &PlantParams,
+        realism: &BenchRealism,
+        seed: u64,
+    ) -> Result<Self, RolloutError> {
+        if !(cfg.torque_scale.is_finite() && cfg.torque_scale > 0.0) {
+            return Err(RolloutError::Invalid { field: "torque_scale", reason: format!("must be positive, got {}", cfg.torque_scale) });
+        }
+        let cl = build_loop(cfg, condition, params, realism)?;
+        let obs = ObservationBuilder::new(cfg.layout(), cl.reference(), cfg.torque_scale);
+        Ok(Worker {
+            id,
+            cfg: cfg.clone(),
+            cl,
+            obs,
+            policy: None,
+            rng: StdRng::seed_from_u64(seed ^ (u64::from(id) << 32) ^ 0x5eed_0f_c0ce_27),
+            pending: None,
+            obs_buf: Vec::new(),
+            env_steps: 0,
+            terminations: 0,
+            overrides: 0,
+        })
+    }
+
+    pub fn id(&self) -> u32 {
+        self.id
+    }
+
+    /// Swap the local actor (between slots, never during one).
+    pub fn set_policy(&mut self, policy: Policy, version: u64) {
+        self.policy = Some((policy, version));
+    }
+
+    /// The version of the actor this worker runs (None before the first one arrived).
+    pub fn policy_version(&self) -> Option<u64> {
+        self.policy.as_ref().map(|(_, v)| *v)
+    }
+
+    pub fn env_steps(&self) -> u64 {
+        self.env_steps
+    }
+
+    pub fn terminations(&self) -> u64 {
+        self.terminations
+    }
+
+    /// Policy slots where the safety supervisor held the classical command instead.
+    pub fn overrides(&self) -> u64 {
+        self.overrides
+    }
+
+    /// One 0.5 ms step. Completed transitions are appended to `out`. Without a policy the classical
+    /// controller still runs and the policy slot applies zero torque (no transition is recorded).
+    pub fn step(&mut self, out: &mut Vec<Transition>) -> Result<SlotReport, RolloutError> {
+        let k = self.cl.step_index();
+        let mut torque = [0.0; 4];
+        if self.cl.next_owner() == SlotOwner::Policy {
+            self.obs.build(k, self.cl.reference(), &mut self.obs_buf);
+            if let Some(p) = self.pending.take() {
+                out.push(finish(p, self.obs_buf.clone(), false));
+            }
+            if let Some((policy, version)) = &self.policy {
+                let a = policy.act(&self.obs_buf, Some(&mut self.rng));
+                torque = a.map(|v| f64::from(v) * self.cfg.torque_scale);
+                self.pending = Some(Pending { obs: self.obs_buf.clone(), action: a.to_vec(), cost_sum: 0.0, steps: 0, version: *version });
+            }
+        }
+        let o = self.cl.step(torque)?;
+        self.env_steps += 1;
+        if o.overridden {
+            self.overrides += 1;
+            self.pending = None;
+        }
+        self.obs.record(o.torque, self.cl.measure().phi);
+        if let Some(p) = self.pending.as_mut() {
+            p.cost_sum += o.cost;
+            p.steps += 1;
+        }
+        if o.terminated {
+            self.terminations += 1;
+            if let Some(p) = self.pending.take() {
+                self.obs.build(k + 1, self.cl.reference(), &mut self.obs_buf);
+                out.push(finish(p, self.obs_buf.clone(), true));
+            }
+            tracing::debug!(worker = self.id, env_step = self.env_steps, "episode terminated, bench reset");
+            self.cl.reset();
+            self.obs.reset(self.cl.measure().phi);
+        }
+        Ok(SlotReport { env_step: self.env_steps, owner: o.owner, overridden: o.overridden, cost: o.cost, errors: o.errors, terminated: o.terminated })
+    }
+}
+
+fn finish(p: Pending, next_obs: Vec<f32>, done: bool) -> Transition {
+    let steps = p.steps.max(1) as f64;
+    Transition { obs: p.obs, action: p.action, reward: (-(p.cost_sum / steps)) as f32, next_obs, done, policy_version: p.version }
+}
+
+/// The deterministic policy (tanh of the mean) from a fresh start, scored as the baselines are:
+/// the mean of r over steps 1000..`steps` (`eval_avg_reward` of summary.json).
+pub fn evaluate(
+    policy: &Policy,
+    cfg: &RolloutConfig,
+    condition: &Condition,
+    params: &PlantParams,
+    realism: &BenchRealism,
+    steps: u64,
+) -> Result<EpisodeSummary, RolloutError> {
+    let mut cl = build_loop(cfg, condition, params, realism)?;
+    let mut obs = ObservationBuilder::new(cfg.layout(), cl.reference(), cfg.torque_scale);
+    let mut buf = Vec::new();
+    let mut stats = EpisodeStats::table3(steps);
+    for _ in 0..steps {
+        let k = cl.step_index();
+        let mut torque = [0.0; 4];
+        if cl.next_owner() == SlotOwner::Policy {
+            obs.build(k, cl.reference(), &mut buf);
+            let a = policy.act(&buf, None::<&mut StdRng>);
+            torque = a.map(|v| f64::from(v) * cfg.torque_scale);
+        }
+        let o = cl.step(torque)?;
+        obs.record(o.torque, cl.measure().phi);
+        stats.record(&o);
+        if o.terminated {
+            break;
+        }
+    }
+    Ok(stats.summary())
+}

@@ -1,0 +1,163 @@
+//! The policy store: published policy versions (flat f32 weights + a JSON metadata record) in an
+//! embedded sled database on disk.
+//!
+//! sled 0.34 is unmaintained; everything goes through [`PolicyStore`]'s small API so another embedded
+//! store (redb) can replace it without touching callers.
+//!
+//! Invariants: policy versions only grow (a put of a version ≤ the latest is refused); the weights and
+//! metadata of a version are written in one transaction, so a version either exists whole or not at all.
+
+use std::path::Path;
+
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+use sled::Transactional;
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+pub enum StoreError {
+    #[error("policy store at {path}: {source}")]
+    Open { path: String, source: sled::Error },
+    #[error("policy store: {0}")]
+    Sled(#[from] sled::Error),
+    #[error("policy store record is corrupt: {0}")]
+    Corrupt(String),
+    #[error("policy versions only grow: refusing version {version} (latest is {latest})")]
+    NotNewer { version: u64, latest: u64 },
+    #[error("policy store: cannot encode metadata: {0}")]
+    Encode(#[from] serde_json::Error),
+}
+
+/// Versioned policies on disk.
+#[derive(Debug, Clone)]
+pub struct PolicyStore {
+    db: sled::Db,
+    meta: sled::Tree,
+    weights: sled::Tree,
+    info: sled::Tree,
+}
+
+fn key(v: u64) -> [u8; 8] {
+    v.to_be_bytes()
+}
+
+fn f32s_to_bytes(w: &[f32]) -> Vec<u8> {
+    w.iter().flat_map(|v| v.to_le_bytes()).collect()
+}
+
+fn bytes_to_f32s(b: &[u8]) -> Result<Vec<f32>, StoreError> {
+    if !b.len().is_multiple_of(4) {
+        return Err(StoreError::Corrupt(format!("weight blob of {} bytes is not whole f32s", b.len())));
+    }
+    Ok(b.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect())
+}
+
+impl PolicyStore {
+    /// Open (or create) the store in directory `path`.
+    pub fn open(path: &Path) -> Result<Self, StoreError> {
+        let db = sled::open(path).map_err(|source| StoreError::Open { path: path.display().to_string(), source })?;
+        Ok(PolicyStore { meta: db.open_tree("meta")?, weights: db.open_tree("weights")?, info: db.open_tree("info")?, db })
+    }
+
+    /// The latest stored version.
+    pub fn latest(&self) -> Result<Option<u64>, StoreError> {
+        match self.meta.last()? {
+            Some((k, _)) => {
+                let b: [u8; 8] = k.as_ref().try_into().map_err(|_| StoreError::Corrupt("version key is not 8 bytes".into()))?;
+                Ok(Some(u64::from_be_bytes(b)))
+            }
+            None => Ok(None),
+        }
+    }
+
+    /// Store one version atomically; `version` must be newer than every stored one.
+    pub fn put<M: Serialize>(&self, version: u64, meta: &M, weights: &[f32]) -> Result<(), StoreError> {
+        if let Some(latest) = self.latest()?
+            && version <= latest
+        {
+            return Err(StoreError::NotNewer { version, latest });
+        }
+        let m = serde_json::to_vec(meta)?;
+        let w = f32s_to_bytes(weights);
+        (&self.meta, &self.weights)
+            .transaction(|(mt, wt)| {
+                mt.insert(&key(version), m.as_slice())?;
+                wt.insert(&key(version), w.as_slice())?;
+                Ok::<(), sled::transaction::ConflictableTransactionError<()>>(())
+            })
+            .map_err(|e| match e {
+                sled::transaction::TransactionError::Storage(s) => StoreError::Sled(s),
+                sled::transaction::TransactionError::Abort(()) => StoreError::Corrupt("transaction aborted".into()),
+            })?;
+        Ok(())
+    }
+
+    /// Metadata of one version.
+    pub fn meta<M: DeserializeOwned>(&self, version: u64) -> Result<Option<M>, StoreError> {
+        match self.meta.get(key(version))? {
+            Some(b) => Ok(Some(serde_json::from_slice(&b).map_err(|e| StoreError::Corrupt(e.to_string()))?)),
+            None => Ok(None),
+        }
+    }
+
+    /// Weights of one version.
+    pub fn weights(&self, version: u64) -> Result<Option<Vec<f32>>, StoreError> {
+        match self.weights.get(key(version))? {
+            Some(b) => Ok(Some(bytes_to_f32s(&b)?)),
+            None => Ok(None),
+        }
+    }
+
+    /// Every version's metadata, oldest first.
+    pub fn list<M: DeserializeOwned>(&self) -> Result<Vec<M>, StoreError> {
+        self.meta
+            .iter()
+            .map(|r| {
+                let (_, v) = r?;
+                serde_json::from_slice(&v).map_err(|e| StoreError::Corrupt(e.to_string()))
+            })
+            .collect()
+    }
+
+    /// Run-level record (e.g. the actor spec every version shares), by name.
+    pub fn set_info<M: Serialize>(&self, name: &str, value: &M) -> Result<(), StoreError> {
+        self.info.insert(name.as_bytes(), serde_json::to_vec(value)?)?;
+        Ok(())
+    }
+
+    pub fn info<M: DeserializeOwned>(&self, name: &str) -> Result<Option<M>, StoreError> {
+        match self.info.get(name.as_bytes())? {
+            Some(b) => Ok(Some(serde_json::from_slice(&b).map_err(|e| StoreError::Corrupt(e.to_string()))?)),
+            None => Ok(None),
+        }
+    }
+
+    /// Make everything written so far durable.
+    pub fn flush(&self) -> Result<(), StoreError> {
+        self.db.flush()?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn versions_round_trip_and_only_grow() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = PolicyStore::open(dir.path()).unwrap();
+        assert_eq!(s.latest().unwrap(), None);
+        s.put(1, &serde_json::json!({"branch": "init"}), &[1.0, -2.5]).unwrap();
+        s.put(2, &serde_json::json!({"branch": "sac"}), &[3.0]).unwrap();
+        assert!(matches!(s.put(2, &serde_json::json!({}), &[0.0]), Err(StoreError::NotNewer { version: 2, latest: 2 })));
+        assert_eq!(s.latest().unwrap(), Some(2));
+        assert_eq!(s.weights(1).unwrap().unwrap(), vec![1.0, -2.5]);
+        let all: Vec<serde_json::Value> = s.list().unwrap();
+        assert_eq!(all.len(), 2);
+        drop(s);
+        let s = PolicyStore::open(dir.path()).unwrap();
+        assert_eq!(s.latest().unwrap(), Some(2), "survives reopening");
+        assert_eq!(s.weights(2).unwrap().unwrap(), vec![3.0]);
+    }
+}

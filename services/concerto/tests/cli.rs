@@ -1,0 +1,93 @@
+//! The binary end to end: reproducible baselines, trace round trip, readable errors.
+
+use std::process::Command;
+
+fn concerto(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_concerto")).args(args).output().expect("run concerto")
+}
+
+#[test]
+fn baseline_reproduces_the_spec_table_to_three_digits() {
+    let out = concerto(&["baseline", "--json"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let rows = v["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 16);
+    // plant-spec §8, in Table 3/4 order per condition: PID 1000, PID 2000, PI 1000, PD 1000.
+    let spec = [
+        0.0701, 0.0345, 0.0745, 0.0701, 0.2486, 0.1294, 0.2791, 0.2486, 0.2603, 0.1333, 0.2953, 0.2603, 0.4645, 0.2574, 0.5819,
+        0.4645,
+    ];
+    let mut within = 0;
+    for (r, want) in rows.iter().zip(spec) {
+        let got = r["avg_reward"].as_f64().unwrap();
+        assert!((got - want).abs() / want < 0.005, "{r}: want {want}");
+        let paper = r["paper"].as_f64().unwrap();
+        if (got / paper - 1.0).abs() <= 0.25 {
+            within += 1;
+        }
+    }
+    assert!(within >= 13, "only {within} cells within ±25 % of the paper");
+    let avg = |i: usize| rows[i]["avg_reward"].as_f64().unwrap();
+    for c in 0..4 {
+        assert!(avg(4 * c + 1) < avg(4 * c), "2000 Hz below 1000 Hz");
+        assert!(avg(4 * c + 2) >= avg(4 * c + 3), "PI not below PD");
+    }
+    assert!((0..12).all(|i| avg(12) >= avg(i)), "60 Hz worst");
+    assert!(avg(8) > avg(4), "maneuvering above standard at 40 Hz");
+}
+
+#[test]
+fn trace_rows_parse_back_to_the_printed_floats() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("t.csv");
+    let out = concerto(&["simulate", "--condition", "20hz-standard", "--steps", "50", "--trace", path.to_str().unwrap(), "--json"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = std::fs::read_to_string(&path).unwrap();
+    let mut lines = text.lines();
+    let header = lines.next().unwrap();
+    assert!(header.starts_with("step,t,phi1,phi2,phi3,phi4,phi_dot1"));
+    assert!(header.ends_with("torque4,reward"));
+    let rows: Vec<&str> = lines.collect();
+    assert_eq!(rows.len(), 51, "rows k = 0..N");
+    for row in rows {
+        let cols: Vec<&str> = row.split(',').collect();
+        assert_eq!(cols.len(), 23);
+        for c in &cols[1..] {
+            let v: f64 = c.parse().unwrap();
+            assert_eq!(format!("{v}"), *c, "round trip");
+        }
+    }
+}
+
+#[test]
+fn bad_input_is_one_readable_line_and_a_failure() {
+    for args in [
+        vec!["simulate", "--condition", "custom", "--frequency", "40", "--amplitudes", "60,95,60,60"],
+        vec!["simulate", "--condition", "custom", "--frequency", "-3", "--amplitudes", "60,60,60,60"],
+        vec!["simulate", "--condition", "custom", "--amplitudes", "60,60,60,60"],
+        vec!["simulate", "--rate", "1500"],
+        vec!["simulate", "--params", "/nonexistent/plant.toml"],
+    ] {
+        let out = concerto(&args);
+        assert!(!out.status.success(), "{args:?} should fail");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.trim().lines().count() == 1 || err.contains("Usage"), "{args:?}: {err}");
+    }
+    let out = concerto(&["simulate", "--condition", "custom", "--frequency", "40", "--amplitudes", "60,95,60,60"]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("amplitudes[2]"));
+}
+
+#[test]
+fn params_file_typos_are_rejected_with_the_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("p.toml");
+    std::fs::write(&p, "[plant]\nrhoo = 1.0\n").unwrap();
+    let out = concerto(&["simulate", "--params", p.to_str().unwrap()]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("rhoo"));
+    std::fs::write(&p, "[plant]\nrho = nan\n").unwrap();
+    let out = concerto(&["simulate", "--params", p.to_str().unwrap()]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("rho"));
+}

@@ -1,0 +1,77 @@
+//! The embedded training run end to end: outputs, reproducibility from a seed, policy inspection.
+
+use std::process::Command;
+
+fn concerto(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_concerto")).args(args).output().expect("run concerto")
+}
+
+fn train(dir: &std::path::Path, extra: &[&str]) -> serde_json::Value {
+    let mut args = vec!["train", "--condition", "20hz-standard", "--steps", "6000", "--seed", "7", "--out", dir.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    let out = concerto(&args);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap()
+}
+
+#[test]
+fn same_seed_gives_identical_metrics_and_summary_has_every_field() {
+    let a = tempfile::tempdir().unwrap();
+    let b = tempfile::tempdir().unwrap();
+    let s = train(a.path(), &[]);
+    train(b.path(), &[]);
+    let ma = std::fs::read_to_string(a.path().join("metrics.csv")).unwrap();
+    let mb = std::fs::read_to_string(b.path().join("metrics.csv")).unwrap();
+    assert_eq!(ma.lines().count(), 7, "header + one row per 1000 steps");
+    assert_eq!(ma, mb, "same seed, same metrics.csv");
+    for k in [
+        "best_avg_reward",
+        "final_avg_reward",
+        "eval_avg_reward",
+        "steps_to_paper_target",
+        "first500_mean_abs_error_deg",
+        "last500_mean_abs_error_deg",
+        "damage_events",
+        "terminations",
+        "env_steps",
+        "updates",
+        "wall_seconds",
+        "updates_per_second",
+        "seed",
+        "condition",
+    ] {
+        assert!(s.get(k).is_some(), "summary.json lacks {k}");
+    }
+    assert_eq!(s.as_object().unwrap().len(), 14, "exactly the named fields");
+    assert_eq!(s["env_steps"], 6000);
+    assert_eq!(s["damage_events"], 0, "interleaved training never reaches 90°");
+    assert!(s["first500_mean_abs_error_deg"].as_f64().unwrap() < 10.0);
+
+    let c = tempfile::tempdir().unwrap();
+    train(c.path(), &["--seed", "8"]);
+    let mc = std::fs::read_to_string(c.path().join("metrics.csv")).unwrap();
+    assert_ne!(ma, mc, "another seed, another run");
+}
+
+#[test]
+fn policy_log_lists_every_version_with_lineage() {
+    let d = tempfile::tempdir().unwrap();
+    train(d.path(), &[]);
+    let out = concerto(&["policy", "log", d.path().to_str().unwrap(), "--json"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let log: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(log.len() >= 2);
+    assert_eq!(log[0]["branch"], "init");
+    for (i, l) in log.iter().enumerate() {
+        assert_eq!(l["version"], (i + 1) as u64, "versions grow by one");
+        if i > 0 {
+            assert_eq!(l["parents"][0], i as u64);
+        }
+    }
+    let f = d.path().join("a.safetensors");
+    let out = concerto(&["policy", "export", d.path().to_str().unwrap(), "2", f.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(std::fs::metadata(&f).unwrap().len() > 1000);
+    let out = concerto(&["policy", "show", d.path().to_str().unwrap(), "999999"]);
+    assert!(!out.status.success());
+}
