@@ -1,13 +1,43 @@
-//! `cargo run --release -p concerto-sac --example bench [seconds]`: updates/s and inference µs
-//! of the default (MLP) and Concerto actors at n = m = 4.
+//! `cargo run --release -p concerto-sac --example bench [seconds] [name filter]`: updates/s
+//! and inference µs of the default (MLP), Concerto and paper configs at n = m = 4, as wall
+//! clock (`bench_updates`) and as this thread's CPU time (`/proc/thread-self/schedstat`, so
+//! the figure holds on a loaded machine).
 
-use concerto_sac::{ActorKind, ObsLayout, SacConfig, bench_updates};
+use concerto_sac::{ActorKind, ObsLayout, Sac, SacConfig, bench_updates, cpu_device};
+
+fn cpu_ns() -> Option<u64> {
+    std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()?
+        .split_whitespace()
+        .next()?
+        .parse()
+        .ok()
+}
+
+fn cpu_ms_per_update(cfg: &SacConfig, layout: ObsLayout, n: usize) -> Option<f64> {
+    let mut sac = Sac::new(cfg, layout, 4, &cpu_device()).ok()?;
+    let od = layout.obs_dim();
+    for k in 0..sac.min_transitions().max(256) {
+        let x = (k as f32 * 0.37).sin();
+        sac.push(&vec![x; od], &[x; 4], -x.abs(), &vec![-x; od], false)
+            .ok()?;
+    }
+    for _ in 0..20 {
+        sac.update().ok()?;
+    }
+    let t0 = cpu_ns()?;
+    for _ in 0..n {
+        sac.update().ok()?;
+    }
+    Some((cpu_ns()? - t0) as f64 / 1e6 / n as f64)
+}
 
 fn main() -> Result<(), concerto_sac::SacError> {
     let seconds: f64 = std::env::args()
         .nth(1)
         .and_then(|s| s.parse().ok())
         .unwrap_or(3.0);
+    let only = std::env::args().nth(2).unwrap_or_default();
     let layout = ObsLayout::new(4, 4);
     for (name, cfg) in [
         ("default (Adam, Mlp)", SacConfig::default()),
@@ -20,12 +50,17 @@ fn main() -> Result<(), concerto_sac::SacError> {
         ),
         ("paper (Lion, Concerto)", SacConfig::paper()),
     ] {
+        if !name.contains(only.as_str()) {
+            continue;
+        }
         let r = bench_updates(&cfg, layout, seconds)?;
+        let cpu = cpu_ms_per_update(&cfg, layout, 500).unwrap_or(f64::NAN);
         println!(
-            "{name:26} obs {:2}: {:7.1} updates/s ({:5.3} ms/update), inference {:5.2} µs deterministic, {:5.2} µs stochastic",
+            "{name:24} obs {}: wall {:6.1} updates/s | cpu {:5.3} ms/update = {:6.1} updates/s | inference {:5.2} µs det, {:5.2} µs stoch",
             layout.obs_dim(),
             r.updates_per_second,
-            1e3 / r.updates_per_second,
+            cpu,
+            1e3 / cpu,
             r.inference_us,
             r.inference_stochastic_us
         );

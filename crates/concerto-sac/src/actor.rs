@@ -150,7 +150,8 @@ impl Actor {
         (a, logp)
     }
 
-    /// Deterministic action `tanh(μ)`, `[B, act_dim]`.
+    /// Deterministic action `tanh(μ)`, `[B, act_dim]` (the deployed path is `Policy`).
+    #[cfg(test)]
     pub fn mean_action(&self, obs: Tensor<2>) -> Tensor<2> {
         self.gaussian(obs).0.tanh()
     }

@@ -3,23 +3,21 @@
 //! transition spans two slots. Written top to bottom CleanRL-style in [`Sac::update`].
 
 use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams, LionConfig, ModuleOptimizer};
-use burn::store::ModuleRecord;
-use burn::tensor::{Bytes, Device, Tensor, TensorData};
+use burn::tensor::{Device, Tensor, TensorData};
 use rand::Rng;
 use rand_distr::StandardNormal;
 
 use crate::actor::Actor;
-use crate::alpha::Temperature;
-use crate::config::{OptimizerKind, SacConfig};
+use crate::config::SacConfig;
 use crate::critic::TwinCritic;
 use crate::error::check_slice;
-use crate::flat::{load_flat, to_flat};
+use crate::flat::{grads_flat, load_flat, to_flat};
 use crate::layout::ObsLayout;
+use crate::optim::FlatOptimizer;
 use crate::replay::{Batch, ReplayBuffer};
 use crate::rng::{STREAM_ACT, STREAM_ACTOR_INIT, STREAM_CRITIC_INIT, STREAM_UPDATE, stream_rng};
 use crate::spec::ActorSpec;
-use crate::{ReplayExport, SacError};
+use crate::{Policy, ReplayExport, SacError};
 
 /// Diagnostics of one [`Sac::update`].
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -37,42 +35,39 @@ pub struct UpdateStats {
 }
 
 /// Online soft actor-critic on flat `f32` observations / actions in `[-1, 1]`.
+///
+/// Parameters live twice: as flat host vectors (the source of truth, updated by the host-side
+/// [`FlatOptimizer`]) and as burn modules rebuilt from them after every step (forward and
+/// backward passes run in burn, flex backend, autodiff).
 pub struct Sac {
     cfg: SacConfig,
     spec: ActorSpec,
     obs_dim: usize,
     act_dim: usize,
-    /// Plain device (inference, target critics, inputs).
+    /// Plain device (inference copies, target critics, inputs).
     device: Device,
-    /// Actor parameters, autodiff device.
+    /// Actor, autodiff device.
     actor: Actor,
     /// Twin critics, autodiff device.
     critic: TwinCritic,
     /// Target critics, plain device.
     target: TwinCritic,
-    actor_opt: ModuleOptimizer,
-    critic_opt: ModuleOptimizer,
-    temp: Temperature,
+    actor_w: Vec<f32>,
+    critic_w: Vec<f32>,
+    target_w: Vec<f32>,
+    actor_opt: FlatOptimizer,
+    critic_opt: FlatOptimizer,
+    alpha_opt: FlatOptimizer,
+    /// `[log α]`.
+    log_alpha: Vec<f32>,
+    /// Plain-f32 copy of the actor for `act`, rebuilt lazily after weight changes.
+    policy: Option<Policy>,
     replay: ReplayBuffer,
     batch: Batch,
     updates: u64,
     acts: u64,
     pushes: u64,
     credit: f64,
-}
-
-fn optimizer(cfg: &SacConfig) -> ModuleOptimizer {
-    match cfg.optimizer {
-        OptimizerKind::Adam => AdamConfig::new()
-            .with_beta_1(cfg.adam_betas[0] as f32)
-            .with_beta_2(cfg.adam_betas[1] as f32)
-            .with_epsilon(cfg.adam_eps as f32)
-            .init(),
-        OptimizerKind::Lion => LionConfig::new()
-            .with_beta_1(cfg.lion_betas[0] as f32)
-            .with_beta_2(cfg.lion_betas[1] as f32)
-            .init(),
-    }
 }
 
 fn tensor2(v: Vec<f32>, rows: usize, cols: usize, device: &Device) -> Tensor<2> {
@@ -95,7 +90,7 @@ fn scalar(t: Tensor<1>) -> Result<f32, SacError> {
         .ok_or_else(|| SacError::Backend("empty scalar".into()))
 }
 
-const MAGIC: &[u8; 8] = b"CSAC\0\0\0\x01";
+const MAGIC: &[u8; 8] = b"CSAC\0\0\0\x02";
 
 impl Sac {
     /// Builds an agent for `layout` (obs_dim = `layout.obs_dim()`) and `act_dim` actions on
@@ -127,10 +122,10 @@ impl Sac {
             &mut stream_rng(cfg.seed, STREAM_CRITIC_INIT, 0),
             &ad,
         );
+        let critic_w = to_flat(&critic)?;
         // θ̄ ← θ at start.
         let target = critic.valid();
         Ok(Self {
-            cfg: cfg.clone(),
             spec,
             obs_dim,
             act_dim,
@@ -138,15 +133,21 @@ impl Sac {
             actor,
             critic,
             target,
-            actor_opt: optimizer(cfg),
-            critic_opt: optimizer(cfg),
-            temp: Temperature::new(cfg.alpha_init),
+            actor_opt: FlatOptimizer::new(cfg, cfg.lr_actor, actor_w.len()),
+            critic_opt: FlatOptimizer::new(cfg, cfg.lr_critic, critic_w.len()),
+            alpha_opt: FlatOptimizer::new(cfg, cfg.lr_alpha, 1),
+            log_alpha: vec![cfg.alpha_init.ln() as f32],
+            target_w: critic_w.clone(),
+            actor_w,
+            critic_w,
+            policy: None,
             replay: ReplayBuffer::new(cfg.replay_capacity, obs_dim, act_dim)?,
             batch: Batch::default(),
             updates: 0,
             acts: 0,
             pushes: 0,
             credit: 0.0,
+            cfg: cfg.clone(),
         })
     }
 
@@ -225,7 +226,7 @@ impl Sac {
 
     /// Current temperature α.
     pub fn alpha(&self) -> f32 {
-        self.temp.alpha() as f32
+        self.log_alpha[0].exp()
     }
 
     /// The replay buffer (read only).
@@ -262,7 +263,7 @@ impl Sac {
         self.replay.sample_into(b, &mut rng, &mut self.batch);
         let eps_next = tensor2(normals(&mut rng, b * ad), b, ad, dev);
         let eps_pi = tensor2(normals(&mut rng, b * ad), b, ad, dev);
-        let alpha = self.temp.alpha() as f32;
+        let alpha = self.log_alpha[0].exp();
         let gamma = cfg.gamma as f32;
         let not_done_gamma: Vec<f32> = self.batch.done.iter().map(|d| gamma * (1.0 - d)).collect();
 
@@ -278,36 +279,42 @@ impl Sac {
         let next_v = self.target.min_q(next_obs, next_a) - next_logp.mul_scalar(alpha);
         let y = (rew + not_done_gamma * next_v).unsqueeze_dim::<3>(0);
 
-        // 2. Critic loss J_Q(θ) = Σ_j E[(Q_θj(s, a) − y)²] (both critics in one [2, B, 1]).
+        // 2. Critic loss J_Q(θ) = Σ_j E[(Q_θj(s, a) − y)²] (both critics in one [2, B, 1]),
+        //    one optimiser step on θ.
         let q = self.critic.forward(obs.clone(), act);
         let critic_loss = (q - y).square().mean().mul_scalar(2.0);
         let critic_loss_v = scalar(critic_loss.clone())?;
-        let grads = GradientsParams::from_grads(critic_loss.backward(), &self.critic);
-        self.critic = self
-            .critic_opt
-            .step(cfg.lr_critic, self.critic.clone(), grads);
+        let grads = grads_flat(&self.critic, &critic_loss.backward())?;
+        self.critic_opt.step(&mut self.critic_w, &grads);
+        self.critic = load_flat(self.critic.clone(), &self.critic_w);
 
         // 3. Actor loss J_π(φ) = E[α log π_φ(ã|s) − min_j Q_θj(s, ã)], ã = tanh(μ + σ ε),
         //    through the just-updated critics held constant (plain-device copy: gradients flow
-        //    into ã only, not into θ).
+        //    into ã only, not into θ), one optimiser step on φ.
         let (pi, logp) = self.actor.sample(obs.clone(), eps_pi);
         let q_pi = self.critic.valid().min_q(obs, pi);
         let q_mean = scalar(q_pi.clone().mean())?;
         let actor_loss = (logp.clone().mul_scalar(alpha) - q_pi).mean();
         let actor_loss_v = scalar(actor_loss.clone())?;
-        let grads = GradientsParams::from_grads(actor_loss.backward(), &self.actor);
-        self.actor = self.actor_opt.step(cfg.lr_actor, self.actor.clone(), grads);
+        let grads = grads_flat(&self.actor, &actor_loss.backward())?;
+        self.actor_opt.step(&mut self.actor_w, &grads);
+        self.actor = load_flat(self.actor.clone(), &self.actor_w);
+        self.policy = None;
 
         // 4. Temperature J(α) = E[−α (log π(ã|s) + H̄)] (CleanRL form), on log α:
         //    ∂J/∂log α = −α (E[log π] + H̄).
         let mean_logp = scalar(logp.mean())?;
         if cfg.learn_alpha {
-            let g = -(alpha as f64) * (mean_logp as f64 + cfg.target_entropy);
-            self.temp.step(cfg, g);
+            let g = -alpha * (mean_logp + cfg.target_entropy as f32);
+            self.alpha_opt.step(&mut self.log_alpha, &[g]);
         }
 
         // 5. Polyak averaging θ̄ ← τ θ + (1 − τ) θ̄.
-        self.target = self.target.clone().polyak(&self.critic, cfg.tau as f32);
+        let tau = cfg.tau as f32;
+        for (t, c) in self.target_w.iter_mut().zip(&self.critic_w) {
+            *t = (1.0 - tau) * *t + tau * c;
+        }
+        self.target = load_flat(self.target.clone(), &self.target_w);
 
         self.updates += 1;
         self.credit = (self.credit - 1.0).max(0.0);
@@ -324,28 +331,27 @@ impl Sac {
         Ok(stats)
     }
 
-    /// Action for `obs` (learner side, burn forward at batch 1): `tanh(μ)` if `deterministic`,
-    /// else a sample from the agent's own seeded exploration stream. Errors on a bad `obs`.
+    fn policy(&mut self) -> Result<&Policy, SacError> {
+        if self.policy.is_none() {
+            self.policy = Some(Policy::from_weights(&self.spec, &self.actor_w)?);
+        }
+        self.policy
+            .as_ref()
+            .ok_or_else(|| SacError::Backend("policy cache".into()))
+    }
+
+    /// Action for `obs` (learner side): `tanh(μ)` if `deterministic`, else a sample from the
+    /// agent's own seeded exploration stream (`ε` of call `k` from `(seed, act, k)`). Runs the
+    /// plain-f32 [`Policy`] forward on the current weights. Errors on a bad `obs`.
     pub fn try_act(&mut self, obs: &[f32], deterministic: bool) -> Result<Vec<f32>, SacError> {
         check_slice("obs", obs, self.obs_dim)?;
-        let actor = self.actor.valid();
-        let x = tensor2(obs.to_vec(), 1, self.obs_dim, &self.device);
-        let a = if deterministic {
-            actor.mean_action(x)
-        } else {
-            let mut rng = stream_rng(self.cfg.seed, STREAM_ACT, self.acts);
+        let mut out = vec![0.0; self.act_dim];
+        let mut rng = (!deterministic).then(|| stream_rng(self.cfg.seed, STREAM_ACT, self.acts));
+        if rng.is_some() {
             self.acts += 1;
-            let eps = tensor2(
-                normals(&mut rng, self.act_dim),
-                1,
-                self.act_dim,
-                &self.device,
-            );
-            actor.sample(x, eps).0
-        };
-        a.into_data()
-            .try_into_vec::<f32>()
-            .map_err(|e| SacError::Backend(format!("{e:?}")))
+        }
+        self.policy()?.act_into(obs, rng.as_mut(), &mut out)?;
+        Ok(out)
     }
 
     /// [`Sac::try_act`], returning the zero action (PID only) if `obs` is invalid.
@@ -357,127 +363,135 @@ impl Sac {
     /// All actor parameters as one flat vector, in the order documented in [`crate::spec`]
     /// (per layer: weight `[in, out]` row-major, then bias).
     pub fn actor_weights(&self) -> Vec<f32> {
-        to_flat(&self.actor).unwrap_or_default()
+        self.actor_w.clone()
     }
 
-    /// Replaces the actor's weights (same order as [`Sac::actor_weights`]). Parameter ids are
-    /// kept, so the optimiser's moments carry on with the new values.
+    /// Replaces the actor's weights (same order as [`Sac::actor_weights`]). The optimiser's
+    /// moments carry on with the new values.
     pub fn set_actor_weights(&mut self, w: &[f32]) -> Result<(), SacError> {
         check_slice("weights", w, self.spec.num_params())?;
+        self.actor_w.copy_from_slice(w);
         self.actor = load_flat(self.actor.clone(), w);
+        self.policy = None;
         Ok(())
     }
 
-    /// Flat parameters of the online twin critics (visit order: all weights `[2, in, out]`,
-    /// then all biases `[2, 1, out]`).
+    /// Flat parameters of the online twin critics (order documented in `critic.rs`).
     pub fn critic_weights(&self) -> Vec<f32> {
-        to_flat(&self.critic).unwrap_or_default()
+        self.critic_w.clone()
     }
 
     /// Flat parameters of the target critics (same order as [`Sac::critic_weights`]).
     pub fn target_weights(&self) -> Vec<f32> {
-        to_flat(&self.target).unwrap_or_default()
+        self.target_w.clone()
     }
 
     /// Checkpoint of the whole learning state except the replay buffer (see
-    /// [`Sac::export_replay`]): actor, critics, target critics, both optimiser states (burn's
-    /// `ModuleOptimizer::into_bytes`, Adam moments / Lion momentum included), log α and its
-    /// optimiser state, and the counters. Random streams are derived from `(seed, counter)`
-    /// (see `rng.rs`), so a restored agent continues bit-exactly.
-    pub fn state_bytes(&self) -> Result<Vec<u8>, SacError> {
-        let be = |e: burn::store::RecordError| SacError::Backend(e.to_string());
+    /// [`Sac::export_replay`]): actor, critics, target critics, the optimiser states of all
+    /// three (Adam moments / Lion momentum and step counts), log α, and the counters. Random
+    /// streams are derived from `(seed, counter)` (see `rng.rs`), so a restored agent
+    /// continues bit-exactly. Little-endian binary, versioned by a magic header.
+    pub fn state_bytes(&self) -> Vec<u8> {
         let mut out = MAGIC.to_vec();
-        for v in [
+        let u = [
             self.obs_dim as u64,
             self.act_dim as u64,
-            self.spec.num_params() as u64,
             self.updates,
             self.acts,
             self.pushes,
-            self.temp.t,
-        ] {
-            out.extend_from_slice(&v.to_le_bytes());
-        }
-        for v in [self.credit, self.temp.log_alpha, self.temp.m, self.temp.v] {
-            out.extend_from_slice(&v.to_le_bytes());
-        }
-        let blobs: [Bytes; 5] = [
-            self.actor.clone().into_record().into_bytes().map_err(be)?,
-            self.critic.clone().into_record().into_bytes().map_err(be)?,
-            self.target.clone().into_record().into_bytes().map_err(be)?,
-            self.actor_opt.into_bytes().map_err(be)?,
-            self.critic_opt.into_bytes().map_err(be)?,
+            self.actor_opt.t,
+            self.critic_opt.t,
+            self.alpha_opt.t,
+            self.credit.to_bits(),
         ];
-        for blob in &blobs {
-            out.extend_from_slice(&(blob.len() as u64).to_le_bytes());
-            out.extend_from_slice(blob);
+        for v in u {
+            out.extend_from_slice(&v.to_le_bytes());
         }
-        Ok(out)
+        for v in self.vectors() {
+            out.extend_from_slice(&(v.len() as u64).to_le_bytes());
+            for x in v {
+                out.extend_from_slice(&x.to_le_bytes());
+            }
+        }
+        out
+    }
+
+    /// The flat vectors of a checkpoint, in file order.
+    fn vectors(&self) -> [&Vec<f32>; 10] {
+        [
+            &self.actor_w,
+            &self.critic_w,
+            &self.target_w,
+            &self.actor_opt.m,
+            &self.actor_opt.v,
+            &self.critic_opt.m,
+            &self.critic_opt.v,
+            &self.alpha_opt.m,
+            &self.alpha_opt.v,
+            &self.log_alpha,
+        ]
     }
 
     /// Restores a [`Sac::state_bytes`] checkpoint into an agent built with the same config,
     /// layout and action size. All-or-nothing: on error the agent is unchanged.
     pub fn load_state_bytes(&mut self, bytes: &[u8]) -> Result<(), SacError> {
         let ck = |m: &str| SacError::Checkpoint(m.to_string());
-        let be = |e: burn::store::RecordError| SacError::Checkpoint(e.to_string());
         let mut r = Reader { bytes, pos: 0 };
         if r.take(MAGIC.len()).ok_or_else(|| ck("truncated"))? != MAGIC {
             return Err(ck("not a concerto-sac checkpoint (bad magic / version)"));
         }
-        let mut u = [0u64; 7];
+        let mut u = [0u64; 9];
         for x in &mut u {
             *x = r.u64().ok_or_else(|| ck("truncated header"))?;
         }
-        let mut f = [0f64; 4];
-        for x in &mut f {
-            *x = f64::from_bits(r.u64().ok_or_else(|| ck("truncated header"))?);
+        if u[0] != self.obs_dim as u64 || u[1] != self.act_dim as u64 {
+            return Err(ck("checkpoint was made for another obs / action size"));
         }
-        if u[0] != self.obs_dim as u64
-            || u[1] != self.act_dim as u64
-            || u[2] != self.spec.num_params() as u64
-        {
-            return Err(ck(
-                "checkpoint was made for another obs/action size or actor",
-            ));
+        let expected: Vec<usize> = self.vectors().iter().map(|v| v.len()).collect();
+        let mut vs: Vec<Vec<f32>> = Vec::with_capacity(expected.len());
+        for &n in &expected {
+            let len = r.u64().ok_or_else(|| ck("truncated vector length"))? as usize;
+            if len != n {
+                return Err(ck("checkpoint was made for another network architecture"));
+            }
+            let raw = r
+                .take(n.checked_mul(4).ok_or_else(|| ck("bad length"))?)
+                .ok_or_else(|| ck("truncated vector"))?;
+            let v: Vec<f32> = raw
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect();
+            if v.iter().any(|x| !x.is_finite()) {
+                return Err(ck("checkpoint holds non-finite values"));
+            }
+            vs.push(v);
         }
-        let mut blob = || -> Result<Bytes, SacError> {
-            let n = r.u64().ok_or_else(|| ck("truncated blob length"))? as usize;
-            let b = r.take(n).ok_or_else(|| ck("truncated blob"))?;
-            Ok(Bytes::from_bytes_vec(b.to_vec()))
-        };
-        let (ba, bc, bt, boa, boc) = (blob()?, blob()?, blob()?, blob()?, blob()?);
-        let actor = self
-            .actor
-            .clone()
-            .try_load_record(ModuleRecord::from_bytes(ba).map_err(be)?)
-            .map_err(be)?;
-        let critic = self
-            .critic
-            .clone()
-            .try_load_record(ModuleRecord::from_bytes(bc).map_err(be)?)
-            .map_err(be)?;
-        let target = self
-            .target
-            .clone()
-            .try_load_record(ModuleRecord::from_bytes(bt).map_err(be)?)
-            .map_err(be)?;
-        let actor_opt = optimizer(&self.cfg).from_bytes(boa).map_err(be)?;
-        let critic_opt = optimizer(&self.cfg).from_bytes(boc).map_err(be)?;
-        self.actor = actor;
-        self.critic = critic;
-        self.target = target;
-        self.actor_opt = actor_opt;
-        self.critic_opt = critic_opt;
-        self.updates = u[3];
-        self.acts = u[4];
-        self.pushes = u[5];
-        self.temp = Temperature {
-            log_alpha: f[1],
-            m: f[2],
-            v: f[3],
-            t: u[6],
-        };
-        self.credit = f[0];
+        if r.pos != bytes.len() {
+            return Err(ck("trailing bytes after checkpoint"));
+        }
+        let mut it = vs.into_iter();
+        let mut next = || it.next().unwrap_or_default();
+        self.actor_w = next();
+        self.critic_w = next();
+        self.target_w = next();
+        self.actor_opt.m = next();
+        self.actor_opt.v = next();
+        self.critic_opt.m = next();
+        self.critic_opt.v = next();
+        self.alpha_opt.m = next();
+        self.alpha_opt.v = next();
+        self.log_alpha = next();
+        self.updates = u[2];
+        self.acts = u[3];
+        self.pushes = u[4];
+        self.actor_opt.t = u[5];
+        self.critic_opt.t = u[6];
+        self.alpha_opt.t = u[7];
+        self.credit = f64::from_bits(u[8]);
+        self.actor = load_flat(self.actor.clone(), &self.actor_w);
+        self.critic = load_flat(self.critic.clone(), &self.critic_w);
+        self.target = load_flat(self.target.clone(), &self.target_w);
+        self.policy = None;
         Ok(())
     }
 }

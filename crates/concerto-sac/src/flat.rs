@@ -2,7 +2,7 @@
 //! order, `Vec` elements in order), each tensor row-major.
 
 use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
-use burn::tensor::{Tensor, TensorData};
+use burn::tensor::{Gradients, Tensor, TensorData};
 
 use crate::SacError;
 
@@ -64,4 +64,40 @@ impl ModuleMapper for Loader<'_> {
 /// keeping parameter ids. The caller must have checked `data.len() == module.num_params()`.
 pub(crate) fn load_flat<M: Module>(module: M, data: &[f32]) -> M {
     module.map(&mut Loader { data, pos: 0 })
+}
+
+struct GradCollector<'a> {
+    grads: &'a Gradients,
+    out: Vec<f32>,
+    err: Option<String>,
+}
+
+impl ModuleVisitor for GradCollector<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        let value = param.val();
+        match value.grad(self.grads) {
+            Some(g) => match g.into_data().try_into_vec::<f32>() {
+                Ok(v) => self.out.extend_from_slice(&v),
+                Err(e) => self.err = Some(format!("{e:?}")),
+            },
+            // No gradient reached this parameter: zero.
+            None => self
+                .out
+                .extend(std::iter::repeat_n(0.0, value.shape().num_elements())),
+        }
+    }
+}
+
+/// Gradients of all float parameters of `module` (visit order, same layout as [`to_flat`]).
+pub(crate) fn grads_flat<M: Module>(module: &M, grads: &Gradients) -> Result<Vec<f32>, SacError> {
+    let mut c = GradCollector {
+        grads,
+        out: Vec::new(),
+        err: None,
+    };
+    module.visit(&mut c);
+    match c.err {
+        Some(e) => Err(SacError::Backend(e)),
+        None => Ok(c.out),
+    }
 }

@@ -19,13 +19,13 @@
 
 mod actor;
 mod agent;
-mod alpha;
 pub mod bench;
 mod config;
 mod critic;
 mod error;
 mod flat;
 mod layout;
+mod optim;
 mod policy;
 mod replay;
 mod rng;

@@ -162,8 +162,11 @@ fn policy_matches_burn_actor() {
         let mut rng = StdRng::seed_from_u64(2);
         for _ in 0..20 {
             let obs = random_obs(&mut rng, layout.obs_dim());
-            let burn_a = sac.try_act(&obs, true).unwrap();
+            let spec = sac.actor_spec().clone();
+            let actor = Actor::from_flat(&spec, &sac.actor_weights(), &dev());
+            let burn_a = vec_of(actor.mean_action(t2(obs.clone(), 1, layout.obs_dim())));
             let host_a = policy.act(&obs, None::<&mut StdRng>);
+            assert_eq!(sac.try_act(&obs, true).unwrap(), host_a.to_vec());
             for k in 0..4 {
                 assert!(
                     (burn_a[k] - host_a[k]).abs() < 1e-5,
@@ -175,8 +178,6 @@ fn policy_matches_burn_actor() {
             let host_s = policy.act(&obs, Some(&mut StdRng::seed_from_u64(seed)));
             let mut er = StdRng::seed_from_u64(seed);
             let eps: Vec<f32> = (0..4).map(|_| er.sample(StandardNormal)).collect();
-            let spec = sac.actor_spec().clone();
-            let actor = Actor::from_flat(&spec, &sac.actor_weights(), &dev());
             let (a, _) = actor.sample(t2(obs.clone(), 1, layout.obs_dim()), t2(eps, 1, 4));
             let a = vec_of(a);
             for k in 0..4 {
@@ -290,7 +291,7 @@ fn checkpoint_resumes_bit_exactly() {
     for _ in 0..20 {
         a.update().unwrap();
     }
-    let state = a.state_bytes().unwrap();
+    let state = a.state_bytes();
     let replay = a.export_replay();
     let mut b = Sac::new(&cfg, layout, 4, &dev()).unwrap();
     b.load_state_bytes(&state).unwrap();

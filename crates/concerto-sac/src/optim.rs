@@ -1,0 +1,114 @@
+//! Adam and Lion on flat `f32` parameter vectors (host side).
+//!
+//! burn's `ModuleOptimizer` (`AdamConfig` / `LionConfig`) was the first implementation; it
+//! runs ~12 small tensor ops per parameter tensor (≈150 ops per SAC update) and measured ~14 %
+//! of the update time on the flex backend. The same formulas on one contiguous vector cost a
+//! few µs, and their state is plain vectors, so checkpoints hold it exactly.
+//!
+//! * Adam (Kingma & Ba; torch / burn form): `m ← β₁m + (1−β₁)g`, `v ← β₂v + (1−β₂)g²`,
+//!   `θ ← θ − lr · (m / (1−β₁ᵗ)) / (√(v / (1−β₂ᵗ)) + ε)`.
+//! * Lion (Chen et al. 2023, as in burn): `c = β₁m + (1−β₁)g`, `θ ← θ − lr · sign(c)`,
+//!   `m ← β₂m + (1−β₂)g` (no weight decay).
+
+use crate::config::{OptimizerKind, SacConfig};
+
+/// Optimiser state for one flat parameter vector.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct FlatOptimizer {
+    pub kind: OptimizerKind,
+    pub lr: f64,
+    pub betas: [f64; 2],
+    pub eps: f64,
+    /// First moment (Adam) / momentum (Lion).
+    pub m: Vec<f32>,
+    /// Second moment (Adam; zeros for Lion).
+    pub v: Vec<f32>,
+    /// Steps taken.
+    pub t: u64,
+}
+
+impl FlatOptimizer {
+    pub fn new(cfg: &SacConfig, lr: f64, n: usize) -> Self {
+        let betas = match cfg.optimizer {
+            OptimizerKind::Adam => cfg.adam_betas,
+            OptimizerKind::Lion => cfg.lion_betas,
+        };
+        Self {
+            kind: cfg.optimizer,
+            lr,
+            betas,
+            eps: cfg.adam_eps,
+            m: vec![0.0; n],
+            v: vec![0.0; n],
+            t: 0,
+        }
+    }
+
+    /// One descent step of `params` along `grads` (same length as the state).
+    pub fn step(&mut self, params: &mut [f32], grads: &[f32]) {
+        self.t += 1;
+        let [b1, b2] = self.betas;
+        let (fb1, fb2) = (b1 as f32, b2 as f32);
+        match self.kind {
+            OptimizerKind::Adam => {
+                let t = self.t.min(i32::MAX as u64) as i32;
+                let bc1 = 1.0 - b1.powi(t);
+                let bc2 = 1.0 - b2.powi(t);
+                let step = (self.lr / bc1) as f32;
+                let inv_sqrt_bc2 = (1.0 / bc2.sqrt()) as f32;
+                let eps = self.eps as f32;
+                for (((p, &g), m), v) in params
+                    .iter_mut()
+                    .zip(grads)
+                    .zip(self.m.iter_mut())
+                    .zip(self.v.iter_mut())
+                {
+                    *m = fb1 * *m + (1.0 - fb1) * g;
+                    *v = fb2 * *v + (1.0 - fb2) * g * g;
+                    *p -= step * *m / (v.sqrt() * inv_sqrt_bc2 + eps);
+                }
+            }
+            OptimizerKind::Lion => {
+                let lr = self.lr as f32;
+                for ((p, &g), m) in params.iter_mut().zip(grads).zip(self.m.iter_mut()) {
+                    let c = fb1 * *m + (1.0 - fb1) * g;
+                    // sign(0) = 0 as in torch / burn (f32::signum(0.0) would be 1).
+                    let s = if c > 0.0 {
+                        1.0
+                    } else if c < 0.0 {
+                        -1.0
+                    } else {
+                        0.0
+                    };
+                    *p -= lr * s;
+                    *m = fb2 * *m + (1.0 - fb2) * g;
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn adam_first_step_is_lr_times_sign() {
+        let cfg = SacConfig::default();
+        let mut o = FlatOptimizer::new(&cfg, 0.1, 3);
+        let mut p = vec![1.0, 1.0, 1.0];
+        o.step(&mut p, &[2.0, -0.5, 0.0]);
+        assert!((p[0] - 0.9).abs() < 1e-6 && (p[1] - 1.1).abs() < 1e-6 && p[2] == 1.0);
+    }
+
+    #[test]
+    fn lion_steps_by_lr() {
+        let cfg = SacConfig::paper();
+        let mut o = FlatOptimizer::new(&cfg, 0.01, 2);
+        let mut p = vec![0.0, 0.0];
+        o.step(&mut p, &[3.0, 0.0]);
+        assert_eq!(p, vec![-0.01, 0.0]);
+        o.step(&mut p, &[-1e-6, 0.0]); // momentum still positive → keeps going down
+        assert!((p[0] + 0.02).abs() < 1e-7);
+    }
+}
