@@ -53,8 +53,12 @@ fn main() -> Result<(), concerto_sac::SacError> {
         if !name.contains(only.as_str()) {
             continue;
         }
-        let r = bench_updates(&cfg, layout, seconds)?;
         let cpu = cpu_ms_per_update(&cfg, layout, 500).unwrap_or(f64::NAN);
+        if seconds <= 0.0 {
+            println!("{name:24} cpu {cpu:5.3} ms/update (500 updates)");
+            continue;
+        }
+        let r = bench_updates(&cfg, layout, seconds)?;
         println!(
             "{name:24} obs {}: wall {:6.1} updates/s | cpu {:5.3} ms/update = {:6.1} updates/s | inference {:5.2} µs det, {:5.2} µs stoch",
             layout.obs_dim(),

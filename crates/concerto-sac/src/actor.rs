@@ -23,7 +23,7 @@ pub struct MlpNet {
 }
 
 /// The Concerto actor (§3.6, Fig. 7 re-designed; see docs/actor.md): feature map of
-/// differences, a gated-tanh multiplicative layer, a ReLU mixing layer, the Gaussian head.
+/// differences, a gated linear (multiplicative) layer, a ReLU mixing layer, the Gaussian head.
 #[derive(Module, Debug)]
 pub struct ConcertoNet {
     gate_value: Linear,
@@ -158,8 +158,8 @@ impl Actor {
 }
 
 impl ConcertoNet {
-    /// Feature map (tensor subtraction, see [`crate::spec::concerto_features`]) → gated tanh
-    /// unit `σ(W_g f) ⊙ tanh(W_v f)` (tensor multiplication) → ReLU mix → head.
+    /// Feature map (tensor subtraction, see [`crate::spec::concerto_features`]) → gated linear
+    /// unit `σ(W_g f) ⊙ (W_v f)` (tensor multiplication) → ReLU mix → head.
     fn forward(&self, obs: Tensor<2>) -> Tensor<2> {
         let (w, n, m, h) = (self.wings, self.n_ref, self.m_hist, self.hidden);
         let refs = obs.clone().narrow(1, 0, n * w);
@@ -178,7 +178,7 @@ impl ConcertoNet {
         let f = Tensor::cat(parts, 1);
         let gv = self.gate_value.forward(f);
         let gate = sigmoid(gv.clone().narrow(1, 0, h));
-        let value = gv.narrow(1, h, h).tanh();
+        let value = gv.narrow(1, h, h);
         let z = relu(self.mix.forward(gate * value));
         self.head.forward(z)
     }

@@ -100,9 +100,9 @@ impl Policy {
                 let w0 = &self.weights[..l0.0 * l0.1 + l0.1];
                 pos += w0.len();
                 dense(w0, &a[..f], 2 * h, &mut b);
-                // gated tanh unit: σ(gate) ⊙ tanh(value)
+                // gated linear unit: σ(gate) ⊙ value
                 for k in 0..h {
-                    a[k] = sigmoid(b[k]) * b[h + k].tanh();
+                    a[k] = sigmoid(b[k]) * b[h + k];
                 }
                 let w1 = &self.weights[pos..pos + l1.0 * l1.1 + l1.1];
                 pos += w1.len();
