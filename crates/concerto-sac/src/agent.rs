@@ -90,6 +90,17 @@ fn scalar(t: Tensor<1>) -> Result<f32, SacError> {
         .ok_or_else(|| SacError::Backend("empty scalar".into()))
 }
 
+/// `Err(Diverged)` if `loss` or any gradient is not finite.
+fn diverged(what: &str, loss: f32, grads: &[f32]) -> Result<(), SacError> {
+    if loss.is_finite() && grads.iter().all(|g| g.is_finite()) {
+        Ok(())
+    } else {
+        Err(SacError::Diverged(format!(
+            "{what} loss {loss} or its gradient is not finite"
+        )))
+    }
+}
+
 const MAGIC: &[u8; 8] = b"CSAC\0\0\0\x02";
 
 impl Sac {
@@ -246,6 +257,10 @@ impl Sac {
 
     /// One SAC gradient step: critics, actor, temperature, then Polyak averaging of the
     /// target critics. Consumes one unit of update credit (if any).
+    ///
+    /// A non-finite loss or gradient returns [`SacError::Diverged`] before the optimiser step
+    /// it would poison: nothing is changed if the critic loss is bad; if only the actor's is,
+    /// the critics have already stepped, the actor, α and targets have not.
     pub fn update(&mut self) -> Result<UpdateStats, SacError> {
         if !self.ready() {
             return Err(SacError::NotReady {
@@ -285,6 +300,7 @@ impl Sac {
         let critic_loss = (q - y).square().mean().mul_scalar(2.0);
         let critic_loss_v = scalar(critic_loss.clone())?;
         let grads = grads_flat(&self.critic, &critic_loss.backward())?;
+        diverged("critic", critic_loss_v, &grads)?;
         self.critic_opt.step(&mut self.critic_w, &grads);
         self.critic = load_flat(self.critic.clone(), &self.critic_w);
 
@@ -297,6 +313,7 @@ impl Sac {
         let actor_loss = (logp.clone().mul_scalar(alpha) - q_pi).mean();
         let actor_loss_v = scalar(actor_loss.clone())?;
         let grads = grads_flat(&self.actor, &actor_loss.backward())?;
+        diverged("actor", actor_loss_v, &grads)?;
         self.actor_opt.step(&mut self.actor_w, &grads);
         self.actor = load_flat(self.actor.clone(), &self.actor_w);
         self.policy = None;
@@ -304,6 +321,7 @@ impl Sac {
         // 4. Temperature J(α) = E[−α (log π(ã|s) + H̄)] (CleanRL form), on log α:
         //    ∂J/∂log α = −α (E[log π] + H̄).
         let mean_logp = scalar(logp.mean())?;
+        diverged("log π", mean_logp, &[])?;
         if cfg.learn_alpha {
             let g = -alpha * (mean_logp + cfg.target_entropy as f32);
             self.alpha_opt.step(&mut self.log_alpha, &[g]);
@@ -318,17 +336,13 @@ impl Sac {
 
         self.updates += 1;
         self.credit = (self.credit - 1.0).max(0.0);
-        let stats = UpdateStats {
+        Ok(UpdateStats {
             critic_loss: critic_loss_v,
             actor_loss: actor_loss_v,
             alpha,
             entropy: -mean_logp,
             q_mean,
-        };
-        if !(critic_loss_v.is_finite() && actor_loss_v.is_finite() && mean_logp.is_finite()) {
-            return Err(SacError::Diverged(format!("{stats:?}")));
-        }
-        Ok(stats)
+        })
     }
 
     fn policy(&mut self) -> Result<&Policy, SacError> {

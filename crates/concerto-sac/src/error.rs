@@ -40,8 +40,8 @@ pub enum SacError {
     /// A checkpoint or replay export could not be decoded.
     #[error("bad checkpoint: {0}")]
     Checkpoint(String),
-    /// The update produced a non-finite loss (divergence); the agent state is left as it was
-    /// after the failing step.
+    /// The update produced a non-finite loss or gradient (divergence); the step it would have
+    /// poisoned was not applied (see `Sac::update`).
     #[error("training diverged: {0}")]
     Diverged(String),
     /// An error reported by burn (record (de)serialisation, tensor read-back).

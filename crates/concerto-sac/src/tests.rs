@@ -386,3 +386,16 @@ fn learns_a_bandit() {
         "start {start}, learnt mean action {mean}"
     );
 }
+
+#[test]
+fn divergence_is_reported_before_the_step() {
+    let mut sac = Sac::new(&small_cfg(ActorKind::Mlp), ObsLayout::new(2, 2), 4, &dev()).unwrap();
+    let huge = [3e38f32; 24];
+    for _ in 0..64 {
+        sac.push(&huge, &[0.0; 4], -1.0, &huge, false).unwrap();
+    }
+    let (a, c) = (sac.actor_weights(), sac.critic_weights());
+    assert!(matches!(sac.update(), Err(SacError::Diverged(_))));
+    assert_eq!((sac.actor_weights(), sac.critic_weights()), (a, c));
+    assert_eq!(sac.num_updates(), 0);
+}
