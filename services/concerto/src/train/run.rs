@@ -1,4 +1,5 @@
-//! The embedded training loop and its outputs: DIR/metrics.csv, DIR/policies (sled), DIR/summary.json.
+//! The embedded training loop and its outputs: DIR/metrics.csv, DIR/policies (sled), DIR/summary.json,
+//! DIR/config.json (the resolved configuration) and DIR/terminations.csv (the env step of every 90° event).
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -124,10 +125,15 @@ pub fn run(a: TrainArgs) -> Result<()> {
     let span = tracing::info_span!("train", condition = %condition.name, seed = a.seed, workers = a.workers);
     let _enter = span.enter();
     let mut buf = Vec::new();
+    let mut term_log = std::io::BufWriter::new(std::fs::File::create(a.out.join("terminations.csv"))?);
+    writeln!(term_log, "env_step,worker")?;
     for step in 0..a.steps {
         let w = &mut workers[(step % u64::from(a.workers)) as usize];
         let report = w.step(&mut buf)?;
         m.record(&report);
+        if report.terminated {
+            writeln!(term_log, "{},{}", step + 1, w.id())?;
+        }
         if !buf.is_empty() {
             learner.ingest(&buf)?;
             buf.clear();
@@ -171,6 +177,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
         }
     }
     csv.flush()?;
+    term_log.flush()?;
     bar.finish();
     let wall = start.elapsed().as_secs_f64();
     store.flush()?;

@@ -1,0 +1,80 @@
+//! Reading run directories: summary.json, config.json, metrics.csv, terminations.csv.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use serde::Deserialize;
+
+/// The fields of summary.json the report uses.
+#[derive(Debug, Clone, Deserialize)]
+pub struct Summary {
+    pub best_avg_reward: Option<f64>,
+    pub final_avg_reward: Option<f64>,
+    pub eval_avg_reward: Option<f64>,
+    pub steps_to_paper_target: Option<u64>,
+    pub first500_mean_abs_error_deg: Option<f64>,
+    pub damage_events: u64,
+    pub terminations: u64,
+    pub env_steps: u64,
+    pub wall_seconds: f64,
+    pub seed: u64,
+    pub condition: String,
+}
+
+#[derive(Debug, Clone)]
+pub struct Run {
+    pub summary: Summary,
+    pub preset: String,
+    pub controller: String,
+    pub composer: bool,
+    /// (env step, running average) from metrics.csv.
+    pub curve: Vec<(u64, f64)>,
+    pub first_termination: Option<u64>,
+}
+
+impl Run {
+    /// Drawdown after the best: final running average over the best, minus one.
+    pub fn drawdown(&self) -> Option<f64> {
+        Some(self.summary.final_avg_reward? / self.summary.best_avg_reward? - 1.0)
+    }
+}
+
+fn read_run(dir: &Path) -> Result<Run> {
+    let summary: Summary = serde_json::from_slice(&std::fs::read(dir.join("summary.json"))?)
+        .with_context(|| format!("{}/summary.json", dir.display()))?;
+    let cfg: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("config.json"))?)
+        .with_context(|| format!("{}/config.json", dir.display()))?;
+    let mut curve = Vec::new();
+    if let Ok(text) = std::fs::read_to_string(dir.join("metrics.csv")) {
+        for line in text.lines().skip(1) {
+            let mut cols = line.split(',');
+            if let (Some(s), Some(a)) = (cols.next(), cols.next())
+                && let (Ok(s), Ok(a)) = (s.parse::<u64>(), a.parse::<f64>())
+            {
+                curve.push((s, a));
+            }
+        }
+    }
+    let first_termination = std::fs::read_to_string(dir.join("terminations.csv"))
+        .ok()
+        .and_then(|t| t.lines().nth(1).and_then(|l| l.split(',').next()?.parse().ok()));
+    Ok(Run {
+        summary,
+        preset: cfg["preset"].as_str().unwrap_or("?").to_string(),
+        controller: cfg["rollout"]["controller"].as_str().unwrap_or("?").to_string(),
+        composer: !cfg["learner"]["composer"].is_null(),
+        curve,
+        first_termination,
+    })
+}
+
+/// Every subdirectory of `root` that holds a finished run, sorted by path.
+pub fn collect(root: &Path) -> Result<Vec<Run>> {
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(root)
+        .with_context(|| format!("cannot read {}", root.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.join("summary.json").exists())
+        .collect();
+    dirs.sort();
+    dirs.iter().map(|d| read_run(d)).collect()
+}

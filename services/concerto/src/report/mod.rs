@@ -1,0 +1,48 @@
+//! `concerto report`: the paper's tables and figures from a directory of training runs — Table 3
+//! (PID+RL against the PID baselines), Table 4 (PI/PD + RL), §4.2 (pure SAC), §4.4 (the composer
+//! ablation) — as markdown, with PNG reward curves.
+
+mod collect;
+mod plots;
+mod tables;
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::Args;
+
+#[derive(Args, Debug)]
+pub struct ReportArgs {
+    /// Directory whose subdirectories are `concerto train --out` run directories.
+    #[arg(long, default_value = "runs")]
+    pub runs: PathBuf,
+    /// Write the markdown here (default: stdout).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Write PNG figures into this directory.
+    #[arg(long)]
+    pub plots: Option<PathBuf>,
+    /// TTF font for the figures' text.
+    #[arg(long, default_value = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf")]
+    pub font: PathBuf,
+}
+
+pub fn run(a: ReportArgs) -> Result<()> {
+    let runs = collect::collect(&a.runs)?;
+    anyhow::ensure!(!runs.is_empty(), "no run directories with summary.json under {}", a.runs.display());
+    let baselines = crate::baseline::rows(&concerto_plant::PlantParams::default(), 4000)?;
+    let mut md = tables::render(&runs, &baselines);
+    if let Some(dir) = &a.plots {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        let figs = plots::render(&runs, &baselines, dir, &a.font)?;
+        md.push_str("\n## Figures\n\n");
+        for f in figs {
+            md.push_str(&format!("![{}]({})\n\n", f.caption, f.path.display()));
+        }
+    }
+    match &a.out {
+        Some(p) => std::fs::write(p, md).with_context(|| format!("cannot write {}", p.display()))?,
+        None => print!("{md}"),
+    }
+    Ok(())
+}

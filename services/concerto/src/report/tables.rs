@@ -1,0 +1,180 @@
+//! Markdown tables in the paper's shape. Avg rewards are the paper's cost (lower is better);
+//! improvement = 1 − RL/baseline.
+
+use std::fmt::Write;
+
+use concerto_plant::NamedCondition;
+
+use super::collect::Run;
+use crate::baseline::Row;
+
+/// Table 3 "improvement over 1000 Hz / 2000 Hz PID", Table 4 "improvement" (PI, PD).
+fn paper_improvement(c: NamedCondition, controller: &str) -> Option<(f64, Option<f64>)> {
+    let i = NamedCondition::TABLE1.iter().position(|x| *x == c)?;
+    match controller {
+        "pid" => Some(([63.60, 72.35, 75.84, 74.26][i], Some([31.88, 55.88, 61.44, 64.11][i]))),
+        "pi" => Some(([42.93, 51.94, 53.50, 72.53][i], None)),
+        "pd" => Some(([48.90, 77.83, 73.69, 68.22][i], None)),
+        _ => None,
+    }
+}
+
+fn baseline(rows: &[Row], c: NamedCondition, controller: &str, rate: u32) -> Option<f64> {
+    rows.iter().find(|r| r.condition == c.as_str() && r.controller.as_str() == controller && r.rate_hz == rate)?.avg_reward
+}
+
+fn stats(v: &[f64]) -> Option<(f64, f64, f64)> {
+    if v.is_empty() {
+        return None;
+    }
+    let mean = v.iter().sum::<f64>() / v.len() as f64;
+    let lo = v.iter().cloned().fold(f64::INFINITY, f64::min);
+    let hi = v.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+    Some((mean, lo, hi))
+}
+
+fn fmt_stats(v: &[f64], digits: usize, pct: bool) -> String {
+    let f = |x: f64| if pct { format!("{:.1} %", 100.0 * x) } else { format!("{x:.digits$}") };
+    match stats(v) {
+        None => "–".into(),
+        Some((m, _, _)) if v.len() == 1 => f(m),
+        Some((m, lo, hi)) => format!("{} ({}–{}, n={})", f(m), f(lo), f(hi), v.len()),
+    }
+}
+
+fn select<'a>(runs: &'a [Run], c: NamedCondition, preset: &str, controller: &str, composer: bool) -> Vec<&'a Run> {
+    runs.iter()
+        .filter(|r| r.summary.condition == c.as_str() && r.preset == preset && r.controller == controller && r.composer == composer)
+        .collect()
+}
+
+fn improvement_table(out: &mut String, runs: &[Run], rows: &[Row], preset: &str, controller: &str) {
+    let with_2000 = controller == "pid";
+    let _ = writeln!(
+        out,
+        "| condition | 1000 Hz {c} | {two}best avg reward (RL) | improvement vs 1000 Hz {c} (paper) | {two_imp}steps to paper target | eval (deterministic) | damage events | first-500 mean \\|E\\| (deg) | env steps | wall s |",
+        c = controller.to_uppercase(),
+        two = if with_2000 { "2000 Hz PID | " } else { "" },
+        two_imp = if with_2000 { "vs 2000 Hz PID (paper) | " } else { "" },
+    );
+    let cols = if with_2000 { 11 } else { 9 };
+    let _ = writeln!(out, "|{}", "---|".repeat(cols));
+    for c in NamedCondition::TABLE1 {
+        let sel = select(runs, c, preset, controller, true);
+        if sel.is_empty() {
+            continue;
+        }
+        let b1 = baseline(rows, c, controller, 1000);
+        let b2 = baseline(rows, c, "pid", 2000);
+        let best: Vec<f64> = sel.iter().filter_map(|r| r.summary.best_avg_reward).collect();
+        let imp = |b: Option<f64>| -> Vec<f64> { b.map_or(Vec::new(), |b| best.iter().map(|x| 1.0 - x / b).collect()) };
+        let paper = paper_improvement(c, controller);
+        let steps: Vec<String> = sel.iter().map(|r| r.summary.steps_to_paper_target.map_or("never".into(), |s| s.to_string())).collect();
+        let eval: Vec<f64> = sel.iter().filter_map(|r| r.summary.eval_avg_reward).collect();
+        let dmg: u64 = sel.iter().map(|r| r.summary.damage_events).sum();
+        let f500: Vec<f64> = sel.iter().filter_map(|r| r.summary.first500_mean_abs_error_deg).collect();
+        let env = sel[0].summary.env_steps;
+        let wall: Vec<f64> = sel.iter().map(|r| r.summary.wall_seconds).collect();
+        let mut line = format!("| {} | {} | ", c, b1.map_or("–".into(), |b| format!("{b:.4}")));
+        if with_2000 {
+            line += &format!("{} | ", b2.map_or("–".into(), |b| format!("{b:.4}")));
+        }
+        line += &format!("{} | {} ({:.2} %) | ", fmt_stats(&best, 4, false), fmt_stats(&imp(b1), 0, true), paper.map_or(f64::NAN, |p| p.0));
+        if with_2000 {
+            line += &format!("{} ({:.2} %) | ", fmt_stats(&imp(b2), 0, true), paper.and_then(|p| p.1).unwrap_or(f64::NAN));
+        }
+        line += &format!(
+            "{} | {} | {} | {} | {} | {} |",
+            steps.join(", "),
+            fmt_stats(&eval, 4, false),
+            dmg,
+            fmt_stats(&f500, 1, false),
+            env,
+            fmt_stats(&wall, 0, false)
+        );
+        let _ = writeln!(out, "{line}");
+    }
+}
+
+fn ablation_table(out: &mut String, runs: &[Run]) {
+    let _ = writeln!(out, "| condition | preset | composer | best avg reward | final avg reward | drawdown (final/best − 1) | seeds |");
+    let _ = writeln!(out, "|---|---|---|---|---|---|---|");
+    for c in NamedCondition::TABLE1 {
+        for preset in ["default", "paper"] {
+            for composer in [true, false] {
+                let sel = select(runs, c, preset, "pid", composer);
+                if sel.is_empty() {
+                    continue;
+                }
+                let best: Vec<f64> = sel.iter().filter_map(|r| r.summary.best_avg_reward).collect();
+                let fin: Vec<f64> = sel.iter().filter_map(|r| r.summary.final_avg_reward).collect();
+                let dd: Vec<f64> = sel.iter().filter_map(|r| r.drawdown()).collect();
+                let seeds: Vec<String> = sel.iter().map(|r| r.summary.seed.to_string()).collect();
+                let _ = writeln!(
+                    out,
+                    "| {c} | {preset} | {} | {} | {} | {} | {} |",
+                    if composer { "on" } else { "off" },
+                    fmt_stats(&best, 4, false),
+                    fmt_stats(&fin, 4, false),
+                    fmt_stats(&dd, 0, true),
+                    seeds.join(",")
+                );
+            }
+        }
+    }
+}
+
+fn pure_sac_table(out: &mut String, runs: &[Run]) {
+    let _ = writeln!(out, "| condition | env steps | first 90° event (env step) | terminations | first-500 mean \\|E\\| (deg) | best avg reward |");
+    let _ = writeln!(out, "|---|---|---|---|---|---|");
+    for r in runs.iter().filter(|r| r.controller == "none") {
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {} | {} | {} |",
+            r.summary.condition,
+            r.summary.env_steps,
+            r.first_termination.map_or("none".into(), |s| s.to_string()),
+            r.summary.terminations,
+            r.summary.first500_mean_abs_error_deg.map_or("–".into(), |v| format!("{v:.1}")),
+            r.summary.best_avg_reward.map_or("–".into(), |v| format!("{v:.4}")),
+        );
+    }
+}
+
+pub fn render(runs: &[Run], rows: &[Row]) -> String {
+    let mut out = String::new();
+    let _ = writeln!(out, "# concerto results\n");
+    let _ = writeln!(
+        out,
+        "Generated by `concerto report` from {} run directories. Average rewards are the paper's cost \
+         (mean of r = ¼Σ|E_i| in rad; lower is better); \"best\" is the best 2000-step running average \
+         (eq 99) during online training; improvement = 1 − best/baseline. Baselines: `concerto baseline`.\n",
+        runs.len()
+    );
+    for preset in ["default", "paper"] {
+        if runs.iter().any(|r| r.preset == preset && r.controller == "pid" && r.composer) {
+            let _ = writeln!(out, "## Table 3: 1000 Hz PID+RL, `{preset}` preset\n");
+            improvement_table(&mut out, runs, rows, preset, "pid");
+            out.push('\n');
+        }
+    }
+    if runs.iter().any(|r| r.preset == "default" && (r.controller == "pi" || r.controller == "pd")) {
+        let _ = writeln!(out, "## Table 4: PI and PD interleaved with RL, `default` preset\n");
+        for c in ["pi", "pd"] {
+            let _ = writeln!(out, "### {}\n", c.to_uppercase());
+            improvement_table(&mut out, runs, rows, "default", c);
+            out.push('\n');
+        }
+    }
+    if runs.iter().any(|r| r.controller == "none") {
+        let _ = writeln!(out, "## §4.2: pure SAC, no interleaving (`--controller none`)\n");
+        pure_sac_table(&mut out, runs);
+        out.push('\n');
+    }
+    if runs.iter().any(|r| !r.composer) {
+        let _ = writeln!(out, "## §4.4: composer ablation (PID interleaved)\n");
+        ablation_table(&mut out, runs);
+        out.push('\n');
+    }
+    out
+}
