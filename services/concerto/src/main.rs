@@ -5,6 +5,7 @@ mod baseline;
 mod bench;
 mod paper;
 mod policy;
+mod report;
 mod simulate;
 mod train;
 
@@ -34,6 +35,8 @@ enum Command {
     /// Inspect a run's policy store: lineage, metadata, weights.
     #[command(subcommand)]
     Policy(policy::PolicyCommand),
+    /// The paper's tables and figures from a directory of training runs.
+    Report(report::ReportArgs),
     /// Throughput benchmarks.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -50,6 +53,7 @@ fn main() -> ExitCode {
         Command::Baseline(a) => baseline::run(a),
         Command::Train(a) => train::run(a),
         Command::Policy(c) => policy::run(c),
+        Command::Report(a) => report::run(a),
         Command::Bench(b) => bench::run(b),
     };
     match result {
