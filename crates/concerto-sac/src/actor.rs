@@ -45,6 +45,28 @@ pub enum ActorNet {
     Concerto(ConcertoNet),
 }
 
+/// Standard normal noise `ε [B, act_dim]` of a reparameterised sample with its constant
+/// log-density part `Σ_k (−ε_k²/2) − act_dim·½ log 2π` per row `[B, 1]`, computed on the host
+/// (it needs no gradient; two tensor ops fewer per sample).
+pub(crate) struct Noise {
+    eps: Tensor<2>,
+    log_n: Tensor<2>,
+}
+
+impl Noise {
+    /// `eps` is `rows × act_dim`, row-major.
+    pub(crate) fn new(eps: Vec<f32>, rows: usize, act_dim: usize, device: &Device) -> Self {
+        let log_n: Vec<f32> = eps
+            .chunks_exact(act_dim)
+            .map(|r| r.iter().map(|e| -0.5 * e * e).sum::<f32>() - HALF_LN_2PI * act_dim as f32)
+            .collect();
+        Noise {
+            eps: Tensor::from_data(TensorData::new(eps, [rows, act_dim]), device),
+            log_n: Tensor::from_data(TensorData::new(log_n, [rows, 1]), device),
+        }
+    }
+}
+
 /// The SAC actor: a network producing `[mean | raw log σ]`, squashed by tanh.
 #[derive(Module, Debug)]
 pub struct Actor {
@@ -125,28 +147,25 @@ impl Actor {
         let half = 0.5 * (self.log_std_max - self.log_std_min);
         let log_std = raw
             .tanh()
-            .add_scalar(1.0)
             .mul_scalar(half)
-            .add_scalar(self.log_std_min);
+            .add_scalar(self.log_std_min + half);
         (mean, log_std)
     }
 
-    /// Reparameterised sample `a = tanh(μ + σ·ε)` with `eps = ε ~ N(0, I)` given by the caller,
-    /// and its log-density with the tanh change of variables (SAC paper, appendix C, eq. 21):
+    /// Reparameterised sample `a = tanh(μ + σ·ε)` with the caller's `ε ~ N(0, I)`, and its
+    /// log-density with the tanh change of variables (SAC paper, appendix C, eq. 21):
     ///
     /// `log π(a|s) = Σ_k [ log N(u_k; μ_k, σ_k) − log(1 − tanh² u_k + 1e-6) ]`,
-    /// `log N(u; μ, σ) = −ε²/2 − log σ − ½ log 2π` (since `(u − μ)/σ = ε`).
+    /// `log N(u; μ, σ) = −ε²/2 − ½ log 2π − log σ` (since `(u − μ)/σ = ε`; the constant part
+    /// comes precomputed in [`Noise`]).
     ///
     /// Returns `(a [B, act_dim], log π [B, 1])`.
-    pub fn sample(&self, obs: Tensor<2>, eps: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+    pub fn sample(&self, obs: Tensor<2>, noise: Noise) -> (Tensor<2>, Tensor<2>) {
         let (mean, log_std) = self.gaussian(obs);
-        let u = mean + log_std.clone().exp() * eps.clone();
+        let u = mean + log_std.clone().exp() * noise.eps;
         let a = u.tanh();
-        let log_n = eps.square().mul_scalar(-0.5) - log_std;
         let correction = a.clone().square().neg().add_scalar(1.0 + TANH_EPS).log();
-        let logp = (log_n - correction)
-            .sum_dim(1)
-            .sub_scalar(HALF_LN_2PI * self.act_dim as f32);
+        let logp = noise.log_n - (log_std + correction).sum_dim(1);
         (a, logp)
     }
 

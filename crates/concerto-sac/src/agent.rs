@@ -7,7 +7,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use rand::Rng;
 use rand_distr::StandardNormal;
 
-use crate::actor::Actor;
+use crate::actor::{Actor, Noise};
 use crate::config::SacConfig;
 use crate::critic::TwinCritic;
 use crate::error::check_slice;
@@ -276,8 +276,8 @@ impl Sac {
         // all from this update's own seeded stream.
         let mut rng = stream_rng(cfg.seed, STREAM_UPDATE, self.updates);
         self.replay.sample_into(b, &mut rng, &mut self.batch);
-        let eps_next = tensor2(normals(&mut rng, b * ad), b, ad, dev);
-        let eps_pi = tensor2(normals(&mut rng, b * ad), b, ad, dev);
+        let eps_next = Noise::new(normals(&mut rng, b * ad), b, ad, dev);
+        let eps_pi = Noise::new(normals(&mut rng, b * ad), b, ad, dev);
         let alpha = self.log_alpha[0].exp();
         let gamma = cfg.gamma as f32;
         let not_done_gamma: Vec<f32> = self.batch.done.iter().map(|d| gamma * (1.0 - d)).collect();

@@ -9,13 +9,25 @@
 //! * rewards are eq. 98's `−λ Σ|E_i|`, scaled by [`SacConfig::reward_scale`];
 //! * [`SacConfig`] holds every hyper-parameter ([`SacConfig::paper`] = §4.1,
 //!   [`SacConfig::default`] = what the prototype found to work);
-//! * [`Sac`] trains with burn 0.22 (flex CPU backend, autodiff); [`Policy`] runs the trained
-//!   actor with plain `f32` loops for the 0.5 ms rollout slots.
+//! * [`Sac`] trains with burn 0.22 (flex CPU backend, autodiff) for every forward and
+//!   backward pass; the parameters' source of truth are flat host vectors stepped by a
+//!   host-side Adam / Lion (`optim.rs`, same formulas as `burn::optim`, ~14 % of an update
+//!   cheaper than burn's per-tensor `ModuleOptimizer`), with burn modules rebuilt from them;
+//! * [`Policy`] runs the trained actor with plain `f32` loops for the 0.5 ms rollout slots
+//!   (~2 µs at batch 1, versus several µs per burn op).
 //!
 //! **Determinism.** Every random draw (weight init, minibatch indices, policy noise) comes from
 //! a rand 0.9 `StdRng` derived from `(cfg.seed, stream, counter)` (`rng.rs`). burn's own RNG
-//! (`Device::seed`, a process-global in flex) is never used, and flex's CPU kernels are
-//! single-threaded at these sizes, so one seed gives bit-identical runs in a process.
+//! (`Device::seed(u64)`, which on flex sets a process-global `SEED` mutex and would couple
+//! agents and parallel tests) is never used: weights are initialised from host data. flex is
+//! built without `rayon`, so its kernels are single-threaded and deterministic. One seed
+//! therefore gives bit-identical runs in a process (`tests::same_seed_same_weights`), and a
+//! checkpoint (`Sac::state_bytes`) resumes bit-exactly.
+//!
+//! **Allocator.** flex allocates a fresh buffer for every op; with glibc's default trimming a
+//! large share of an update goes to page faults. A binary that runs the learner should keep
+//! freed memory (e.g. `GLIBC_TUNABLES=glibc.malloc.trim_threshold=1073741824:glibc.malloc.mmap_threshold=33554432:glibc.malloc.top_pad=67108864`
+//! or a `#[global_allocator]` such as mimalloc); this library sets no global state itself.
 
 mod actor;
 mod agent;

@@ -7,7 +7,7 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use rand_distr::StandardNormal;
 
-use crate::actor::{Actor, HALF_LN_2PI};
+use crate::actor::{Actor, HALF_LN_2PI, Noise};
 use crate::*;
 
 fn dev() -> Device {
@@ -111,7 +111,8 @@ fn log_prob_matches_numeric_change_of_variables() {
         let b = 16;
         let obs = random_obs(&mut rng, b * layout.obs_dim());
         let eps: Vec<f32> = (0..b * 4).map(|_| rng.sample(StandardNormal)).collect();
-        let (a, logp) = actor.sample(t2(obs.clone(), b, layout.obs_dim()), t2(eps.clone(), b, 4));
+        let noise = Noise::new(eps.clone(), b, 4, &dev());
+        let (a, logp) = actor.sample(t2(obs.clone(), b, layout.obs_dim()), noise);
         let (mean, log_std) = actor.gaussian(t2(obs, b, layout.obs_dim()));
         let (a, logp, mean, log_std) = (vec_of(a), vec_of(logp), vec_of(mean), vec_of(log_std));
         for r in 0..b {
@@ -178,7 +179,10 @@ fn policy_matches_burn_actor() {
             let host_s = policy.act(&obs, Some(&mut StdRng::seed_from_u64(seed)));
             let mut er = StdRng::seed_from_u64(seed);
             let eps: Vec<f32> = (0..4).map(|_| er.sample(StandardNormal)).collect();
-            let (a, _) = actor.sample(t2(obs.clone(), 1, layout.obs_dim()), t2(eps, 1, 4));
+            let (a, _) = actor.sample(
+                t2(obs.clone(), 1, layout.obs_dim()),
+                Noise::new(eps, 1, 4, &dev()),
+            );
             let a = vec_of(a);
             for k in 0..4 {
                 assert!((a[k] - host_s[k]).abs() < 1e-5, "{kind:?} {a:?} {host_s:?}");
