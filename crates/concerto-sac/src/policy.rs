@@ -10,7 +10,7 @@ use rand_distr::StandardNormal;
 use crate::SacError;
 use crate::config::ActorKind;
 use crate::error::check_slice;
-use crate::spec::{ActorSpec, concerto_features};
+use crate::spec::{ActorSpec, features_unchecked};
 
 /// A frozen actor.
 #[derive(Debug, Clone)]
@@ -95,7 +95,7 @@ impl Policy {
             ActorKind::Concerto => {
                 let f = self.spec.layout.feature_dim();
                 let h = self.spec.concerto_hidden;
-                concerto_features(&self.spec.layout, obs, &mut a[..f]);
+                features_unchecked(&self.spec.layout, obs, &mut a[..f]);
                 let (l0, l1) = (self.layers[0], self.layers[1]);
                 let w0 = &self.weights[..l0.0 * l0.1 + l0.1];
                 pos += w0.len();

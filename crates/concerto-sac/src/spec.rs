@@ -113,7 +113,27 @@ impl ActorSpec {
 /// 5. the last `m` applied torques `tq_j`.
 ///
 /// The burn actor computes exactly the same blocks with `narrow` + `sub` on the batch.
-pub fn concerto_features(layout: &ObsLayout, obs: &[f32], out: &mut [f32]) {
+/// Errors if `obs` is not `layout.obs_dim()` long or `out` not `layout.feature_dim()`.
+pub fn concerto_features(layout: &ObsLayout, obs: &[f32], out: &mut [f32]) -> Result<(), SacError> {
+    layout.validate()?;
+    for (what, len, expected) in [
+        ("obs", obs.len(), layout.obs_dim()),
+        ("features", out.len(), layout.feature_dim()),
+    ] {
+        if len != expected {
+            return Err(SacError::Length {
+                what,
+                expected,
+                got: len,
+            });
+        }
+    }
+    features_unchecked(layout, obs, out);
+    Ok(())
+}
+
+/// [`concerto_features`] without the length checks (lengths validated by the caller).
+pub(crate) fn features_unchecked(layout: &ObsLayout, obs: &[f32], out: &mut [f32]) {
     let (w, n, m) = (layout.wings, layout.n_ref, layout.m_hist);
     let refs = &obs[..n * w];
     let meas = &obs[n * w..(n + m) * w];

@@ -88,7 +88,8 @@ fn concerto_features_are_differences() {
     // ref0, ref1, meas0, meas1, tq0, tq1
     let obs = [1.0, 3.0, 0.5, 0.25, 0.1, 0.2];
     let mut f = vec![0.0; layout.feature_dim()];
-    concerto_features(&layout, &obs, &mut f);
+    concerto_features(&layout, &obs, &mut f).unwrap();
+    assert!(concerto_features(&layout, &obs[..5], &mut f).is_err());
     // e0, e1, dphi0, dr0, meas0, tq0, tq1
     assert_eq!(f, vec![0.5, 2.5, 0.25, 2.0, 0.5, 0.1, 0.2]);
 }
