@@ -36,8 +36,11 @@ pub fn run(a: ReportArgs) -> Result<()> {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
         let figs = plots::render(&runs, &baselines, dir, &a.font)?;
         md.push_str("\n## Figures\n\n");
+        // Links relative to the markdown file, so docs/results.md shows docs/img/*.png.
+        let base = a.out.as_ref().and_then(|p| p.parent()).map(|p| p.to_path_buf()).unwrap_or_default();
         for f in figs {
-            md.push_str(&format!("![{}]({})\n\n", f.caption, f.path.display()));
+            let link = f.path.strip_prefix(&base).unwrap_or(&f.path);
+            md.push_str(&format!("![{}]({})\n\n", f.caption, link.display()));
         }
     }
     match &a.out {

@@ -1,0 +1,41 @@
+#!/usr/bin/env bash
+# The experiment matrix behind docs/results.md. Each line is one `concerto train` run into runs/<name>;
+# finished runs (with summary.json) are skipped, so the script can be resumed. Then `concerto report`
+# turns runs/ into docs/results.md and docs/img/*.png.
+#
+#   scripts/results.sh [GROUP...]     GROUP: core pure ablation seeds table4 (default: all, in that order)
+#   CONCERTO=path/to/concerto JOBS=2 STEPS=450000 scripts/results.sh core
+set -euo pipefail
+cd "$(dirname "$0")/.."
+BIN="${CONCERTO:-target/release/concerto}"
+JOBS="${JOBS:-2}"
+STEPS="${STEPS:-450000}"
+CONDS="20hz-standard 40hz-standard 40hz-maneuvering 60hz-standard"
+groups=("$@")
+[ "${#groups[@]}" -eq 0 ] && groups=(core pure ablation seeds table4)
+
+jobs_for() {
+    case "$1" in
+        core) for c in $CONDS; do echo "default-pid-$c-s0 --condition $c --seed 0 --steps $STEPS"; done ;;
+        pure) for c in $CONDS; do echo "default-none-$c-s0 --condition $c --controller none --seed 0 --steps 20000"; done ;;
+        ablation)
+            for c in $CONDS; do
+                echo "default-pid-nocomposer-$c-s0 --condition $c --seed 0 --steps $STEPS --no-composer"
+                echo "paper-pid-$c-s0 --condition $c --seed 0 --steps $STEPS --preset paper"
+                echo "paper-pid-nocomposer-$c-s0 --condition $c --seed 0 --steps $STEPS --preset paper --no-composer"
+            done ;;
+        seeds) for s in 1 2; do for c in $CONDS; do echo "default-pid-$c-s$s --condition $c --seed $s --steps $STEPS"; done; done ;;
+        table4) for k in pi pd; do for c in $CONDS; do echo "default-$k-$c-s0 --condition $c --controller $k --seed 0 --steps $STEPS"; done; done ;;
+        *) echo "unknown group $1" >&2; exit 2 ;;
+    esac
+}
+
+mkdir -p runs
+for g in "${groups[@]}"; do jobs_for "$g"; done | while read -r name args; do
+    [ -f "runs/$name/summary.json" ] && continue
+    echo "$name $args"
+done | xargs -P "$JOBS" -L 1 bash -c 'name=$0; "'"$BIN"'" train "$@" --out "runs/$name" > "runs/$name.log" 2>&1 && echo "done $name" || echo "FAILED $name (see runs/$name.log)"'
+
+mkdir -p docs/img
+"$BIN" report --runs runs --out docs/results.md --plots docs/img
+echo "wrote docs/results.md"
