@@ -13,6 +13,11 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+/// SAC on burn allocates per tensor op; glibc's malloc returns that memory to the kernel and page-faults
+/// it back (about a quarter of an update's time). mimalloc keeps it.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 #[derive(Parser)]
 #[command(
     name = "concerto",
