@@ -58,12 +58,25 @@ fn sac(a: SacBench) -> Result<()> {
     Ok(())
 }
 
+/// CPU time consumed by the calling thread, s. Wall time on a shared 2-core machine counts the time
+/// other processes held the core; the thread's CPU time does not.
+pub fn thread_cpu_seconds() -> f64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime writes one timespec into the pointer it is given.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    if rc != 0 {
+        return f64::NAN;
+    }
+    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
+}
+
 fn plant(a: PlantBench) -> Result<()> {
     let cond = NamedCondition::Hz40Standard.condition().expect("Table 1");
     let mut plant = TandemWingPlant::new(&PlantParams::default(), &cond)?;
     let bias = plant.dynamics().preload_torque();
     plant.apply_torque(bias);
     let start = Instant::now();
+    let cpu0 = thread_cpu_seconds();
     let mut steps = 0u64;
     while start.elapsed().as_secs_f64() < a.seconds {
         for _ in 0..10_000 {
