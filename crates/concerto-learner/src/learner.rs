@@ -33,13 +33,13 @@ pub struct Publication {
 /// The learner role.
 pub struct Learner {
     cfg: LearnerConfig,
-    sac: Sac,
-    composer: Option<(Composer, RewardWindow)>,
-    version: u64,
-    updates_at_publish: u64,
-    accepted: u64,
+    pub(crate) sac: Sac,
+    pub(crate) composer: Option<(Composer, RewardWindow)>,
+    pub(crate) version: u64,
+    pub(crate) updates_at_publish: u64,
+    pub(crate) accepted: u64,
     last_stats: Option<UpdateStats>,
-    pending_initial: bool,
+    pub(crate) pending_initial: bool,
 }
 
 impl Learner {

@@ -4,12 +4,15 @@
 //! published. The embedded `concerto train` and the gRPC learner run this same code.
 //!
 //! Architecture invariant: no I/O, no clock, no async. Publications are values; storing them (sled)
-//! and sending them (gRPC) is the service's job.
+//! and sending them (gRPC) is the service's job. So are checkpoints: [`Learner::checkpoint`] returns a
+//! value and [`Learner::restore`] takes one.
 
 mod error;
 mod learner;
 mod lineage;
+mod resume;
 
 pub use error::LearnerError;
 pub use learner::{Learner, LearnerConfig, Publication};
 pub use lineage::Lineage;
+pub use resume::{Admission, FlatBatch, LearnerCheckpoint, LearnerCounters, Ledger, WorkerEntry};

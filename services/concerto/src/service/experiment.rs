@@ -1,0 +1,122 @@
+//! `concerto experiment create|status`: a thin client of the experiment service.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use clap::{Args, Subcommand};
+use concerto_proto::v1;
+use concerto_proto::v1::experiment_service_client::ExperimentServiceClient;
+use concerto_rollout::TrainController;
+use tonic::transport::Endpoint;
+
+#[derive(Subcommand, Debug)]
+pub enum ExperimentCommand {
+    /// Create an experiment on a learner; prints its id.
+    Create(CreateArgs),
+    /// Print an experiment's status (learner step, versions, replay, rewards) as JSON.
+    Status(StatusArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct CreateArgs {
+    #[arg(long)]
+    pub learner: String,
+    /// Table 1 condition.
+    #[arg(long, default_value = "40hz-standard")]
+    pub condition: concerto_plant::NamedCondition,
+    #[arg(long, default_value = "pid")]
+    pub controller: TrainController,
+    #[arg(long, default_value = "default")]
+    pub preset: String,
+    /// TOML with [sac], [rollout], [learner] tables (sent to the learner as text).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    #[arg(long)]
+    pub actor: Option<String>,
+    #[arg(long)]
+    pub no_composer: bool,
+    /// Experiment id (default: the learner picks one).
+    #[arg(long)]
+    pub id: Option<String>,
+}
+
+#[derive(Args, Debug)]
+pub struct StatusArgs {
+    #[arg(long)]
+    pub learner: String,
+    #[arg(long)]
+    pub id: String,
+}
+
+async fn client(url: &str) -> Result<ExperimentServiceClient<tonic::transport::Channel>> {
+    let ch = Endpoint::from_shared(url.to_string())
+        .with_context(|| format!("bad learner URL `{url}`"))?
+        .connect_timeout(Duration::from_secs(5))
+        .timeout(Duration::from_secs(60))
+        .connect()
+        .await
+        .with_context(|| format!("cannot connect to {url}"))?;
+    Ok(ExperimentServiceClient::new(ch))
+}
+
+fn nan_none(v: f64) -> Option<f64> {
+    v.is_finite().then_some(v)
+}
+
+pub fn status_json(s: &v1::ExperimentStatus) -> serde_json::Value {
+    serde_json::json!({
+        "experiment_id": s.experiment_id,
+        "learner_step": s.learner_step,
+        "updates": s.updates,
+        "policy_version": s.policy_version,
+        "replay_size": s.replay_size,
+        "transitions_accepted": s.transitions_accepted,
+        "best_avg_reward": nan_none(s.best_avg_reward),
+        "current_avg_reward": nan_none(s.current_avg_reward),
+        "workers": s.workers.iter().map(|w| serde_json::json!({
+            "worker_id": w.worker_id, "last_sequence": w.last_sequence, "accepted_transitions": w.accepted_transitions,
+            "avg_reward": nan_none(w.avg_reward), "policy_version": w.policy_version,
+        })).collect::<Vec<_>>(),
+    })
+}
+
+pub fn run(c: ExperimentCommand) -> Result<()> {
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    rt.block_on(async {
+        match c {
+            ExperimentCommand::Create(a) => {
+                let config_toml = match &a.config {
+                    Some(p) => std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?,
+                    None => String::new(),
+                };
+                let spec = v1::ExperimentSpec {
+                    condition: a.condition.to_string(),
+                    controller: a.controller.as_str().to_string(),
+                    preset: a.preset.clone(),
+                    config_toml,
+                    seed: a.seed,
+                    actor: a.actor.clone().unwrap_or_default(),
+                    no_composer: a.no_composer,
+                };
+                let r = client(&a.learner)
+                    .await?
+                    .create_experiment(v1::CreateExperimentRequest { spec: Some(spec), experiment_id: a.id.clone().unwrap_or_default() })
+                    .await
+                    .map_err(|s| anyhow::anyhow!("{:?}: {}", s.code(), s.message()))?;
+                println!("{}", r.into_inner().experiment_id);
+            }
+            ExperimentCommand::Status(a) => {
+                let r = client(&a.learner)
+                    .await?
+                    .get_experiment(v1::GetExperimentRequest { experiment_id: a.id.clone() })
+                    .await
+                    .map_err(|s| anyhow::anyhow!("{:?}: {}", s.code(), s.message()))?;
+                println!("{}", serde_json::to_string_pretty(&status_json(&r.into_inner()))?);
+            }
+        }
+        Ok(())
+    })
+}

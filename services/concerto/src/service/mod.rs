@@ -1,0 +1,21 @@
+//! The distributed roles over gRPC (`concerto.v1`): `concerto learner`, `concerto worker`,
+//! `concerto experiment`, and `concerto bench ingest`. Thin: the learning is `concerto-learner`'s and
+//! the bench loop `concerto-rollout`'s, exactly as in the embedded `concerto train`.
+
+mod checkpoint;
+mod core;
+pub mod experiment;
+pub mod ingest_bench;
+pub mod learner;
+mod metrics;
+mod wal;
+pub mod worker;
+
+// The embedded run's configuration resolution and run metrics, shared file for file so that both
+// runs resolve a config and score a run identically.
+#[allow(dead_code)]
+#[path = "../train/config.rs"]
+mod run_config;
+#[allow(dead_code)]
+#[path = "../train/metrics.rs"]
+mod run_metrics;
