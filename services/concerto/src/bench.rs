@@ -13,6 +13,8 @@ pub enum BenchCommand {
     /// SAC updates per second at batch 128 with the default actor and critics, and actor inference
     /// latency at batch 1.
     Sac(SacBench),
+    /// Transitions per second the gRPC learner accepts from 4 local workers (replay inserts, no updates).
+    Ingest(crate::service::ingest_bench::IngestBench),
 }
 
 #[derive(Args, Debug)]
@@ -40,6 +42,7 @@ pub fn run(b: BenchCommand) -> Result<()> {
     match b {
         BenchCommand::Plant(a) => plant(a),
         BenchCommand::Sac(a) => sac(a),
+        BenchCommand::Ingest(a) => crate::service::ingest_bench::run(a),
     }
 }
 

@@ -6,6 +6,7 @@ mod bench;
 mod paper;
 mod policy;
 mod report;
+mod service;
 mod simulate;
 mod train;
 
@@ -45,6 +46,13 @@ enum Command {
     /// Throughput benchmarks.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
+    /// Run the gRPC learner: experiments, replay, SAC, composer, policy store, checkpoints.
+    Learner(service::learner::LearnerArgs),
+    /// Run a simulated bench as a gRPC rollout worker of a learner's experiment.
+    Worker(service::worker::WorkerArgs),
+    /// Create an experiment on a learner or read its status.
+    #[command(subcommand)]
+    Experiment(service::experiment::ExperimentCommand),
 }
 
 fn main() -> ExitCode {
@@ -60,6 +68,9 @@ fn main() -> ExitCode {
         Command::Policy(c) => policy::run(c),
         Command::Report(a) => report::run(a),
         Command::Bench(b) => bench::run(b),
+        Command::Learner(a) => service::learner::run(a),
+        Command::Worker(a) => service::worker::run(a),
+        Command::Experiment(c) => service::experiment::run(c),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
