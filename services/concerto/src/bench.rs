@@ -89,12 +89,16 @@ fn plant(a: PlantBench) -> Result<()> {
         plant.reset();
         plant.apply_torque(bias);
     }
-    let sps = steps as f64 / start.elapsed().as_secs_f64();
+    let wall = start.elapsed().as_secs_f64();
+    let cpu = thread_cpu_seconds() - cpu0;
+    // Steps per second of the thread's own CPU time: what one dedicated core does.
+    let sps = steps as f64 / cpu;
+    let wall_sps = steps as f64 / wall;
     if a.json {
-        println!("{}", serde_json::json!({ "steps_per_second": sps }));
+        println!("{}", serde_json::json!({ "steps_per_second": sps, "wall_steps_per_second": wall_sps }));
     } else {
         println!(
-            "plant: {sps:.0} steps/s on one thread ({:.2} µs per 0.5 ms step)",
+            "plant: {sps:.0} steps/s of thread CPU time ({:.2} µs per 0.5 ms step); {wall_sps:.0} steps/s of wall time",
             1e6 / sps
         );
     }
