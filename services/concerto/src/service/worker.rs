@@ -59,6 +59,10 @@ pub struct WorkerArgs {
     /// Write summary.json (same keys as `concerto train`) here at the end of a bounded run.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Unacknowledged batches in flight while connected: paces the bench to the learner (the
+    /// update-to-data ratio), like the embedded run.
+    #[arg(long, default_value_t = 4)]
+    pub max_in_flight: usize,
     /// Seconds between polls of the latest policy version (acks also announce new versions).
     #[arg(long, default_value_t = 0.25)]
     pub poll_secs: f64,
@@ -307,6 +311,19 @@ async fn run_async(a: WorkerArgs) -> Result<()> {
     }
 
     let slot = Arc::new(PolicySlot { latest: AtomicU64::new(0), policy: Mutex::new(None) });
+    // The bench starts with a policy, as in the embedded run (without one no transition is made).
+    let t0 = Instant::now();
+    loop {
+        match fetch_policy(&ch, &a.experiment, 0).await {
+            Ok((v, w)) => {
+                *slot.policy.lock().unwrap_or_else(|e| e.into_inner()) = Some((Policy::from_weights(&spec, &w)?, v));
+                slot.latest.store(v, Ordering::Release);
+                break;
+            }
+            Err(e) if t0.elapsed() > Duration::from_secs(60) => bail!("no policy from the learner: {e:#}"),
+            Err(_) => tokio::time::sleep(Duration::from_millis(200)).await,
+        }
+    }
     let stop = Arc::new(AtomicBool::new(false));
     let notify = Arc::new(tokio::sync::Notify::new());
     let poller = tokio::spawn(poll_policies(ch.clone(), a.experiment.clone(), spec.clone(), slot.clone(), notify.clone(), Duration::from_secs_f64(a.poll_secs.max(0.01)), stop.clone()));
@@ -338,9 +355,23 @@ async fn run_async(a: WorkerArgs) -> Result<()> {
     'outer: loop {
         if !first {
             // (Re)connect and learn what the learner already has.
-            tokio::select! {
-                _ = tokio::time::sleep(backoff(attempt)) => {},
-                _ = &mut term => { stop.store(true, Ordering::Relaxed); break 'outer; }
+            // While the learner is away, keep taking batches into the bounded buffer.
+            let until = tokio::time::Instant::now() + backoff(attempt);
+            loop {
+                let can_take = !bench_done && pending.len() < a.buffer_batches;
+                tokio::select! {
+                    _ = tokio::time::sleep_until(until) => break,
+                    o = brx.recv(), if can_take => match o {
+                        Some(o) => {
+                            let b = concerto_proto::batch_from_transitions(&a.experiment, a.worker_id, next_seq, o.version, &o.transitions, o.avg, o.env_steps);
+                            next_seq += 1;
+                            st.last_sent_sequence = b.sequence;
+                            pending.push_back(b);
+                        }
+                        None => bench_done = true,
+                    },
+                    _ = &mut term => { stop.store(true, Ordering::Relaxed); break 'outer; }
+                }
             }
             attempt += 1;
             st.reconnects += 1;
@@ -387,7 +418,7 @@ async fn run_async(a: WorkerArgs) -> Result<()> {
             if bench_done && pending.is_empty() {
                 break 'outer;
             }
-            let can_take = !bench_done && pending.len() < a.buffer_batches;
+            let can_take = !bench_done && pending.len() < a.max_in_flight.max(1).min(a.buffer_batches);
             let ack_wait = async {
                 if in_flight == 0 {
                     std::future::pending::<()>().await;
