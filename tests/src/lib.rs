@@ -17,14 +17,19 @@ pub fn serial() -> MutexGuard<'static, ()> {
 }
 
 fn workspace() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).parent().map(Path::to_path_buf).unwrap_or_default()
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .map(Path::to_path_buf)
+        .unwrap_or_default()
 }
 
 /// `target/release/concerto` (or under CARGO_TARGET_DIR), built once if missing.
 pub fn binary() -> PathBuf {
     static BIN: OnceLock<PathBuf> = OnceLock::new();
     BIN.get_or_init(|| {
-        let target = std::env::var_os("CARGO_TARGET_DIR").map(PathBuf::from).unwrap_or_else(|| workspace().join("target"));
+        let target = std::env::var_os("CARGO_TARGET_DIR")
+            .map(PathBuf::from)
+            .unwrap_or_else(|| workspace().join("target"));
         let bin = target.join("release").join("concerto");
         if !bin.exists() {
             let st = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()))
@@ -40,7 +45,10 @@ pub fn binary() -> PathBuf {
 }
 
 pub fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).map(|a| a.port()).expect("free port")
+    TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("free port")
 }
 
 /// A child process killed (SIGKILL) when dropped.
@@ -56,7 +64,9 @@ impl Proc {
     }
 
     pub fn sigterm(&mut self) {
-        let _ = Command::new("kill").args(["-TERM", &self.child.id().to_string()]).status();
+        let _ = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status();
     }
 
     /// Wait for exit with a deadline; returns success.
@@ -94,7 +104,10 @@ pub fn spawn(name: &str, args: &[String], log: &Path) -> Result<Proc> {
         .stderr(Stdio::from(f))
         .spawn()
         .with_context(|| format!("spawning {name}"))?;
-    Ok(Proc { child, name: name.to_string() })
+    Ok(Proc {
+        child,
+        name: name.to_string(),
+    })
 }
 
 pub struct Learner {
@@ -104,7 +117,13 @@ pub struct Learner {
     pub metrics_port: u16,
 }
 
-pub fn start_learner(data: &Path, port: u16, metrics_port: u16, checkpoint_secs: f64, log: &Path) -> Result<Learner> {
+pub fn start_learner(
+    data: &Path,
+    port: u16,
+    metrics_port: u16,
+    checkpoint_secs: f64,
+    log: &Path,
+) -> Result<Learner> {
     let args = vec![
         "learner".into(),
         "--listen".into(),
@@ -117,14 +136,23 @@ pub fn start_learner(data: &Path, port: u16, metrics_port: u16, checkpoint_secs:
         checkpoint_secs.to_string(),
     ];
     let proc = spawn("learner", &args, log)?;
-    Ok(Learner { proc, url: format!("http://127.0.0.1:{port}"), port, metrics_port })
+    Ok(Learner {
+        proc,
+        url: format!("http://127.0.0.1:{port}"),
+        port,
+        metrics_port,
+    })
 }
 
 /// Run the CLI to completion and return stdout.
 pub fn cli(args: &[&str]) -> Result<String> {
     let out = Command::new(binary()).args(args).output()?;
     if !out.status.success() {
-        bail!("concerto {}: {}", args.join(" "), String::from_utf8_lossy(&out.stderr));
+        bail!(
+            "concerto {}: {}",
+            args.join(" "),
+            String::from_utf8_lossy(&out.stderr)
+        );
     }
     Ok(String::from_utf8_lossy(&out.stdout).trim().to_string())
 }
@@ -135,7 +163,20 @@ pub fn create_experiment(url: &str, id: &str, config: &Path, seed: u64) -> Resul
     loop {
         let cfg = config.display().to_string();
         let seed = seed.to_string();
-        match cli(&["experiment", "create", "--learner", url, "--id", id, "--config", &cfg, "--seed", &seed, "--condition", "40hz-standard"]) {
+        match cli(&[
+            "experiment",
+            "create",
+            "--learner",
+            url,
+            "--id",
+            id,
+            "--config",
+            &cfg,
+            "--seed",
+            &seed,
+            "--condition",
+            "40hz-standard",
+        ]) {
             Ok(id) => return Ok(id),
             Err(e) if t.elapsed() > Duration::from_secs(30) => return Err(e),
             Err(_) => std::thread::sleep(Duration::from_millis(200)),
@@ -144,7 +185,14 @@ pub fn create_experiment(url: &str, id: &str, config: &Path, seed: u64) -> Resul
 }
 
 pub fn status(url: &str, id: &str) -> Result<Value> {
-    Ok(serde_json::from_str(&cli(&["experiment", "status", "--learner", url, "--id", id])?)?)
+    Ok(serde_json::from_str(&cli(&[
+        "experiment",
+        "status",
+        "--learner",
+        url,
+        "--id",
+        id,
+    ])?)?)
 }
 
 /// Status, retrying for up to `timeout` (the learner may be restarting).
@@ -177,14 +225,18 @@ pub fn worker_args(url: &str, id: &str, worker: u32, steps: u64, dir: &Path) -> 
         "--batch".into(),
         "32".into(),
         "--status-file".into(),
-        dir.join(format!("worker{worker}.json")).display().to_string(),
+        dir.join(format!("worker{worker}.json"))
+            .display()
+            .to_string(),
         "--out".into(),
         dir.join(format!("worker{worker}")).display().to_string(),
     ]
 }
 
 pub fn read_json(p: &Path) -> Result<Value> {
-    Ok(serde_json::from_slice(&std::fs::read(p).with_context(|| format!("reading {}", p.display()))?)?)
+    Ok(serde_json::from_slice(
+        &std::fs::read(p).with_context(|| format!("reading {}", p.display()))?,
+    )?)
 }
 
 /// Poll `f` until it returns true or the deadline passes.
@@ -201,7 +253,10 @@ pub fn wait_until(timeout: Duration, mut f: impl FnMut() -> bool) -> bool {
 
 /// A scratch directory under target/ (kept for inspection on failure).
 pub fn scratch(name: &str) -> PathBuf {
-    let d = workspace().join("target").join("concerto-it").join(format!("{name}-{}", std::process::id()));
+    let d = workspace()
+        .join("target")
+        .join("concerto-it")
+        .join(format!("{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).expect("scratch dir");
     d

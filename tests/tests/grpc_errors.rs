@@ -15,18 +15,43 @@ fn bad_batches_are_refused_with_the_right_code() -> anyhow::Result<()> {
     let dir = scratch("errors");
     let cfg = small_config(&dir);
     let (port, mport) = (free_port(), free_port());
-    let mut learner = start_learner(&dir.join("data"), port, mport, 30.0, &dir.join("learner.log"))?;
+    let mut learner = start_learner(
+        &dir.join("data"),
+        port,
+        mport,
+        30.0,
+        &dir.join("learner.log"),
+    )?;
     let id = create_experiment(&learner.url, "err", &cfg, 3)?;
     let url = learner.url.clone();
-    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
     rt.block_on(async move {
-        let ch = tonic::transport::Endpoint::from_shared(url)?.timeout(Duration::from_secs(10)).connect().await?;
+        let ch = tonic::transport::Endpoint::from_shared(url)?
+            .timeout(Duration::from_secs(10))
+            .connect()
+            .await?;
         let mut health = tonic_health::pb::health_client::HealthClient::new(ch.clone());
-        let h = health.check(tonic_health::pb::HealthCheckRequest { service: String::new() }).await?.into_inner();
-        assert_eq!(h.status, tonic_health::pb::health_check_response::ServingStatus::Serving as i32);
+        let h = health
+            .check(tonic_health::pb::HealthCheckRequest {
+                service: String::new(),
+            })
+            .await?
+            .into_inner();
+        assert_eq!(
+            h.status,
+            tonic_health::pb::health_check_response::ServingStatus::Serving as i32
+        );
 
         let mut c = LearnerServiceClient::new(ch.clone());
-        let reg = c.register(v1::RegisterRequest { experiment_id: id.clone(), worker_id: 7 }).await?.into_inner();
+        let reg = c
+            .register(v1::RegisterRequest {
+                experiment_id: id.clone(),
+                worker_id: 7,
+            })
+            .await?
+            .into_inner();
         let od = reg.obs_dim as usize;
         let good = |seq: u64| v1::TransitionBatch {
             experiment_id: id.clone(),
@@ -51,28 +76,59 @@ fn bad_batches_are_refused_with_the_right_code() -> anyhow::Result<()> {
         nan.next_obs[3] = f32::NAN;
         let e = c.push(nan).await.unwrap_err();
         assert_eq!(e.code(), Code::InvalidArgument);
-        assert!(e.message().contains("non-finite next_obs[3]"), "{}", e.message());
+        assert!(
+            e.message().contains("non-finite next_obs[3]"),
+            "{}",
+            e.message()
+        );
         let mut act = good(1);
         act.action[1] = 2.0;
         assert_eq!(c.push(act).await.unwrap_err().code(), Code::InvalidArgument);
         let mut zero = good(0);
         zero.sequence = 0;
-        assert_eq!(c.push(zero).await.unwrap_err().code(), Code::InvalidArgument);
+        assert_eq!(
+            c.push(zero).await.unwrap_err().code(),
+            Code::InvalidArgument
+        );
         let mut unknown = good(1);
         unknown.experiment_id = "nope".into();
         assert_eq!(c.push(unknown).await.unwrap_err().code(), Code::NotFound);
-        assert_eq!(c.register(v1::RegisterRequest { experiment_id: "nope".into(), worker_id: 0 }).await.unwrap_err().code(), Code::NotFound);
+        assert_eq!(
+            c.register(v1::RegisterRequest {
+                experiment_id: "nope".into(),
+                worker_id: 0
+            })
+            .await
+            .unwrap_err()
+            .code(),
+            Code::NotFound
+        );
 
         // A good batch counts once, however often it is sent.
         let a = c.push(good(1)).await?.into_inner();
         assert_eq!((a.accepted, a.duplicate), (2, false));
         let a = c.push(good(1)).await?.into_inner();
-        assert_eq!((a.accepted, a.duplicate, a.worker_accepted_transitions), (0, true, 2));
+        assert_eq!(
+            (a.accepted, a.duplicate, a.worker_accepted_transitions),
+            (0, true, 2)
+        );
 
         let mut p = PolicyServiceClient::new(ch.clone());
-        let v = p.latest_version(v1::LatestVersionRequest { experiment_id: id.clone() }).await?.into_inner().version;
+        let v = p
+            .latest_version(v1::LatestVersionRequest {
+                experiment_id: id.clone(),
+            })
+            .await?
+            .into_inner()
+            .version;
         assert!(v >= 1);
-        let mut s = p.get_policy(v1::GetPolicyRequest { experiment_id: id.clone(), version: v }).await?.into_inner();
+        let mut s = p
+            .get_policy(v1::GetPolicyRequest {
+                experiment_id: id.clone(),
+                version: v,
+            })
+            .await?
+            .into_inner();
         let mut n = 0;
         let mut total = 0;
         while let Some(ch) = s.message().await? {
@@ -81,11 +137,24 @@ fn bad_batches_are_refused_with_the_right_code() -> anyhow::Result<()> {
             total = ch.total;
         }
         assert_eq!(n as u64, total);
-        assert_eq!(p.get_policy(v1::GetPolicyRequest { experiment_id: id.clone(), version: 999 }).await.unwrap_err().code(), Code::NotFound);
+        assert_eq!(
+            p.get_policy(v1::GetPolicyRequest {
+                experiment_id: id.clone(),
+                version: 999
+            })
+            .await
+            .unwrap_err()
+            .code(),
+            Code::NotFound
+        );
         anyhow::Ok(())
     })?;
     let s = status(&learner.url, "err")?;
-    assert_eq!(u(&s, "transitions_accepted"), 2, "nothing of a rejected batch may be stored: {s}");
+    assert_eq!(
+        u(&s, "transitions_accepted"),
+        2,
+        "nothing of a rejected batch may be stored: {s}"
+    );
     let m = scrape(learner.metrics_port)?;
     assert!(m.contains("concerto_batches_rejected_total 4"), "{m}");
     learner.proc.sigterm();

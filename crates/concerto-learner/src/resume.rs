@@ -30,7 +30,10 @@ impl FlatBatch<'_> {
             if Some(got) != n.checked_mul(per) {
                 return Err(LearnerError::BadTransition {
                     index: 0,
-                    reason: format!("{what} has {got} values, expected count {n} × {per} = {}", n.saturating_mul(per)),
+                    reason: format!(
+                        "{what} has {got} values, expected count {n} × {per} = {}",
+                        n.saturating_mul(per)
+                    ),
                 });
             }
             Ok(())
@@ -178,7 +181,10 @@ impl Learner {
         l.sac.import_replay(&ck.replay)?;
         let c = &ck.counters;
         if l.composer.is_some() != c.composer.is_some() {
-            return Err(LearnerError::BadTransition { index: 0, reason: "checkpoint composer setting differs from the configuration".into() });
+            return Err(LearnerError::BadTransition {
+                index: 0,
+                reason: "checkpoint composer setting differs from the configuration".into(),
+            });
         }
         l.composer = c.composer.clone();
         l.version = c.version;
@@ -211,7 +217,13 @@ mod tests {
         assert_eq!(l.admit(1, 3), Admission::New);
         l.record(1, 3, 5);
         assert_eq!(l.admit(1, 2), Admission::Duplicate);
-        assert_eq!(l.entry(1), WorkerEntry { last_sequence: 3, accepted: 15 });
+        assert_eq!(
+            l.entry(1),
+            WorkerEntry {
+                last_sequence: 3,
+                accepted: 15
+            }
+        );
         assert_eq!(l.entry(2), WorkerEntry::default());
     }
 
@@ -219,13 +231,39 @@ mod tests {
     fn flat_batch_validation_names_the_problem() {
         let obs = vec![0.0; 4];
         let act = vec![0.0; 4];
-        let b = FlatBatch { count: 1, obs: &obs, action: &act, reward: &[0.0], next_obs: &obs[..3], done: &[false] };
+        let b = FlatBatch {
+            count: 1,
+            obs: &obs,
+            action: &act,
+            reward: &[0.0],
+            next_obs: &obs[..3],
+            done: &[false],
+        };
         let e = b.validate(4, 4).unwrap_err().to_string();
         assert!(e.contains("next_obs has 3 values"), "{e}");
         let bad = vec![0.0, f32::NAN, 0.0, 0.0];
-        let b = FlatBatch { count: 1, obs: &bad, action: &act, reward: &[0.0], next_obs: &obs, done: &[false] };
-        assert!(b.validate(4, 4).unwrap_err().to_string().contains("non-finite obs[1]"));
-        let b = FlatBatch { count: 1, obs: &obs, action: &act, reward: &[0.0], next_obs: &obs, done: &[false] };
+        let b = FlatBatch {
+            count: 1,
+            obs: &bad,
+            action: &act,
+            reward: &[0.0],
+            next_obs: &obs,
+            done: &[false],
+        };
+        assert!(
+            b.validate(4, 4)
+                .unwrap_err()
+                .to_string()
+                .contains("non-finite obs[1]")
+        );
+        let b = FlatBatch {
+            count: 1,
+            obs: &obs,
+            action: &act,
+            reward: &[0.0],
+            next_obs: &obs,
+            done: &[false],
+        };
         assert!(b.validate(4, 4).is_ok());
     }
 }

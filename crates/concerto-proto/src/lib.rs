@@ -8,7 +8,8 @@ pub mod v1 {
 }
 
 /// The encoded `FileDescriptorSet` of the protocol (for server reflection).
-pub const FILE_DESCRIPTOR_SET: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/concerto_descriptor.bin"));
+pub const FILE_DESCRIPTOR_SET: &[u8] =
+    include_bytes!(concat!(env!("OUT_DIR"), "/concerto_descriptor.bin"));
 
 use concerto_learner::FlatBatch;
 use concerto_rollout::Transition;
@@ -52,7 +53,14 @@ pub fn batch_from_transitions(
 /// Borrow a batch message as the learner's flat batch (no copy). Shapes are checked by
 /// [`FlatBatch::validate`] / `Learner::ingest_flat`, not here.
 pub fn as_flat(b: &v1::TransitionBatch) -> FlatBatch<'_> {
-    FlatBatch { count: b.count as usize, obs: &b.obs, action: &b.action, reward: &b.reward, next_obs: &b.next_obs, done: &b.done }
+    FlatBatch {
+        count: b.count as usize,
+        obs: &b.obs,
+        action: &b.action,
+        reward: &b.reward,
+        next_obs: &b.next_obs,
+        done: &b.done,
+    }
 }
 
 #[cfg(test)]
@@ -62,7 +70,14 @@ mod tests {
 
     #[test]
     fn batch_round_trips_through_protobuf() {
-        let t = Transition { obs: vec![1.0, 2.0], action: vec![0.1, 0.2, 0.3, 0.4], reward: -0.5, next_obs: vec![3.0, 4.0], done: true, policy_version: 7 };
+        let t = Transition {
+            obs: vec![1.0, 2.0],
+            action: vec![0.1, 0.2, 0.3, 0.4],
+            reward: -0.5,
+            next_obs: vec![3.0, 4.0],
+            done: true,
+            policy_version: 7,
+        };
         let b = batch_from_transitions("e", 3, 9, 7, &[t.clone(), t], 0.25, 100);
         let bytes = b.encode_to_vec();
         let d = v1::TransitionBatch::decode(bytes.as_slice()).unwrap();

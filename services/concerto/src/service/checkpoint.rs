@@ -39,7 +39,10 @@ fn put_f32s(w: &mut impl Write, v: &[f32]) -> Result<()> {
 fn get_f32s(r: &mut impl Read, n: usize) -> Result<Vec<f32>> {
     let mut bytes = vec![0u8; n.checked_mul(4).context("checkpoint length overflow")?];
     r.read_exact(&mut bytes).context("checkpoint truncated")?;
-    Ok(bytes.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect())
+    Ok(bytes
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect())
 }
 
 fn get_u64(r: &mut impl Read) -> Result<u64> {
@@ -67,10 +70,13 @@ pub fn write(path: &Path, ck: &LearnerCheckpoint, mut header: Header) -> Result<
         for v in [&e.obs, &e.act, &e.rew, &e.next_obs, &e.done] {
             put_f32s(&mut w, v)?;
         }
-        let f = w.into_inner().map_err(|e| anyhow::anyhow!("writing {}: {}", tmp.display(), e.error()))?;
+        let f = w
+            .into_inner()
+            .map_err(|e| anyhow::anyhow!("writing {}: {}", tmp.display(), e.error()))?;
         f.sync_all()?;
     }
-    std::fs::rename(&tmp, path).with_context(|| format!("cannot rename {} into place", tmp.display()))?;
+    std::fs::rename(&tmp, path)
+        .with_context(|| format!("cannot rename {} into place", tmp.display()))?;
     Ok(())
 }
 
@@ -99,5 +105,12 @@ pub fn read(path: &Path) -> Result<(LearnerCheckpoint, Header)> {
         next_obs: get_f32s(&mut r, n * od)?,
         done: get_f32s(&mut r, n)?,
     };
-    Ok((LearnerCheckpoint { counters: header.counters.clone(), sac_state, replay }, header))
+    Ok((
+        LearnerCheckpoint {
+            counters: header.counters.clone(),
+            sac_state,
+            replay,
+        },
+        header,
+    ))
 }

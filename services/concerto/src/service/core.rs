@@ -44,7 +44,10 @@ pub struct Snapshot {
 }
 
 pub enum Cmd {
-    Ingest(Box<v1::TransitionBatch>, oneshot::Sender<Result<v1::PushAck, Status>>),
+    Ingest(
+        Box<v1::TransitionBatch>,
+        oneshot::Sender<Result<v1::PushAck, Status>>,
+    ),
     Checkpoint(Option<oneshot::Sender<Result<()>>>),
     Shutdown(oneshot::Sender<Result<()>>),
 }
@@ -74,7 +77,11 @@ pub fn experiment_dir(data: &Path, id: &str) -> PathBuf {
 
 /// Resolve an experiment spec to a run configuration (as `concerto train` does with its flags).
 pub fn run_config(spec: &v1::ExperimentSpec, dir: &Path) -> Result<RunConfig> {
-    let preset = if spec.preset.is_empty() { "default" } else { spec.preset.as_str() };
+    let preset = if spec.preset.is_empty() {
+        "default"
+    } else {
+        spec.preset.as_str()
+    };
     let file = if spec.config_toml.is_empty() {
         None
     } else {
@@ -85,7 +92,10 @@ pub fn run_config(spec: &v1::ExperimentSpec, dir: &Path) -> Result<RunConfig> {
     let mut cfg = resolve(preset, file.as_deref())?;
     cfg.sac.seed = spec.seed;
     if !spec.controller.is_empty() {
-        cfg.rollout.controller = spec.controller.parse().map_err(|e: String| anyhow::anyhow!("controller: {e}"))?;
+        cfg.rollout.controller = spec
+            .controller
+            .parse()
+            .map_err(|e: String| anyhow::anyhow!("controller: {e}"))?;
     }
     match spec.actor.as_str() {
         "" => {}
@@ -115,12 +125,21 @@ struct Core {
 }
 
 fn invalid(b: &v1::TransitionBatch, what: impl std::fmt::Display) -> Status {
-    Status::invalid_argument(format!("batch {} of worker {}: {what}; nothing of it was stored", b.sequence, b.worker_id))
+    Status::invalid_argument(format!(
+        "batch {} of worker {}: {what}; nothing of it was stored",
+        b.sequence, b.worker_id
+    ))
 }
 
 impl Core {
     fn ingest(&mut self, b: &v1::TransitionBatch) -> Result<v1::PushAck, Status> {
-        let _span = tracing::debug_span!("ingest", worker = b.worker_id, seq = b.sequence, n = b.count).entered();
+        let _span = tracing::debug_span!(
+            "ingest",
+            worker = b.worker_id,
+            seq = b.sequence,
+            n = b.count
+        )
+        .entered();
         if b.sequence == 0 {
             return Err(invalid(b, "sequence numbers start at 1"));
         }
@@ -136,9 +155,12 @@ impl Core {
             });
         }
         let flat = concerto_proto::as_flat(b);
-        flat.validate(self.learner.obs_dim(), 4).map_err(|e| invalid(b, e))?;
+        flat.validate(self.learner.obs_dim(), 4)
+            .map_err(|e| invalid(b, e))?;
         if !self.replaying {
-            self.wal.append(&b.encode_to_vec()).map_err(|e| Status::unavailable(format!("write-ahead log: {e:#}")))?;
+            self.wal
+                .append(&b.encode_to_vec())
+                .map_err(|e| Status::unavailable(format!("write-ahead log: {e:#}")))?;
         }
         let n = self.learner.ingest_flat(&flat).map_err(|e| invalid(b, e))?;
         self.ledger.record(b.worker_id, b.sequence, n);
@@ -147,7 +169,10 @@ impl Core {
         if b.avg_reward.is_finite() {
             r.avg_reward = Some(b.avg_reward);
             let w = b.worker_id.to_string();
-            self.metrics.avg_reward.with_label_values(&[self.id.as_str(), w.as_str()]).set(b.avg_reward);
+            self.metrics
+                .avg_reward
+                .with_label_values(&[self.id.as_str(), w.as_str()])
+                .set(b.avg_reward);
         }
         self.metrics.transitions_accepted.inc_by(n as u64);
         let ack = v1::PushAck {
@@ -168,7 +193,9 @@ impl Core {
             let _span = tracing::debug_span!("train", experiment = %self.id).entered();
             self.learner.train()?;
         }
-        self.metrics.sac_updates.inc_by(self.learner.sac().num_updates() - before);
+        self.metrics
+            .sac_updates
+            .inc_by(self.learner.sac().num_updates() - before);
         while let Some(p) = self.learner.maybe_publish()? {
             self.publish(&p)?;
         }
@@ -264,7 +291,13 @@ impl Core {
 }
 
 /// Open (create or restore) an experiment in `dir` and start its thread.
-pub fn start(id: &str, spec: v1::ExperimentSpec, dir: &Path, opts: &Options, metrics: Arc<Metrics>) -> Result<Arc<Experiment>> {
+pub fn start(
+    id: &str,
+    spec: v1::ExperimentSpec,
+    dir: &Path,
+    opts: &Options,
+    metrics: Arc<Metrics>,
+) -> Result<Arc<Experiment>> {
     let _span = tracing::info_span!("open_experiment", experiment = %id).entered();
     std::fs::create_dir_all(dir)?;
     let cfg = run_config(&spec, dir)?;
@@ -276,16 +309,25 @@ pub fn start(id: &str, spec: v1::ExperimentSpec, dir: &Path, opts: &Options, met
     let ck_path = dir.join("checkpoint.bin");
     let (learner, ledger, wal_from, best) = if ck_path.exists() {
         let (ck, h) = checkpoint::read(&ck_path)?;
-        let l = Learner::restore(cfg.learner.clone(), &cfg.sac, layout, &device, &ck).context("restoring the checkpoint")?;
+        let l = Learner::restore(cfg.learner.clone(), &cfg.sac, layout, &device, &ck)
+            .context("restoring the checkpoint")?;
         tracing::info!(experiment = %id, updates = l.sac().num_updates(), version = l.version(), replay = ck.replay.rew.len(), "checkpoint loaded");
         (l, h.ledger, h.wal_from, h.best_avg_reward)
     } else {
-        (Learner::new(cfg.learner.clone(), &cfg.sac, layout, &device)?, Ledger::default(), 1, None)
+        (
+            Learner::new(cfg.learner.clone(), &cfg.sac, layout, &device)?,
+            Ledger::default(),
+            1,
+            None,
+        )
     };
     let spec_actor = learner.sac().actor_spec().clone();
     store.set_info("actor_spec", &spec_actor)?;
     let wal_dir = dir.join("wal");
-    let old: Vec<u64> = wal::segments(&wal_dir)?.into_iter().filter(|&n| n >= wal_from).collect();
+    let old: Vec<u64> = wal::segments(&wal_dir)?
+        .into_iter()
+        .filter(|&n| n >= wal_from)
+        .collect();
     let next_segment = old.last().map_or(wal_from, |n| n + 1);
     let (version_tx, version_rx) = watch::channel(learner.version());
     let snapshot = Arc::new(Mutex::new(Snapshot::default()));
@@ -308,7 +350,8 @@ pub fn start(id: &str, spec: v1::ExperimentSpec, dir: &Path, opts: &Options, met
     let mut replayed = 0usize;
     for n in &old {
         for rec in wal::read_segment(&wal::segment_path(&wal_dir, *n))? {
-            let b = v1::TransitionBatch::decode(rec.as_slice()).context("write-ahead log record")?;
+            let b =
+                v1::TransitionBatch::decode(rec.as_slice()).context("write-ahead log record")?;
             if core.ingest(&b).is_ok_and(|a| !a.duplicate) {
                 core.train()?;
             }
@@ -326,7 +369,9 @@ pub fn start(id: &str, spec: v1::ExperimentSpec, dir: &Path, opts: &Options, met
         core.publish(&p)?;
     }
     core.version_tx.send_replace(core.learner.version());
-    core.metrics.policy_version.set(core.learner.version() as i64);
+    core.metrics
+        .policy_version
+        .set(core.learner.version() as i64);
     core.refresh();
     if replayed > 0 || !ck_path.exists() {
         core.checkpoint()?;
@@ -343,7 +388,9 @@ pub fn start(id: &str, spec: v1::ExperimentSpec, dir: &Path, opts: &Options, met
         version: version_rx,
         store,
     });
-    std::thread::Builder::new().name(format!("learner-{id}")).spawn(move || core.run(rx))?;
+    std::thread::Builder::new()
+        .name(format!("learner-{id}"))
+        .spawn(move || core.run(rx))?;
     Ok(exp)
 }
 
@@ -355,7 +402,12 @@ pub fn spec_json(s: &v1::ExperimentSpec) -> serde_json::Value {
 }
 
 pub fn spec_from_json(v: &serde_json::Value) -> v1::ExperimentSpec {
-    let s = |k: &str| v.get(k).and_then(|x| x.as_str()).unwrap_or_default().to_string();
+    let s = |k: &str| {
+        v.get(k)
+            .and_then(|x| x.as_str())
+            .unwrap_or_default()
+            .to_string()
+    };
     v1::ExperimentSpec {
         condition: s("condition"),
         controller: s("controller"),
@@ -363,6 +415,9 @@ pub fn spec_from_json(v: &serde_json::Value) -> v1::ExperimentSpec {
         config_toml: s("config_toml"),
         seed: v.get("seed").and_then(|x| x.as_u64()).unwrap_or(0),
         actor: s("actor"),
-        no_composer: v.get("no_composer").and_then(|x| x.as_bool()).unwrap_or(false),
+        no_composer: v
+            .get("no_composer")
+            .and_then(|x| x.as_bool())
+            .unwrap_or(false),
     }
 }

@@ -84,12 +84,15 @@ pub fn status_json(s: &v1::ExperimentStatus) -> serde_json::Value {
 }
 
 pub fn run(c: ExperimentCommand) -> Result<()> {
-    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
     rt.block_on(async {
         match c {
             ExperimentCommand::Create(a) => {
                 let config_toml = match &a.config {
-                    Some(p) => std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?,
+                    Some(p) => std::fs::read_to_string(p)
+                        .with_context(|| format!("cannot read {}", p.display()))?,
                     None => String::new(),
                 };
                 let spec = v1::ExperimentSpec {
@@ -103,7 +106,10 @@ pub fn run(c: ExperimentCommand) -> Result<()> {
                 };
                 let r = client(&a.learner)
                     .await?
-                    .create_experiment(v1::CreateExperimentRequest { spec: Some(spec), experiment_id: a.id.clone().unwrap_or_default() })
+                    .create_experiment(v1::CreateExperimentRequest {
+                        spec: Some(spec),
+                        experiment_id: a.id.clone().unwrap_or_default(),
+                    })
                     .await
                     .map_err(|s| anyhow::anyhow!("{:?}: {}", s.code(), s.message()))?;
                 println!("{}", r.into_inner().experiment_id);
@@ -111,10 +117,15 @@ pub fn run(c: ExperimentCommand) -> Result<()> {
             ExperimentCommand::Status(a) => {
                 let r = client(&a.learner)
                     .await?
-                    .get_experiment(v1::GetExperimentRequest { experiment_id: a.id.clone() })
+                    .get_experiment(v1::GetExperimentRequest {
+                        experiment_id: a.id.clone(),
+                    })
                     .await
                     .map_err(|s| anyhow::anyhow!("{:?}: {}", s.code(), s.message()))?;
-                println!("{}", serde_json::to_string_pretty(&status_json(&r.into_inner()))?);
+                println!(
+                    "{}",
+                    serde_json::to_string_pretty(&status_json(&r.into_inner()))?
+                );
             }
         }
         Ok(())

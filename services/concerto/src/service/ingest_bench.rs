@@ -34,7 +34,9 @@ pub struct IngestBench {
 }
 
 pub fn run(a: IngestBench) -> Result<()> {
-    let rt = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
     rt.block_on(bench(a))
 }
 
@@ -44,12 +46,20 @@ async fn bench(a: IngestBench) -> Result<()> {
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
     let addr = listener.local_addr()?;
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let largs = LearnerArgs { listen: addr, data: data.clone(), metrics: None, checkpoint_secs: 1e9, no_wal: a.no_wal };
+    let largs = LearnerArgs {
+        listen: addr,
+        data: data.clone(),
+        metrics: None,
+        checkpoint_secs: 1e9,
+        no_wal: a.no_wal,
+    };
     let server = tokio::spawn(serve(largs, listener, async move {
         let _ = stop_rx.await;
     }));
     let url = format!("http://{addr}");
-    let ep = Endpoint::from_shared(url)?.connect_timeout(Duration::from_secs(5)).tcp_nodelay(true);
+    let ep = Endpoint::from_shared(url)?
+        .connect_timeout(Duration::from_secs(5))
+        .tcp_nodelay(true);
     let ch = loop {
         if let Ok(c) = ep.connect().await {
             break c;
@@ -67,15 +77,26 @@ async fn bench(a: IngestBench) -> Result<()> {
     };
     let id = loop {
         let r = ExperimentServiceClient::new(ch.clone())
-            .create_experiment(v1::CreateExperimentRequest { spec: Some(spec.clone()), experiment_id: "ingest-bench".into() })
+            .create_experiment(v1::CreateExperimentRequest {
+                spec: Some(spec.clone()),
+                experiment_id: "ingest-bench".into(),
+            })
             .await;
         match r {
             Ok(r) => break r.into_inner().experiment_id,
-            Err(s) if s.code() == tonic::Code::Unavailable => tokio::time::sleep(Duration::from_millis(50)).await,
+            Err(s) if s.code() == tonic::Code::Unavailable => {
+                tokio::time::sleep(Duration::from_millis(50)).await
+            }
             Err(s) => anyhow::bail!("create experiment: {}", s.message()),
         }
     };
-    let reg = LearnerServiceClient::new(ch.clone()).register(v1::RegisterRequest { experiment_id: id.clone(), worker_id: 0 }).await?.into_inner();
+    let reg = LearnerServiceClient::new(ch.clone())
+        .register(v1::RegisterRequest {
+            experiment_id: id.clone(),
+            worker_id: 0,
+        })
+        .await?
+        .into_inner();
     let od = reg.obs_dim as usize;
     let n = a.batch;
     let accepted = Arc::new(AtomicU64::new(0));
@@ -113,7 +134,10 @@ async fn bench(a: IngestBench) -> Result<()> {
                     }
                 }
             });
-            let mut acks = client.push_stream(ReceiverStream::new(rx)).await?.into_inner();
+            let mut acks = client
+                .push_stream(ReceiverStream::new(rx))
+                .await?
+                .into_inner();
             while let Some(ack) = acks.message().await? {
                 accepted.fetch_add(u64::from(ack.accepted), Ordering::Relaxed);
             }

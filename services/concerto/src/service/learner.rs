@@ -61,23 +61,33 @@ pub struct State {
 impl State {
     fn get(&self, id: &str) -> Result<Arc<Experiment>, Status> {
         if !self.ready.load(Ordering::Acquire) {
-            return Err(Status::unavailable("the learner is restoring its checkpoints; retry shortly"));
+            return Err(Status::unavailable(
+                "the learner is restoring its checkpoints; retry shortly",
+            ));
         }
         if id.is_empty() {
             return Err(Status::invalid_argument("experiment_id is empty"));
         }
         let map = self.experiments.read().unwrap_or_else(|e| e.into_inner());
-        map.get(id).cloned().ok_or_else(|| Status::not_found(format!("no experiment `{id}` on this learner")))
+        map.get(id)
+            .cloned()
+            .ok_or_else(|| Status::not_found(format!("no experiment `{id}` on this learner")))
     }
 }
 
 async fn ingest(exp: &Experiment, b: v1::TransitionBatch) -> Result<v1::PushAck, Status> {
     let (tx, rx) = oneshot::channel();
     let work = async {
-        exp.tx.send(Cmd::Ingest(Box::new(b), tx)).await.map_err(|_| Status::unavailable("experiment is shutting down"))?;
-        rx.await.map_err(|_| Status::internal("experiment thread dropped the batch"))?
+        exp.tx
+            .send(Cmd::Ingest(Box::new(b), tx))
+            .await
+            .map_err(|_| Status::unavailable("experiment is shutting down"))?;
+        rx.await
+            .map_err(|_| Status::internal("experiment thread dropped the batch"))?
     };
-    tokio::time::timeout(CORE_DEADLINE, work).await.map_err(|_| Status::unavailable("learner busy: batch not taken within 30 s; resend"))?
+    tokio::time::timeout(CORE_DEADLINE, work)
+        .await
+        .map_err(|_| Status::unavailable("learner busy: batch not taken within 30 s; resend"))?
 }
 
 pub struct Svc(pub Arc<State>);
@@ -85,31 +95,61 @@ pub struct Svc(pub Arc<State>);
 #[tonic::async_trait]
 impl ExperimentService for Svc {
     #[tracing::instrument(skip_all, fields(id = %r.get_ref().experiment_id))]
-    async fn create_experiment(&self, r: Request<v1::CreateExperimentRequest>) -> Result<Response<v1::CreateExperimentResponse>, Status> {
+    async fn create_experiment(
+        &self,
+        r: Request<v1::CreateExperimentRequest>,
+    ) -> Result<Response<v1::CreateExperimentResponse>, Status> {
         let st = &self.0;
         if !st.ready.load(Ordering::Acquire) {
-            return Err(Status::unavailable("the learner is restoring its checkpoints; retry shortly"));
+            return Err(Status::unavailable(
+                "the learner is restoring its checkpoints; retry shortly",
+            ));
         }
         let req = r.into_inner();
-        let spec = req.spec.ok_or_else(|| Status::invalid_argument("spec is missing"))?;
-        let cond: concerto_plant::NamedCondition =
-            spec.condition.parse().map_err(|e| Status::invalid_argument(format!("condition `{}`: {e}", spec.condition)))?;
+        let spec = req
+            .spec
+            .ok_or_else(|| Status::invalid_argument("spec is missing"))?;
+        let cond: concerto_plant::NamedCondition = spec.condition.parse().map_err(|e| {
+            Status::invalid_argument(format!("condition `{}`: {e}", spec.condition))
+        })?;
         if cond.condition().is_none() {
-            return Err(Status::invalid_argument("custom conditions are not supported by experiments; use a Table 1 condition"));
+            return Err(Status::invalid_argument(
+                "custom conditions are not supported by experiments; use a Table 1 condition",
+            ));
         }
         let id = if req.experiment_id.is_empty() {
-            format!("{}-seed{}-{}", spec.condition, spec.seed, std::process::id() as u64 ^ now_millis())
+            format!(
+                "{}-seed{}-{}",
+                spec.condition,
+                spec.seed,
+                std::process::id() as u64 ^ now_millis()
+            )
         } else {
             req.experiment_id.clone()
         };
-        if !id.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_') || id.len() > 128 {
-            return Err(Status::invalid_argument(format!("experiment id `{id}`: use at most 128 of [A-Za-z0-9_-]")));
+        if !id
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+            || id.len() > 128
+        {
+            return Err(Status::invalid_argument(format!(
+                "experiment id `{id}`: use at most 128 of [A-Za-z0-9_-]"
+            )));
         }
-        if let Some(e) = st.experiments.read().unwrap_or_else(|e| e.into_inner()).get(&id) {
+        if let Some(e) = st
+            .experiments
+            .read()
+            .unwrap_or_else(|e| e.into_inner())
+            .get(&id)
+        {
             if e.spec == spec {
-                return Ok(Response::new(v1::CreateExperimentResponse { experiment_id: id }));
+                return Ok(Response::new(v1::CreateExperimentResponse {
+                    experiment_id: id,
+                }));
             }
-            return Err(Status::already_exists(format!("experiment `{id}` exists with another spec")));
+            return Err(Status::already_exists(format!(
+                "experiment `{id}` exists with another spec"
+            )));
         }
         // Validate the spec before anything is written.
         let probe = tempdir_for(&st.data).map_err(|e| Status::internal(format!("{e:#}")))?;
@@ -119,21 +159,36 @@ impl ExperimentService for Svc {
         let (st2, id2, spec2) = (st.clone(), id.clone(), spec.clone());
         let exp = tokio::task::spawn_blocking(move || {
             std::fs::create_dir_all(&dir)?;
-            std::fs::write(dir.join("experiment.json"), serde_json::to_vec_pretty(&core::spec_json(&spec2))?)?;
+            std::fs::write(
+                dir.join("experiment.json"),
+                serde_json::to_vec_pretty(&core::spec_json(&spec2))?,
+            )?;
             core::start(&id2, spec2, &dir, &st2.opts, st2.metrics.clone())
         })
         .await
         .map_err(|e| Status::internal(e.to_string()))?
         .map_err(|e| Status::internal(format!("cannot create experiment: {e:#}")))?;
-        st.experiments.write().unwrap_or_else(|e| e.into_inner()).insert(id.clone(), exp);
+        st.experiments
+            .write()
+            .unwrap_or_else(|e| e.into_inner())
+            .insert(id.clone(), exp);
         tracing::info!(experiment = %id, "experiment created");
-        Ok(Response::new(v1::CreateExperimentResponse { experiment_id: id }))
+        Ok(Response::new(v1::CreateExperimentResponse {
+            experiment_id: id,
+        }))
     }
 
     #[tracing::instrument(skip_all, fields(id = %r.get_ref().experiment_id))]
-    async fn get_experiment(&self, r: Request<v1::GetExperimentRequest>) -> Result<Response<v1::ExperimentStatus>, Status> {
+    async fn get_experiment(
+        &self,
+        r: Request<v1::GetExperimentRequest>,
+    ) -> Result<Response<v1::ExperimentStatus>, Status> {
         let exp = self.0.get(&r.get_ref().experiment_id)?;
-        let s = exp.snapshot.lock().unwrap_or_else(|e| e.into_inner()).clone();
+        let s = exp
+            .snapshot
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone();
         let workers = s
             .ledger
             .workers
@@ -166,11 +221,17 @@ impl ExperimentService for Svc {
 }
 
 fn now_millis() -> u64 {
-    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_millis() as u64).unwrap_or(0) % 1_000_000
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_millis() as u64)
+        .unwrap_or(0)
+        % 1_000_000
 }
 
 fn tempdir_for(data: &std::path::Path) -> Result<PathBuf> {
-    let p = data.join("tmp").join(format!("probe-{}-{}", std::process::id(), now_millis()));
+    let p = data
+        .join("tmp")
+        .join(format!("probe-{}-{}", std::process::id(), now_millis()));
     std::fs::create_dir_all(&p)?;
     Ok(p)
 }
@@ -180,10 +241,17 @@ type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send + 'stati
 #[tonic::async_trait]
 impl LearnerService for Svc {
     #[tracing::instrument(skip_all, fields(id = %r.get_ref().experiment_id, worker = r.get_ref().worker_id))]
-    async fn register(&self, r: Request<v1::RegisterRequest>) -> Result<Response<v1::RegisterResponse>, Status> {
+    async fn register(
+        &self,
+        r: Request<v1::RegisterRequest>,
+    ) -> Result<Response<v1::RegisterResponse>, Status> {
         let req = r.into_inner();
         let exp = self.0.get(&req.experiment_id)?;
-        let s = exp.snapshot.lock().unwrap_or_else(|e| e.into_inner()).clone();
+        let s = exp
+            .snapshot
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone();
         let e = s.ledger.entry(req.worker_id);
         tracing::info!(experiment = %exp.id, worker = req.worker_id, last_sequence = e.last_sequence, "worker registered");
         Ok(Response::new(v1::RegisterResponse {
@@ -208,7 +276,10 @@ impl LearnerService for Svc {
     type PushStreamStream = BoxStream<v1::PushAck>;
 
     #[tracing::instrument(skip_all)]
-    async fn push_stream(&self, r: Request<Streaming<v1::TransitionBatch>>) -> Result<Response<Self::PushStreamStream>, Status> {
+    async fn push_stream(
+        &self,
+        r: Request<Streaming<v1::TransitionBatch>>,
+    ) -> Result<Response<Self::PushStreamStream>, Status> {
         let mut inbound = r.into_inner();
         let st = self.0.clone();
         let (tx, rx) = mpsc::channel::<Result<v1::PushAck, Status>>(64);
@@ -249,29 +320,47 @@ impl LearnerService for Svc {
 
 #[tonic::async_trait]
 impl PolicyService for Svc {
-    async fn latest_version(&self, r: Request<v1::LatestVersionRequest>) -> Result<Response<v1::LatestVersionResponse>, Status> {
+    async fn latest_version(
+        &self,
+        r: Request<v1::LatestVersionRequest>,
+    ) -> Result<Response<v1::LatestVersionResponse>, Status> {
         let exp = self.0.get(&r.get_ref().experiment_id)?;
-        Ok(Response::new(v1::LatestVersionResponse { version: *exp.version.borrow() }))
+        Ok(Response::new(v1::LatestVersionResponse {
+            version: *exp.version.borrow(),
+        }))
     }
 
     type GetPolicyStream = BoxStream<v1::PolicyChunk>;
 
     #[tracing::instrument(skip_all, fields(id = %r.get_ref().experiment_id, version = r.get_ref().version))]
-    async fn get_policy(&self, r: Request<v1::GetPolicyRequest>) -> Result<Response<Self::GetPolicyStream>, Status> {
+    async fn get_policy(
+        &self,
+        r: Request<v1::GetPolicyRequest>,
+    ) -> Result<Response<Self::GetPolicyStream>, Status> {
         let req = r.into_inner();
         let exp = self.0.get(&req.experiment_id)?;
-        let version = if req.version == 0 { *exp.version.borrow() } else { req.version };
+        let version = if req.version == 0 {
+            *exp.version.borrow()
+        } else {
+            req.version
+        };
         if version == 0 {
             return Err(Status::not_found("no policy version published yet"));
         }
         let store = exp.store.clone();
-        let (w, lineage) = tokio::task::spawn_blocking(move || -> Result<_, concerto_store::StoreError> {
-            Ok((store.weights(version)?, store.meta::<serde_json::Value>(version)?))
-        })
-        .await
-        .map_err(|e| Status::internal(e.to_string()))?
-        .map_err(|e| Status::internal(e.to_string()))?;
-        let w = w.ok_or_else(|| Status::not_found(format!("policy version {version} is not in the store")))?;
+        let (w, lineage) =
+            tokio::task::spawn_blocking(move || -> Result<_, concerto_store::StoreError> {
+                Ok((
+                    store.weights(version)?,
+                    store.meta::<serde_json::Value>(version)?,
+                ))
+            })
+            .await
+            .map_err(|e| Status::internal(e.to_string()))?
+            .map_err(|e| Status::internal(e.to_string()))?;
+        let w = w.ok_or_else(|| {
+            Status::not_found(format!("policy version {version} is not in the store"))
+        })?;
         let lineage_json = lineage.map(|l| l.to_string()).unwrap_or_default();
         let total = w.len() as u64;
         let mut chunks = Vec::with_capacity(w.len() / CHUNK_FLOATS + 1);
@@ -281,7 +370,11 @@ impl PolicyService for Svc {
                 total,
                 offset: (i * CHUNK_FLOATS) as u64,
                 weights: c.to_vec(),
-                lineage_json: if i == 0 { lineage_json.clone() } else { String::new() },
+                lineage_json: if i == 0 {
+                    lineage_json.clone()
+                } else {
+                    String::new()
+                },
             }));
         }
         Ok(Response::new(Box::pin(tokio_stream::iter(chunks))))
@@ -289,7 +382,10 @@ impl PolicyService for Svc {
 
     type WatchPolicyStream = BoxStream<v1::PolicyVersion>;
 
-    async fn watch_policy(&self, r: Request<v1::WatchPolicyRequest>) -> Result<Response<Self::WatchPolicyStream>, Status> {
+    async fn watch_policy(
+        &self,
+        r: Request<v1::WatchPolicyRequest>,
+    ) -> Result<Response<Self::WatchPolicyStream>, Status> {
         let req = r.into_inner();
         let exp = self.0.get(&req.experiment_id)?;
         let mut rx = exp.version.clone();
@@ -326,20 +422,41 @@ fn restore_all(st: &State) -> Result<()> {
         if !spec_path.exists() {
             continue;
         }
-        let id = dir.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
-        let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&spec_path)?).with_context(|| format!("{}", spec_path.display()))?;
-        let exp = core::start(&id, core::spec_from_json(&v), &dir, &st.opts, st.metrics.clone()).with_context(|| format!("restoring experiment `{id}`"))?;
-        st.experiments.write().unwrap_or_else(|e| e.into_inner()).insert(id, exp);
+        let id = dir
+            .file_name()
+            .map(|n| n.to_string_lossy().to_string())
+            .unwrap_or_default();
+        let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&spec_path)?)
+            .with_context(|| format!("{}", spec_path.display()))?;
+        let exp = core::start(
+            &id,
+            core::spec_from_json(&v),
+            &dir,
+            &st.opts,
+            st.metrics.clone(),
+        )
+        .with_context(|| format!("restoring experiment `{id}`"))?;
+        st.experiments
+            .write()
+            .unwrap_or_else(|e| e.into_inner())
+            .insert(id, exp);
     }
     Ok(())
 }
 
 /// Build the state, the services and the server; `bound` is an already bound listener.
-pub async fn serve(a: LearnerArgs, listener: tokio::net::TcpListener, shutdown: impl std::future::Future<Output = ()> + Send + 'static) -> Result<()> {
-    std::fs::create_dir_all(&a.data).with_context(|| format!("cannot create {}", a.data.display()))?;
+pub async fn serve(
+    a: LearnerArgs,
+    listener: tokio::net::TcpListener,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> Result<()> {
+    std::fs::create_dir_all(&a.data)
+        .with_context(|| format!("cannot create {}", a.data.display()))?;
     let metrics = Arc::new(Metrics::new()?);
     if let Some(addr) = a.metrics {
-        let l = tokio::net::TcpListener::bind(addr).await.with_context(|| format!("cannot bind metrics address {addr}"))?;
+        let l = tokio::net::TcpListener::bind(addr)
+            .await
+            .with_context(|| format!("cannot bind metrics address {addr}"))?;
         tokio::spawn(metrics::serve(l, metrics.clone()));
     }
     let st = Arc::new(State {
@@ -350,7 +467,9 @@ pub async fn serve(a: LearnerArgs, listener: tokio::net::TcpListener, shutdown: 
         ready: AtomicBool::new(false),
     });
     let (health, health_svc) = tonic_health::server::health_reporter();
-    health.set_service_status("", tonic_health::ServingStatus::NotServing).await;
+    health
+        .set_service_status("", tonic_health::ServingStatus::NotServing)
+        .await;
     let reflection = tonic_reflection::server::Builder::configure()
         .register_encoded_file_descriptor_set(concerto_proto::FILE_DESCRIPTOR_SET)
         .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
@@ -373,8 +492,15 @@ pub async fn serve(a: LearnerArgs, listener: tokio::net::TcpListener, shutdown: 
     let st2 = st.clone();
     tokio::task::spawn_blocking(move || restore_all(&st2)).await??;
     st.ready.store(true, Ordering::Release);
-    for name in ["", "concerto.v1.ExperimentService", "concerto.v1.LearnerService", "concerto.v1.PolicyService"] {
-        health.set_service_status(name, tonic_health::ServingStatus::Serving).await;
+    for name in [
+        "",
+        "concerto.v1.ExperimentService",
+        "concerto.v1.LearnerService",
+        "concerto.v1.PolicyService",
+    ] {
+        health
+            .set_service_status(name, tonic_health::ServingStatus::Serving)
+            .await;
     }
     tracing::info!(listen = %a.listen, "learner serving");
     eprintln!("learner serving on {}", a.listen);
@@ -387,7 +513,13 @@ pub async fn serve(a: LearnerArgs, listener: tokio::net::TcpListener, shutdown: 
         t.tick().await;
         loop {
             t.tick().await;
-            let exps: Vec<_> = st3.experiments.read().unwrap_or_else(|e| e.into_inner()).values().cloned().collect();
+            let exps: Vec<_> = st3
+                .experiments
+                .read()
+                .unwrap_or_else(|e| e.into_inner())
+                .values()
+                .cloned()
+                .collect();
             for e in exps {
                 let _ = e.tx.try_send(Cmd::Checkpoint(None));
             }
@@ -397,15 +529,25 @@ pub async fn serve(a: LearnerArgs, listener: tokio::net::TcpListener, shutdown: 
     shutdown.await;
     eprintln!("learner: shutting down, writing checkpoints");
     ticker.abort();
-    health.set_service_status("", tonic_health::ServingStatus::NotServing).await;
+    health
+        .set_service_status("", tonic_health::ServingStatus::NotServing)
+        .await;
     let _ = stop_tx.send(());
-    let exps: Vec<_> = st.experiments.read().unwrap_or_else(|e| e.into_inner()).values().cloned().collect();
+    let exps: Vec<_> = st
+        .experiments
+        .read()
+        .unwrap_or_else(|e| e.into_inner())
+        .values()
+        .cloned()
+        .collect();
     for e in exps {
         let (tx, rx) = oneshot::channel();
         if e.tx.send(Cmd::Shutdown(tx)).await.is_ok() {
             match tokio::time::timeout(Duration::from_secs(120), rx).await {
                 Ok(Ok(Ok(()))) => {}
-                Ok(Ok(Err(err))) => tracing::error!(experiment = %e.id, "final checkpoint failed: {err:#}"),
+                Ok(Ok(Err(err))) => {
+                    tracing::error!(experiment = %e.id, "final checkpoint failed: {err:#}")
+                }
                 _ => tracing::error!(experiment = %e.id, "final checkpoint did not finish"),
             }
         }
@@ -417,10 +559,11 @@ pub async fn serve(a: LearnerArgs, listener: tokio::net::TcpListener, shutdown: 
 pub async fn terminated() {
     #[cfg(unix)]
     {
-        let mut term = match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-            Ok(s) => s,
-            Err(_) => return std::future::pending().await,
-        };
+        let mut term =
+            match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+                Ok(s) => s,
+                Err(_) => return std::future::pending().await,
+            };
         tokio::select! {
             _ = term.recv() => {},
             _ = tokio::signal::ctrl_c() => {},
@@ -433,9 +576,13 @@ pub async fn terminated() {
 }
 
 pub fn run(a: LearnerArgs) -> Result<()> {
-    let rt = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
     rt.block_on(async {
-        let listener = tokio::net::TcpListener::bind(a.listen).await.with_context(|| format!("cannot listen on {}", a.listen))?;
+        let listener = tokio::net::TcpListener::bind(a.listen)
+            .await
+            .with_context(|| format!("cannot listen on {}", a.listen))?;
         serve(a, listener, terminated()).await
     })
 }

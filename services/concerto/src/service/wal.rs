@@ -39,7 +39,11 @@ pub fn segments(dir: &Path) -> Result<Vec<u64>> {
     }
     for e in std::fs::read_dir(dir)? {
         let name = e?.file_name().to_string_lossy().to_string();
-        if let Some(n) = name.strip_prefix("wal-").and_then(|s| s.strip_suffix(".log")).and_then(|s| s.parse().ok()) {
+        if let Some(n) = name
+            .strip_prefix("wal-")
+            .and_then(|s| s.strip_suffix(".log"))
+            .and_then(|s| s.parse().ok())
+        {
             v.push(n);
         }
     }
@@ -49,7 +53,9 @@ pub fn segments(dir: &Path) -> Result<Vec<u64>> {
 
 /// Every whole record of one segment (a torn or corrupt tail ends the segment).
 pub fn read_segment(path: &Path) -> Result<Vec<Vec<u8>>> {
-    let mut r = BufReader::new(File::open(path).with_context(|| format!("cannot open {}", path.display()))?);
+    let mut r = BufReader::new(
+        File::open(path).with_context(|| format!("cannot open {}", path.display()))?,
+    );
     let mut out = Vec::new();
     loop {
         let mut head = [0u8; 12];
@@ -72,7 +78,12 @@ impl Wal {
     /// Append to a new segment `segment` in `dir` (disabled: appends are no-ops).
     pub fn open(dir: &Path, segment: u64, enabled: bool) -> Result<Self> {
         std::fs::create_dir_all(dir)?;
-        let mut w = Wal { dir: dir.to_path_buf(), segment, out: None, enabled };
+        let mut w = Wal {
+            dir: dir.to_path_buf(),
+            segment,
+            out: None,
+            enabled,
+        };
         if enabled {
             w.start(segment)?;
         }
@@ -81,7 +92,11 @@ impl Wal {
 
     fn start(&mut self, segment: u64) -> Result<()> {
         let p = segment_path(&self.dir, segment);
-        let f = OpenOptions::new().create(true).append(true).open(&p).with_context(|| format!("cannot open {}", p.display()))?;
+        let f = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&p)
+            .with_context(|| format!("cannot open {}", p.display()))?;
         self.out = Some(BufWriter::with_capacity(1 << 20, f));
         self.segment = segment;
         Ok(())
@@ -89,7 +104,9 @@ impl Wal {
 
     /// Append one record and hand it to the OS (before the batch is acknowledged).
     pub fn append(&mut self, bytes: &[u8]) -> Result<()> {
-        let Some(out) = self.out.as_mut() else { return Ok(()) };
+        let Some(out) = self.out.as_mut() else {
+            return Ok(());
+        };
         out.write_all(&(bytes.len() as u32).to_le_bytes())?;
         out.write_all(&fnv1a(bytes).to_le_bytes())?;
         out.write_all(bytes)?;
@@ -137,7 +154,10 @@ mod tests {
         let p = segment_path(d.path(), 1);
         let mut f = OpenOptions::new().append(true).open(&p).unwrap();
         f.write_all(&[9, 0, 0, 0, 1, 2]).unwrap();
-        assert_eq!(read_segment(&p).unwrap(), vec![b"one".to_vec(), b"two".to_vec()]);
+        assert_eq!(
+            read_segment(&p).unwrap(),
+            vec![b"one".to_vec(), b"two".to_vec()]
+        );
         assert_eq!(segments(d.path()).unwrap(), vec![1]);
     }
 }

@@ -144,35 +144,79 @@ fn backoff(attempt: u32) -> Duration {
 
 async fn register(ch: &Channel, a: &WorkerArgs) -> Result<v1::RegisterResponse, tonic::Status> {
     let mut c = LearnerServiceClient::new(ch.clone());
-    Ok(c.register(req(v1::RegisterRequest { experiment_id: a.experiment.clone(), worker_id: a.worker_id }, RPC_DEADLINE)).await?.into_inner())
+    Ok(c.register(req(
+        v1::RegisterRequest {
+            experiment_id: a.experiment.clone(),
+            worker_id: a.worker_id,
+        },
+        RPC_DEADLINE,
+    ))
+    .await?
+    .into_inner())
 }
 
 async fn fetch_policy(ch: &Channel, exp: &str, version: u64) -> Result<(u64, Vec<f32>)> {
     let mut c = PolicyServiceClient::new(ch.clone());
-    let mut s = c.get_policy(req(v1::GetPolicyRequest { experiment_id: exp.to_string(), version }, RPC_DEADLINE)).await?.into_inner();
+    let mut s = c
+        .get_policy(req(
+            v1::GetPolicyRequest {
+                experiment_id: exp.to_string(),
+                version,
+            },
+            RPC_DEADLINE,
+        ))
+        .await?
+        .into_inner();
     let mut w = Vec::new();
     let mut got_version = version;
     let mut total = None;
-    while let Some(chunk) = tokio::time::timeout(RPC_DEADLINE, s.message()).await.context("policy download timed out")?? {
+    while let Some(chunk) = tokio::time::timeout(RPC_DEADLINE, s.message())
+        .await
+        .context("policy download timed out")??
+    {
         if chunk.offset != w.len() as u64 {
-            bail!("policy chunk at offset {} after {} floats", chunk.offset, w.len());
+            bail!(
+                "policy chunk at offset {} after {} floats",
+                chunk.offset,
+                w.len()
+            );
         }
         got_version = chunk.version;
         total = Some(chunk.total);
         w.extend_from_slice(&chunk.weights);
     }
     if total != Some(w.len() as u64) {
-        bail!("policy download incomplete: {} of {:?} floats", w.len(), total);
+        bail!(
+            "policy download incomplete: {} of {:?} floats",
+            w.len(),
+            total
+        );
     }
     Ok((got_version, w))
 }
 
 /// Keep the local policy at the learner's latest version.
-async fn poll_policies(ch: Channel, exp: String, spec: ActorSpec, slot: Arc<PolicySlot>, notify: Arc<tokio::sync::Notify>, period: Duration, stop: Arc<AtomicBool>) {
+async fn poll_policies(
+    ch: Channel,
+    exp: String,
+    spec: ActorSpec,
+    slot: Arc<PolicySlot>,
+    notify: Arc<tokio::sync::Notify>,
+    period: Duration,
+    stop: Arc<AtomicBool>,
+) {
     let mut have = 0u64;
     while !stop.load(Ordering::Relaxed) {
         let mut c = PolicyServiceClient::new(ch.clone());
-        let latest = c.latest_version(req(v1::LatestVersionRequest { experiment_id: exp.clone() }, RPC_DEADLINE)).await.map(|r| r.into_inner().version);
+        let latest = c
+            .latest_version(req(
+                v1::LatestVersionRequest {
+                    experiment_id: exp.clone(),
+                },
+                RPC_DEADLINE,
+            ))
+            .await
+            .map(|r| r.into_inner().version);
         if let Ok(v) = latest
             && v > have
         {
@@ -219,7 +263,12 @@ fn bench_thread(
             return true;
         }
         let version = pending[0].policy_version;
-        let o = Outgoing { transitions: std::mem::take(pending), version, avg: m.avg().unwrap_or(f64::NAN), env_steps: m.env_steps };
+        let o = Outgoing {
+            transitions: std::mem::take(pending),
+            version,
+            avg: m.avg().unwrap_or(f64::NAN),
+            env_steps: m.env_steps,
+        };
         tx.blocking_send(o).is_ok()
     };
     while (steps == 0 || step < steps) && !stop.load(Ordering::Relaxed) {
@@ -234,7 +283,11 @@ fn bench_thread(
         m.record(&report);
         step += 1;
         for t in buf.drain(..) {
-            if pending.first().is_some_and(|p| p.policy_version != t.policy_version) && !flush(&mut pending, &m) {
+            if pending
+                .first()
+                .is_some_and(|p| p.policy_version != t.policy_version)
+                && !flush(&mut pending, &m)
+            {
                 return Ok(BenchEnd { metrics: m });
             }
             pending.push(t);
@@ -273,7 +326,10 @@ struct Summary {
 pub fn run(a: WorkerArgs) -> Result<()> {
     anyhow::ensure!(a.batch >= 1, "--batch must be at least 1");
     anyhow::ensure!(a.buffer_batches >= 1, "--buffer-batches must be at least 1");
-    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build()?;
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()?;
     rt.block_on(run_async(a))
 }
 
@@ -287,7 +343,10 @@ async fn run_async(a: WorkerArgs) -> Result<()> {
         match ep.connect().await {
             Ok(ch) => match register(&ch, &a).await {
                 Ok(r) => break (ch, r),
-                Err(s) if s.code() == tonic::Code::NotFound || s.code() == tonic::Code::InvalidArgument => {
+                Err(s)
+                    if s.code() == tonic::Code::NotFound
+                        || s.code() == tonic::Code::InvalidArgument =>
+                {
                     bail!("learner refused registration: {}", s.message())
                 }
                 Err(s) => tracing::info!("register failed ({}), retrying", s.message()),
@@ -301,39 +360,74 @@ async fn run_async(a: WorkerArgs) -> Result<()> {
         attempt += 1;
     };
     if reg.condition != condition.name.to_string() {
-        bail!("this worker flies `{}` but experiment `{}` trains on `{}` (pass --condition {})", condition.name, a.experiment, reg.condition, reg.condition);
+        bail!(
+            "this worker flies `{}` but experiment `{}` trains on `{}` (pass --condition {})",
+            condition.name,
+            a.experiment,
+            reg.condition,
+            reg.condition
+        );
     }
-    let cfg: RunConfig = serde_json::from_str(&reg.run_config_json).context("learner sent an unreadable run configuration")?;
-    let spec: ActorSpec = serde_json::from_str(&reg.actor_spec_json).context("learner sent an unreadable actor spec")?;
-    let worker = Worker::new(a.worker_id, &cfg.rollout, &condition, &params, &realism, cfg.sac.seed)?;
+    let cfg: RunConfig = serde_json::from_str(&reg.run_config_json)
+        .context("learner sent an unreadable run configuration")?;
+    let spec: ActorSpec = serde_json::from_str(&reg.actor_spec_json)
+        .context("learner sent an unreadable actor spec")?;
+    let worker = Worker::new(
+        a.worker_id,
+        &cfg.rollout,
+        &condition,
+        &params,
+        &realism,
+        cfg.sac.seed,
+    )?;
     if worker_obs_dim(&cfg) != reg.obs_dim as usize {
-        bail!("observation size {} differs from the learner's {}", worker_obs_dim(&cfg), reg.obs_dim);
+        bail!(
+            "observation size {} differs from the learner's {}",
+            worker_obs_dim(&cfg),
+            reg.obs_dim
+        );
     }
 
-    let slot = Arc::new(PolicySlot { latest: AtomicU64::new(0), policy: Mutex::new(None) });
+    let slot = Arc::new(PolicySlot {
+        latest: AtomicU64::new(0),
+        policy: Mutex::new(None),
+    });
     // The bench starts with a policy, as in the embedded run (without one no transition is made).
     let t0 = Instant::now();
     loop {
         match fetch_policy(&ch, &a.experiment, 0).await {
             Ok((v, w)) => {
-                *slot.policy.lock().unwrap_or_else(|e| e.into_inner()) = Some((Policy::from_weights(&spec, &w)?, v));
+                *slot.policy.lock().unwrap_or_else(|e| e.into_inner()) =
+                    Some((Policy::from_weights(&spec, &w)?, v));
                 slot.latest.store(v, Ordering::Release);
                 break;
             }
-            Err(e) if t0.elapsed() > Duration::from_secs(60) => bail!("no policy from the learner: {e:#}"),
+            Err(e) if t0.elapsed() > Duration::from_secs(60) => {
+                bail!("no policy from the learner: {e:#}")
+            }
             Err(_) => tokio::time::sleep(Duration::from_millis(200)).await,
         }
     }
     let stop = Arc::new(AtomicBool::new(false));
     let notify = Arc::new(tokio::sync::Notify::new());
-    let poller = tokio::spawn(poll_policies(ch.clone(), a.experiment.clone(), spec.clone(), slot.clone(), notify.clone(), Duration::from_secs_f64(a.poll_secs.max(0.01)), stop.clone()));
+    let poller = tokio::spawn(poll_policies(
+        ch.clone(),
+        a.experiment.clone(),
+        spec.clone(),
+        slot.clone(),
+        notify.clone(),
+        Duration::from_secs_f64(a.poll_secs.max(0.01)),
+        stop.clone(),
+    ));
     let (btx, mut brx) = mpsc::channel::<Outgoing>(4);
     let env_steps = Arc::new(AtomicU64::new(0));
     let bench = {
         let (slot, stop, env_steps) = (slot.clone(), stop.clone(), env_steps.clone());
         let (steps, batch) = (a.steps, a.batch);
         let target = paper::pid_rl_value(condition.name);
-        std::thread::Builder::new().name("bench".into()).spawn(move || bench_thread(worker, steps, batch, slot, btx, stop, target, env_steps))?
+        std::thread::Builder::new()
+            .name("bench".into())
+            .spawn(move || bench_thread(worker, steps, batch, slot, btx, stop, target, env_steps))?
     };
 
     let mut st = WorkerStatusFile {
@@ -378,7 +472,10 @@ async fn run_async(a: WorkerArgs) -> Result<()> {
             let Ok(c) = ep.connect().await else { continue };
             match register(&c, &a).await {
                 Ok(r) => {
-                    while pending.front().is_some_and(|b| b.sequence <= r.last_sequence) {
+                    while pending
+                        .front()
+                        .is_some_and(|b| b.sequence <= r.last_sequence)
+                    {
                         pending.pop_front();
                     }
                     st.acked_transitions = r.accepted_transitions;
@@ -394,12 +491,18 @@ async fn run_async(a: WorkerArgs) -> Result<()> {
             }
         }
         first = false;
-        let mut client = LearnerServiceClient::new(ch.clone()).max_decoding_message_size(64 << 20).max_encoding_message_size(64 << 20);
+        let mut client = LearnerServiceClient::new(ch.clone())
+            .max_decoding_message_size(64 << 20)
+            .max_encoding_message_size(64 << 20);
         let (otx, orx) = mpsc::channel::<v1::TransitionBatch>(64);
         // Resend everything unacknowledged first, in order.
         let mut in_flight = 0usize;
         let resend: Vec<_> = pending.iter().cloned().collect();
-        let call = tokio::spawn(async move { client.push_stream(tokio_stream::wrappers::ReceiverStream::new(orx)).await });
+        let call = tokio::spawn(async move {
+            client
+                .push_stream(tokio_stream::wrappers::ReceiverStream::new(orx))
+                .await
+        });
         for b in resend {
             if otx.send(b).await.is_err() {
                 continue 'outer;
@@ -418,7 +521,8 @@ async fn run_async(a: WorkerArgs) -> Result<()> {
             if bench_done && pending.is_empty() {
                 break 'outer;
             }
-            let can_take = !bench_done && pending.len() < a.max_in_flight.max(1).min(a.buffer_batches);
+            let can_take =
+                !bench_done && pending.len() < a.max_in_flight.max(1).min(a.buffer_batches);
             let ack_wait = async {
                 if in_flight == 0 {
                     std::future::pending::<()>().await;
@@ -507,7 +611,9 @@ async fn run_async(a: WorkerArgs) -> Result<()> {
     stop.store(true, Ordering::Relaxed);
     st.pending_batches = pending.len();
     drop(brx);
-    let end = bench.join().map_err(|_| anyhow::anyhow!("bench thread panicked"))??;
+    let end = bench
+        .join()
+        .map_err(|_| anyhow::anyhow!("bench thread panicked"))??;
     poller.abort();
     st.env_steps = end.metrics.env_steps;
     st.finished = true;
@@ -516,7 +622,15 @@ async fn run_async(a: WorkerArgs) -> Result<()> {
     if let Some(out) = &a.out {
         std::fs::create_dir_all(out)?;
         let mut c = ExperimentServiceClient::new(ch.clone());
-        let status = c.get_experiment(req(v1::GetExperimentRequest { experiment_id: a.experiment.clone() }, RPC_DEADLINE)).await.map(|r| r.into_inner());
+        let status = c
+            .get_experiment(req(
+                v1::GetExperimentRequest {
+                    experiment_id: a.experiment.clone(),
+                },
+                RPC_DEADLINE,
+            ))
+            .await
+            .map(|r| r.into_inner());
         let updates = status.as_ref().map_or(0, |s| s.learner_step);
         let eval = match fetch_policy(&ch, &a.experiment, 0).await {
             Ok((_, w)) => {
