@@ -4,13 +4,16 @@
 # turns runs/ into docs/results.md and docs/img/*.png.
 #
 #   scripts/results.sh [GROUP...]     GROUP: core pure ablation seeds table4 (default: all, in that order)
-#   CONCERTO=path/to/concerto JOBS=2 STEPS=450000 scripts/results.sh core
+#   CONCERTO=path/to/concerto JOBS=2 STEPS=450000 RUNS=runs REPORT=1 scripts/results.sh core
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN="${CONCERTO:-target/release/concerto}"
 JOBS="${JOBS:-2}"
 STEPS="${STEPS:-450000}"
-CONDS="20hz-standard 40hz-standard 40hz-maneuvering 60hz-standard"
+RUNS="${RUNS:-runs}"
+# Runs shorter than the paper's 450k steps get the step count in their name.
+SUF=""; [ "$STEPS" = 450000 ] || SUF="-$STEPS"
+CONDS="${CONDS:-20hz-standard 40hz-standard 40hz-maneuvering 60hz-standard}"
 groups=("$@")
 [ "${#groups[@]}" -eq 0 ] && groups=(core pure ablation seeds table4)
 
@@ -20,9 +23,10 @@ jobs_for() {
         pure) for c in $CONDS; do echo "default-none-$c-s0 --condition $c --controller none --seed 0 --steps 20000"; done ;;
         ablation)
             for c in $CONDS; do
-                echo "default-pid-nocomposer-$c-s0 --condition $c --seed 0 --steps $STEPS --no-composer"
-                echo "paper-pid-$c-s0 --condition $c --seed 0 --steps $STEPS --preset paper"
-                echo "paper-pid-nocomposer-$c-s0 --condition $c --seed 0 --steps $STEPS --preset paper --no-composer"
+                [ -n "$SUF" ] && echo "default-pid-$c-s0$SUF --condition $c --seed 0 --steps $STEPS"
+                echo "default-pid-nocomposer-$c-s0$SUF --condition $c --seed 0 --steps $STEPS --no-composer"
+                echo "paper-pid-$c-s0$SUF --condition $c --seed 0 --steps $STEPS --preset paper"
+                echo "paper-pid-nocomposer-$c-s0$SUF --condition $c --seed 0 --steps $STEPS --preset paper --no-composer"
             done ;;
         seeds) for s in 1 2; do for c in $CONDS; do echo "default-pid-$c-s$s --condition $c --seed $s --steps $STEPS"; done; done ;;
         table4) for k in pi pd; do for c in $CONDS; do echo "default-$k-$c-s0 --condition $c --controller $k --seed 0 --steps $STEPS"; done; done ;;
@@ -30,12 +34,13 @@ jobs_for() {
     esac
 }
 
-mkdir -p runs
+mkdir -p "$RUNS"
 for g in "${groups[@]}"; do jobs_for "$g"; done | while read -r name args; do
-    [ -f "runs/$name/summary.json" ] && continue
+    [ -f "$RUNS/$name/summary.json" ] && continue
     echo "$name $args"
-done | xargs -P "$JOBS" -L 1 bash -c 'name=$0; "'"$BIN"'" train "$@" --out "runs/$name" > "runs/$name.log" 2>&1 && echo "done $name" || echo "FAILED $name (see runs/$name.log)"'
+done | xargs -P "$JOBS" -L 1 bash -c 'name=$0; "'"$BIN"'" train "$@" --out "'"$RUNS"'/$name" > "'"$RUNS"'/$name.log" 2>&1 && echo "done $name" || echo "FAILED $name"'
 
+[ "${REPORT:-1}" = 1 ] || exit 0
 mkdir -p docs/img
-"$BIN" report --runs runs --out docs/results.md --plots docs/img
+"$BIN" report --runs "$RUNS" --out docs/results.md --plots docs/img
 echo "wrote docs/results.md"

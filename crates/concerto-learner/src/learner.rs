@@ -19,7 +19,10 @@ pub struct LearnerConfig {
 
 impl Default for LearnerConfig {
     fn default() -> Self {
-        LearnerConfig { publish_every_updates: 100, composer: Some(ComposerConfig::default()) }
+        LearnerConfig {
+            publish_every_updates: 100,
+            composer: Some(ComposerConfig::default()),
+        }
     }
 }
 
@@ -43,7 +46,12 @@ pub struct Learner {
 }
 
 impl Learner {
-    pub fn new(cfg: LearnerConfig, sac_cfg: &SacConfig, layout: ObsLayout, device: &Device) -> Result<Self, LearnerError> {
+    pub fn new(
+        cfg: LearnerConfig,
+        sac_cfg: &SacConfig,
+        layout: ObsLayout,
+        device: &Device,
+    ) -> Result<Self, LearnerError> {
         let sac = Sac::new(sac_cfg, layout, 4, device)?;
         let composer = match &cfg.composer {
             Some(c) => {
@@ -52,7 +60,16 @@ impl Learner {
             }
             None => None,
         };
-        Ok(Learner { cfg, sac, composer, version: 0, updates_at_publish: 0, accepted: 0, last_stats: None, pending_initial: true })
+        Ok(Learner {
+            cfg,
+            sac,
+            composer,
+            version: 0,
+            updates_at_publish: 0,
+            accepted: 0,
+            last_stats: None,
+            pending_initial: true,
+        })
     }
 
     pub fn sac(&self) -> &Sac {
@@ -80,12 +97,25 @@ impl Learner {
         for (index, t) in batch.iter().enumerate() {
             let bad = |reason: String| LearnerError::BadTransition { index, reason };
             if t.obs.len() != layout_dim || t.next_obs.len() != layout_dim {
-                return Err(bad(format!("observation length {} / {} (expected {layout_dim})", t.obs.len(), t.next_obs.len())));
+                return Err(bad(format!(
+                    "observation length {} / {} (expected {layout_dim})",
+                    t.obs.len(),
+                    t.next_obs.len()
+                )));
             }
             if t.action.len() != 4 {
-                return Err(bad(format!("action length {} (expected 4)", t.action.len())));
+                return Err(bad(format!(
+                    "action length {} (expected 4)",
+                    t.action.len()
+                )));
             }
-            if !t.reward.is_finite() || t.obs.iter().chain(&t.next_obs).chain(&t.action).any(|v| !v.is_finite()) {
+            if !t.reward.is_finite()
+                || t.obs
+                    .iter()
+                    .chain(&t.next_obs)
+                    .chain(&t.action)
+                    .any(|v| !v.is_finite())
+            {
                 return Err(bad("non-finite value".into()));
             }
             if t.action.iter().any(|a| a.abs() > 1.0) {
@@ -93,7 +123,8 @@ impl Learner {
             }
         }
         for t in batch {
-            self.sac.push(&t.obs, &t.action, t.reward, &t.next_obs, t.done)?;
+            self.sac
+                .push(&t.obs, &t.action, t.reward, &t.next_obs, t.done)?;
             if let Some((_, w)) = self.composer.as_mut() {
                 w.push(-f64::from(t.reward));
             }
@@ -117,7 +148,12 @@ impl Learner {
     pub fn maybe_publish(&mut self) -> Result<Option<Publication>, LearnerError> {
         if self.pending_initial {
             self.pending_initial = false;
-            return Ok(Some(self.publish(self.sac.actor_weights(), Vec::new(), "init".into(), None)));
+            return Ok(Some(self.publish(
+                self.sac.actor_weights(),
+                Vec::new(),
+                "init".into(),
+                None,
+            )));
         }
         if let Some((composer, window)) = self.composer.as_mut()
             && window.is_due()
@@ -125,23 +161,44 @@ impl Learner {
             let pi = self.sac.actor_weights();
             let d = composer.compose(window.as_slice(), &pi)?;
             window.mark_composed();
-            tracing::info!(branch = d.branch.as_str(), v_curr = d.v_curr, slope = d.slope, "composer decision");
+            tracing::info!(
+                branch = d.branch.as_str(),
+                v_curr = d.v_curr,
+                slope = d.slope,
+                "composer decision"
+            );
             if d.weights != pi {
                 self.sac.set_actor_weights(&d.weights)?;
             }
             let stats = (d.v_curr, d.slope, d.intercept, d.c_sca);
             let parents = vec![self.version];
-            return Ok(Some(self.publish(d.weights, parents, d.branch.as_str().to_string(), Some(stats))));
+            return Ok(Some(self.publish(
+                d.weights,
+                parents,
+                d.branch.as_str().to_string(),
+                Some(stats),
+            )));
         }
         let updates = self.sac.num_updates();
         if updates >= self.updates_at_publish + self.cfg.publish_every_updates {
             let parents = vec![self.version];
-            return Ok(Some(self.publish(self.sac.actor_weights(), parents, "sac".into(), None)));
+            return Ok(Some(self.publish(
+                self.sac.actor_weights(),
+                parents,
+                "sac".into(),
+                None,
+            )));
         }
         Ok(None)
     }
 
-    fn publish(&mut self, weights: Vec<f32>, parents: Vec<u64>, branch: String, stats: Option<(f64, f64, f64, Option<f64>)>) -> Publication {
+    fn publish(
+        &mut self,
+        weights: Vec<f32>,
+        parents: Vec<u64>,
+        branch: String,
+        stats: Option<(f64, f64, f64, Option<f64>)>,
+    ) -> Publication {
         self.version += 1;
         self.updates_at_publish = self.sac.num_updates();
         let lineage = Lineage {

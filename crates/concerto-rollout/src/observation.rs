@@ -79,7 +79,10 @@ mod tests {
         assert_eq!(o.len(), layout.obs_dim());
         let a = r.amplitudes()[0];
         assert!((o[0] as f64 - r.angles(3.0 * DT)[0] / a).abs() < 1e-6);
-        assert!((o[8] as f64 - 0.2 / a).abs() < 1e-6, "most recent angle first");
+        assert!(
+            (o[8] as f64 - 0.2 / a).abs() < 1e-6,
+            "most recent angle first"
+        );
         assert!((o[12] as f64 - 0.1 / a).abs() < 1e-6);
         assert_eq!(o[16], 0.5, "most recent torque first, ÷ 0.5");
         assert_eq!(o[20], 1.0);

@@ -1,8 +1,13 @@
 //! One worker's loop, one 0.5 ms step per call: the slot owner acts, the plant advances, and every
 //! pair (policy slot → next policy slot) becomes a [`Transition`].
 
-use concerto_control::{ClosedLoop, EpisodeStats, EpisodeSummary, Pid, SafetySupervisor, Schedule, SimBench, SlotOwner};
-use concerto_plant::{BenchRealism, Condition, DEG, DT, PerWing, PlantParams, RealisticBench, Reference, TandemWingPlant};
+use concerto_control::{
+    ClosedLoop, EpisodeStats, EpisodeSummary, Pid, SafetySupervisor, Schedule, SimBench, SlotOwner,
+};
+use concerto_plant::{
+    BenchRealism, Condition, DEG, DT, PerWing, PlantParams, RealisticBench, Reference,
+    TandemWingPlant,
+};
 use concerto_sac::Policy;
 use rand::SeedableRng;
 use rand::rngs::StdRng;
@@ -49,19 +54,28 @@ pub struct Worker {
 }
 
 /// Build the loop a worker (or an evaluation) runs.
-fn build_loop(cfg: &RolloutConfig, condition: &Condition, params: &PlantParams, realism: &BenchRealism) -> Result<ClosedLoop<SimBench>, RolloutError> {
+fn build_loop(
+    cfg: &RolloutConfig,
+    condition: &Condition,
+    params: &PlantParams,
+    realism: &BenchRealism,
+) -> Result<ClosedLoop<SimBench>, RolloutError> {
     let params = realism.perturb_params(params)?;
     let plant = RealisticBench::new(TandemWingPlant::new(&params, condition)?, realism.clone())?;
     let reference = Reference::new(condition);
     let (schedule, classical, supervisor) = match cfg.controller.kind() {
         Some(kind) => {
             let pid = Pid::new(kind.default_gains(), 2.0 * DT, cfg.classical_clamp)?;
-            let sup = cfg.supervisor_deg.map(|d| SafetySupervisor { threshold_rad: d * DEG });
+            let sup = cfg.supervisor_deg.map(|d| SafetySupervisor {
+                threshold_rad: d * DEG,
+            });
             (Schedule::Interleaved, Some(pid), sup)
         }
         None => (Schedule::PolicyOnly, None, None),
     };
-    Ok(ClosedLoop::new(plant, reference, schedule, classical, supervisor)?)
+    Ok(ClosedLoop::new(
+        plant, reference, schedule, classical, supervisor,
+    )?)
 }
 
 impl Worker {
@@ -74,7 +88,10 @@ impl Worker {
         seed: u64,
     ) -> Result<Self, RolloutError> {
         if !(cfg.torque_scale.is_finite() && cfg.torque_scale > 0.0) {
-            return Err(RolloutError::Invalid { field: "torque_scale", reason: format!("must be positive, got {}", cfg.torque_scale) });
+            return Err(RolloutError::Invalid {
+                field: "torque_scale",
+                reason: format!("must be positive, got {}", cfg.torque_scale),
+            });
         }
         let cl = build_loop(cfg, condition, params, realism)?;
         let obs = ObservationBuilder::new(cfg.layout(), cl.reference(), cfg.torque_scale);
@@ -84,7 +101,7 @@ impl Worker {
             cl,
             obs,
             policy: None,
-            rng: StdRng::seed_from_u64(seed ^ (u64::from(id) << 32) ^ 0x5eed_0f_c0ce_27),
+            rng: StdRng::seed_from_u64(seed ^ (u64::from(id) << 32) ^ 0x5eed_0fc0_ce27),
             pending: None,
             obs_buf: Vec::new(),
             env_steps: 0,
@@ -133,7 +150,13 @@ impl Worker {
             if let Some((policy, version)) = &self.policy {
                 let a = policy.act(&self.obs_buf, Some(&mut self.rng));
                 torque = a.map(|v| f64::from(v) * self.cfg.torque_scale);
-                self.pending = Some(Pending { obs: self.obs_buf.clone(), action: a.to_vec(), cost_sum: 0.0, steps: 0, version: *version });
+                self.pending = Some(Pending {
+                    obs: self.obs_buf.clone(),
+                    action: a.to_vec(),
+                    cost_sum: 0.0,
+                    steps: 0,
+                    version: *version,
+                });
             }
         }
         let o = self.cl.step(torque)?;
@@ -150,20 +173,39 @@ impl Worker {
         if o.terminated {
             self.terminations += 1;
             if let Some(p) = self.pending.take() {
-                self.obs.build(k + 1, self.cl.reference(), &mut self.obs_buf);
+                self.obs
+                    .build(k + 1, self.cl.reference(), &mut self.obs_buf);
                 out.push(finish(p, self.obs_buf.clone(), true));
             }
-            tracing::debug!(worker = self.id, env_step = self.env_steps, "episode terminated, bench reset");
+            tracing::debug!(
+                worker = self.id,
+                env_step = self.env_steps,
+                "episode terminated, bench reset"
+            );
             self.cl.reset();
             self.obs.reset(self.cl.measure().phi);
         }
-        Ok(SlotReport { env_step: self.env_steps, owner: o.owner, overridden: o.overridden, cost: o.cost, errors: o.errors, terminated: o.terminated })
+        Ok(SlotReport {
+            env_step: self.env_steps,
+            owner: o.owner,
+            overridden: o.overridden,
+            cost: o.cost,
+            errors: o.errors,
+            terminated: o.terminated,
+        })
     }
 }
 
 fn finish(p: Pending, next_obs: Vec<f32>, done: bool) -> Transition {
     let steps = p.steps.max(1) as f64;
-    Transition { obs: p.obs, action: p.action, reward: (-(p.cost_sum / steps)) as f32, next_obs, done, policy_version: p.version }
+    Transition {
+        obs: p.obs,
+        action: p.action,
+        reward: (-(p.cost_sum / steps)) as f32,
+        next_obs,
+        done,
+        policy_version: p.version,
+    }
 }
 
 /// The deterministic policy (tanh of the mean) from a fresh start, scored as the baselines are:

@@ -47,23 +47,39 @@ fn f32s_to_bytes(w: &[f32]) -> Vec<u8> {
 
 fn bytes_to_f32s(b: &[u8]) -> Result<Vec<f32>, StoreError> {
     if !b.len().is_multiple_of(4) {
-        return Err(StoreError::Corrupt(format!("weight blob of {} bytes is not whole f32s", b.len())));
+        return Err(StoreError::Corrupt(format!(
+            "weight blob of {} bytes is not whole f32s",
+            b.len()
+        )));
     }
-    Ok(b.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect())
+    Ok(b.chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect())
 }
 
 impl PolicyStore {
     /// Open (or create) the store in directory `path`.
     pub fn open(path: &Path) -> Result<Self, StoreError> {
-        let db = sled::open(path).map_err(|source| StoreError::Open { path: path.display().to_string(), source })?;
-        Ok(PolicyStore { meta: db.open_tree("meta")?, weights: db.open_tree("weights")?, info: db.open_tree("info")?, db })
+        let db = sled::open(path).map_err(|source| StoreError::Open {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Ok(PolicyStore {
+            meta: db.open_tree("meta")?,
+            weights: db.open_tree("weights")?,
+            info: db.open_tree("info")?,
+            db,
+        })
     }
 
     /// The latest stored version.
     pub fn latest(&self) -> Result<Option<u64>, StoreError> {
         match self.meta.last()? {
             Some((k, _)) => {
-                let b: [u8; 8] = k.as_ref().try_into().map_err(|_| StoreError::Corrupt("version key is not 8 bytes".into()))?;
+                let b: [u8; 8] = k
+                    .as_ref()
+                    .try_into()
+                    .map_err(|_| StoreError::Corrupt("version key is not 8 bytes".into()))?;
                 Ok(Some(u64::from_be_bytes(b)))
             }
             None => Ok(None),
@@ -71,7 +87,12 @@ impl PolicyStore {
     }
 
     /// Store one version atomically; `version` must be newer than every stored one.
-    pub fn put<M: Serialize>(&self, version: u64, meta: &M, weights: &[f32]) -> Result<(), StoreError> {
+    pub fn put<M: Serialize>(
+        &self,
+        version: u64,
+        meta: &M,
+        weights: &[f32],
+    ) -> Result<(), StoreError> {
         if let Some(latest) = self.latest()?
             && version <= latest
         {
@@ -87,7 +108,9 @@ impl PolicyStore {
             })
             .map_err(|e| match e {
                 sled::transaction::TransactionError::Storage(s) => StoreError::Sled(s),
-                sled::transaction::TransactionError::Abort(()) => StoreError::Corrupt("transaction aborted".into()),
+                sled::transaction::TransactionError::Abort(()) => {
+                    StoreError::Corrupt("transaction aborted".into())
+                }
             })?;
         Ok(())
     }
@@ -95,7 +118,9 @@ impl PolicyStore {
     /// Metadata of one version.
     pub fn meta<M: DeserializeOwned>(&self, version: u64) -> Result<Option<M>, StoreError> {
         match self.meta.get(key(version))? {
-            Some(b) => Ok(Some(serde_json::from_slice(&b).map_err(|e| StoreError::Corrupt(e.to_string()))?)),
+            Some(b) => Ok(Some(
+                serde_json::from_slice(&b).map_err(|e| StoreError::Corrupt(e.to_string()))?,
+            )),
             None => Ok(None),
         }
     }
@@ -121,13 +146,16 @@ impl PolicyStore {
 
     /// Run-level record (e.g. the actor spec every version shares), by name.
     pub fn set_info<M: Serialize>(&self, name: &str, value: &M) -> Result<(), StoreError> {
-        self.info.insert(name.as_bytes(), serde_json::to_vec(value)?)?;
+        self.info
+            .insert(name.as_bytes(), serde_json::to_vec(value)?)?;
         Ok(())
     }
 
     pub fn info<M: DeserializeOwned>(&self, name: &str) -> Result<Option<M>, StoreError> {
         match self.info.get(name.as_bytes())? {
-            Some(b) => Ok(Some(serde_json::from_slice(&b).map_err(|e| StoreError::Corrupt(e.to_string()))?)),
+            Some(b) => Ok(Some(
+                serde_json::from_slice(&b).map_err(|e| StoreError::Corrupt(e.to_string()))?,
+            )),
             None => Ok(None),
         }
     }
@@ -148,9 +176,17 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let s = PolicyStore::open(dir.path()).unwrap();
         assert_eq!(s.latest().unwrap(), None);
-        s.put(1, &serde_json::json!({"branch": "init"}), &[1.0, -2.5]).unwrap();
-        s.put(2, &serde_json::json!({"branch": "sac"}), &[3.0]).unwrap();
-        assert!(matches!(s.put(2, &serde_json::json!({}), &[0.0]), Err(StoreError::NotNewer { version: 2, latest: 2 })));
+        s.put(1, &serde_json::json!({"branch": "init"}), &[1.0, -2.5])
+            .unwrap();
+        s.put(2, &serde_json::json!({"branch": "sac"}), &[3.0])
+            .unwrap();
+        assert!(matches!(
+            s.put(2, &serde_json::json!({}), &[0.0]),
+            Err(StoreError::NotNewer {
+                version: 2,
+                latest: 2
+            })
+        ));
         assert_eq!(s.latest().unwrap(), Some(2));
         assert_eq!(s.weights(1).unwrap().unwrap(), vec![1.0, -2.5]);
         let all: Vec<serde_json::Value> = s.list().unwrap();

@@ -51,11 +51,19 @@ fn sac(a: SacBench) -> Result<()> {
     let layout = concerto_rollout::RolloutConfig::default().layout();
     let r = concerto_sac::bench_updates(&cfg, layout, a.seconds)?;
     if a.json {
-        println!("{}", serde_json::json!({ "updates_per_second": r.updates_per_second, "inference_us": r.inference_us }));
+        println!(
+            "{}",
+            serde_json::json!({ "updates_per_second": r.updates_per_second, "inference_us": r.inference_us })
+        );
     } else {
         println!(
             "sac ({} preset, {:?} actor, batch {}): {:.0} updates/s; inference {:.2} µs deterministic, {:.2} µs stochastic (batch 1)",
-            a.preset, cfg.actor, cfg.batch_size, r.updates_per_second, r.inference_us, r.inference_stochastic_us
+            a.preset,
+            cfg.actor,
+            cfg.batch_size,
+            r.updates_per_second,
+            r.inference_us,
+            r.inference_stochastic_us
         );
     }
     Ok(())
@@ -64,7 +72,10 @@ fn sac(a: SacBench) -> Result<()> {
 /// CPU time consumed by the calling thread, s. Wall time on a shared 2-core machine counts the time
 /// other processes held the core; the thread's CPU time does not.
 pub fn thread_cpu_seconds() -> f64 {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
     // SAFETY: clock_gettime writes one timespec into the pointer it is given.
     let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
     if rc != 0 {
@@ -95,7 +106,10 @@ fn plant(a: PlantBench) -> Result<()> {
     let sps = steps as f64 / cpu;
     let wall_sps = steps as f64 / wall;
     if a.json {
-        println!("{}", serde_json::json!({ "steps_per_second": sps, "wall_steps_per_second": wall_sps }));
+        println!(
+            "{}",
+            serde_json::json!({ "steps_per_second": sps, "wall_steps_per_second": wall_sps })
+        );
     } else {
         println!(
             "plant: {sps:.0} steps/s of thread CPU time ({:.2} µs per 0.5 ms step); {wall_sps:.0} steps/s of wall time",

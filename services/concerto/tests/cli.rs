@@ -3,20 +3,27 @@
 use std::process::Command;
 
 fn concerto(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_concerto")).args(args).output().expect("run concerto")
+    Command::new(env!("CARGO_BIN_EXE_concerto"))
+        .args(args)
+        .output()
+        .expect("run concerto")
 }
 
 #[test]
 fn baseline_reproduces_the_spec_table_to_three_digits() {
     let out = concerto(&["baseline", "--json"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let rows = v["rows"].as_array().unwrap();
     assert_eq!(rows.len(), 16);
     // plant-spec §8, in Table 3/4 order per condition: PID 1000, PID 2000, PI 1000, PD 1000.
     let spec = [
-        0.0701, 0.0345, 0.0745, 0.0701, 0.2486, 0.1294, 0.2791, 0.2486, 0.2603, 0.1333, 0.2953, 0.2603, 0.4645, 0.2574, 0.5819,
-        0.4645,
+        0.0701, 0.0345, 0.0745, 0.0701, 0.2486, 0.1294, 0.2791, 0.2486, 0.2603, 0.1333, 0.2953,
+        0.2603, 0.4645, 0.2574, 0.5819, 0.4645,
     ];
     let mut within = 0;
     for (r, want) in rows.iter().zip(spec) {
@@ -27,7 +34,10 @@ fn baseline_reproduces_the_spec_table_to_three_digits() {
             within += 1;
         }
     }
-    assert!(within >= 13, "only {within} cells within ±25 % of the paper");
+    assert!(
+        within >= 13,
+        "only {within} cells within ±25 % of the paper"
+    );
     let avg = |i: usize| rows[i]["avg_reward"].as_f64().unwrap();
     for c in 0..4 {
         assert!(avg(4 * c + 1) < avg(4 * c), "2000 Hz below 1000 Hz");
@@ -41,8 +51,21 @@ fn baseline_reproduces_the_spec_table_to_three_digits() {
 fn trace_rows_parse_back_to_the_printed_floats() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("t.csv");
-    let out = concerto(&["simulate", "--condition", "20hz-standard", "--steps", "50", "--trace", path.to_str().unwrap(), "--json"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = concerto(&[
+        "simulate",
+        "--condition",
+        "20hz-standard",
+        "--steps",
+        "50",
+        "--trace",
+        path.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let text = std::fs::read_to_string(&path).unwrap();
     let mut lines = text.lines();
     let header = lines.next().unwrap();
@@ -63,18 +86,51 @@ fn trace_rows_parse_back_to_the_printed_floats() {
 #[test]
 fn bad_input_is_one_readable_line_and_a_failure() {
     for args in [
-        vec!["simulate", "--condition", "custom", "--frequency", "40", "--amplitudes", "60,95,60,60"],
-        vec!["simulate", "--condition", "custom", "--frequency", "-3", "--amplitudes", "60,60,60,60"],
-        vec!["simulate", "--condition", "custom", "--amplitudes", "60,60,60,60"],
+        vec![
+            "simulate",
+            "--condition",
+            "custom",
+            "--frequency",
+            "40",
+            "--amplitudes",
+            "60,95,60,60",
+        ],
+        vec![
+            "simulate",
+            "--condition",
+            "custom",
+            "--frequency",
+            "-3",
+            "--amplitudes",
+            "60,60,60,60",
+        ],
+        vec![
+            "simulate",
+            "--condition",
+            "custom",
+            "--amplitudes",
+            "60,60,60,60",
+        ],
         vec!["simulate", "--rate", "1500"],
         vec!["simulate", "--params", "/nonexistent/plant.toml"],
     ] {
         let out = concerto(&args);
         assert!(!out.status.success(), "{args:?} should fail");
         let err = String::from_utf8_lossy(&out.stderr);
-        assert!(err.trim().lines().count() == 1 || err.contains("Usage"), "{args:?}: {err}");
+        assert!(
+            err.trim().lines().count() == 1 || err.contains("Usage"),
+            "{args:?}: {err}"
+        );
     }
-    let out = concerto(&["simulate", "--condition", "custom", "--frequency", "40", "--amplitudes", "60,95,60,60"]);
+    let out = concerto(&[
+        "simulate",
+        "--condition",
+        "custom",
+        "--frequency",
+        "40",
+        "--amplitudes",
+        "60,95,60,60",
+    ]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("amplitudes[2]"));
 }
 

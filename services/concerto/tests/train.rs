@@ -3,14 +3,31 @@
 use std::process::Command;
 
 fn concerto(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_concerto")).args(args).output().expect("run concerto")
+    Command::new(env!("CARGO_BIN_EXE_concerto"))
+        .args(args)
+        .output()
+        .expect("run concerto")
 }
 
 fn train(dir: &std::path::Path, extra: &[&str]) -> serde_json::Value {
-    let mut args = vec!["train", "--condition", "20hz-standard", "--steps", "6000", "--seed", "7", "--out", dir.to_str().unwrap()];
+    let mut args = vec![
+        "train",
+        "--condition",
+        "20hz-standard",
+        "--steps",
+        "6000",
+        "--seed",
+        "7",
+        "--out",
+        dir.to_str().unwrap(),
+    ];
     args.extend_from_slice(extra);
     let out = concerto(&args);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap()
 }
 
@@ -44,7 +61,10 @@ fn same_seed_gives_identical_metrics_and_summary_has_every_field() {
     }
     assert_eq!(s.as_object().unwrap().len(), 14, "exactly the named fields");
     assert_eq!(s["env_steps"], 6000);
-    assert_eq!(s["damage_events"], 0, "interleaved training never reaches 90°");
+    assert_eq!(
+        s["damage_events"], 0,
+        "interleaved training never reaches 90°"
+    );
     assert!(s["first500_mean_abs_error_deg"].as_f64().unwrap() < 10.0);
 
     let c = tempfile::tempdir().unwrap();
@@ -58,7 +78,11 @@ fn policy_log_lists_every_version_with_lineage() {
     let d = tempfile::tempdir().unwrap();
     train(d.path(), &[]);
     let out = concerto(&["policy", "log", d.path().to_str().unwrap(), "--json"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let log: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).unwrap();
     assert!(log.len() >= 2);
     assert_eq!(log[0]["branch"], "init");
@@ -69,8 +93,18 @@ fn policy_log_lists_every_version_with_lineage() {
         }
     }
     let f = d.path().join("a.safetensors");
-    let out = concerto(&["policy", "export", d.path().to_str().unwrap(), "2", f.to_str().unwrap()]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = concerto(&[
+        "policy",
+        "export",
+        d.path().to_str().unwrap(),
+        "2",
+        f.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert!(std::fs::metadata(&f).unwrap().len() > 1000);
     let out = concerto(&["policy", "show", d.path().to_str().unwrap(), "999999"]);
     assert!(!out.status.success());

@@ -57,11 +57,18 @@ fn read_run(dir: &Path) -> Result<Run> {
     }
     let first_termination = std::fs::read_to_string(dir.join("terminations.csv"))
         .ok()
-        .and_then(|t| t.lines().nth(1).and_then(|l| l.split(',').next()?.parse().ok()));
+        .and_then(|t| {
+            t.lines()
+                .nth(1)
+                .and_then(|l| l.split(',').next()?.parse().ok())
+        });
     Ok(Run {
         summary,
         preset: cfg["preset"].as_str().unwrap_or("?").to_string(),
-        controller: cfg["rollout"]["controller"].as_str().unwrap_or("?").to_string(),
+        controller: cfg["rollout"]["controller"]
+            .as_str()
+            .unwrap_or("?")
+            .to_string(),
         composer: !cfg["learner"]["composer"].is_null(),
         curve,
         first_termination,

@@ -23,13 +23,20 @@ pub struct ReportArgs {
     #[arg(long)]
     pub plots: Option<PathBuf>,
     /// TTF font for the figures' text.
-    #[arg(long, default_value = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf")]
+    #[arg(
+        long,
+        default_value = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf"
+    )]
     pub font: PathBuf,
 }
 
 pub fn run(a: ReportArgs) -> Result<()> {
     let runs = collect::collect(&a.runs)?;
-    anyhow::ensure!(!runs.is_empty(), "no run directories with summary.json under {}", a.runs.display());
+    anyhow::ensure!(
+        !runs.is_empty(),
+        "no run directories with summary.json under {}",
+        a.runs.display()
+    );
     let baselines = crate::baseline::rows(&concerto_plant::PlantParams::default(), 4000)?;
     let mut md = tables::render(&runs, &baselines);
     if let Some(dir) = &a.plots {
@@ -37,14 +44,21 @@ pub fn run(a: ReportArgs) -> Result<()> {
         let figs = plots::render(&runs, &baselines, dir, &a.font)?;
         md.push_str("\n## Figures\n\n");
         // Links relative to the markdown file, so docs/results.md shows docs/img/*.png.
-        let base = a.out.as_ref().and_then(|p| p.parent()).map(|p| p.to_path_buf()).unwrap_or_default();
+        let base = a
+            .out
+            .as_ref()
+            .and_then(|p| p.parent())
+            .map(|p| p.to_path_buf())
+            .unwrap_or_default();
         for f in figs {
             let link = f.path.strip_prefix(&base).unwrap_or(&f.path);
             md.push_str(&format!("![{}]({})\n\n", f.caption, link.display()));
         }
     }
     match &a.out {
-        Some(p) => std::fs::write(p, md).with_context(|| format!("cannot write {}", p.display()))?,
+        Some(p) => {
+            std::fs::write(p, md).with_context(|| format!("cannot write {}", p.display()))?
+        }
         None => print!("{md}"),
     }
     Ok(())

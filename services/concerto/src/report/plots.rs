@@ -16,14 +16,26 @@ pub struct Figure {
 }
 
 fn register_font(font: &Path) -> Result<()> {
-    let bytes = std::fs::read(font).with_context(|| format!("cannot read font {} (install fonts-dejavu-core or pass --font)", font.display()))?;
+    let bytes = std::fs::read(font).with_context(|| {
+        format!(
+            "cannot read font {} (install fonts-dejavu-core or pass --font)",
+            font.display()
+        )
+    })?;
     let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
-    plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).map_err(|_| anyhow::anyhow!("{} is not a usable TTF font", font.display()))?;
+    plotters::style::register_font("sans-serif", FontStyle::Normal, bytes)
+        .map_err(|_| anyhow::anyhow!("{} is not a usable TTF font", font.display()))?;
     Ok(())
 }
 
 fn label(r: &Run) -> String {
-    format!("{} {}{} seed {}", r.preset, r.controller.to_uppercase(), if r.composer { "" } else { " no-composer" }, r.summary.seed)
+    format!(
+        "{} {}{} seed {}",
+        r.preset,
+        r.controller.to_uppercase(),
+        if r.composer { "" } else { " no-composer" },
+        r.summary.seed
+    )
 }
 
 const COLORS: [RGBColor; 8] = [
@@ -37,11 +49,31 @@ const COLORS: [RGBColor; 8] = [
     RGBColor(23, 190, 207),
 ];
 
-fn condition_figure(runs: &[&Run], rows: &[Row], c: NamedCondition, path: &Path, title: &str) -> Result<()> {
-    let xmax = runs.iter().flat_map(|r| r.curve.last().map(|p| p.0)).max().unwrap_or(1).max(1);
-    let ys = runs.iter().flat_map(|r| r.curve.iter().map(|p| p.1)).filter(|y| y.is_finite() && *y > 0.0);
+fn condition_figure(
+    runs: &[&Run],
+    rows: &[Row],
+    c: NamedCondition,
+    path: &Path,
+    title: &str,
+) -> Result<()> {
+    let xmax = runs
+        .iter()
+        .flat_map(|r| r.curve.last().map(|p| p.0))
+        .max()
+        .unwrap_or(1)
+        .max(1);
+    let ys = runs
+        .iter()
+        .flat_map(|r| r.curve.iter().map(|p| p.1))
+        .filter(|y| y.is_finite() && *y > 0.0);
     let (mut ymin, mut ymax) = ys.fold((f64::INFINITY, 0.0f64), |(a, b), y| (a.min(y), b.max(y)));
-    let base = |ctrl: &str, rate: u32| rows.iter().find(|r| r.condition == c.as_str() && r.controller.as_str() == ctrl && r.rate_hz == rate).and_then(|r| r.avg_reward);
+    let base = |ctrl: &str, rate: u32| {
+        rows.iter()
+            .find(|r| {
+                r.condition == c.as_str() && r.controller.as_str() == ctrl && r.rate_hz == rate
+            })
+            .and_then(|r| r.avg_reward)
+    };
     let lines: Vec<(String, f64)> = [
         ("1000 Hz PID".to_string(), base("pid", 1000)),
         ("2000 Hz PID".to_string(), base("pid", 2000)),
@@ -74,19 +106,41 @@ fn condition_figure(runs: &[&Run], rows: &[Row], c: NamedCondition, path: &Path,
     for (i, r) in runs.iter().enumerate() {
         let color = COLORS[i % COLORS.len()];
         chart
-            .draw_series(LineSeries::new(r.curve.iter().filter(|p| p.1.is_finite() && p.1 > 0.0).cloned(), color.stroke_width(2)))?
+            .draw_series(LineSeries::new(
+                r.curve
+                    .iter()
+                    .filter(|p| p.1.is_finite() && p.1 > 0.0)
+                    .cloned(),
+                color.stroke_width(2),
+            ))?
             .label(label(r))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+            });
     }
     for (i, (name, v)) in lines.iter().enumerate() {
-        let shade = [RGBColor(200, 0, 0), RGBColor(120, 120, 120), RGBColor(0, 0, 0)][i % 3];
+        let shade = [
+            RGBColor(200, 0, 0),
+            RGBColor(120, 120, 120),
+            RGBColor(0, 0, 0),
+        ][i % 3];
         let style = ShapeStyle::from(&shade).stroke_width(1);
         chart
-            .draw_series(DashedLineSeries::new(vec![(0, *v), (xmax, *v)], 8, 5, style))?
+            .draw_series(DashedLineSeries::new(
+                vec![(0, *v), (xmax, *v)],
+                8,
+                5,
+                style,
+            ))?
             .label(format!("{name} {v:.4}"))
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
     }
-    chart.configure_series_labels().position(SeriesLabelPosition::UpperRight).background_style(WHITE.mix(0.85)).border_style(BLACK).draw()?;
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()?;
     root.present()?;
     Ok(())
 }
@@ -95,10 +149,22 @@ pub fn render(runs: &[Run], rows: &[Row], dir: &Path, font: &Path) -> Result<Vec
     register_font(font)?;
     let mut out = Vec::new();
     for c in NamedCondition::TABLE1 {
-        let of = |f: &dyn Fn(&Run) -> bool| -> Vec<&Run> { runs.iter().filter(|r| r.summary.condition == c.as_str() && f(r)).collect() };
+        let of = |f: &dyn Fn(&Run) -> bool| -> Vec<&Run> {
+            runs.iter()
+                .filter(|r| r.summary.condition == c.as_str() && f(r))
+                .collect()
+        };
         let groups: [(&str, &str, Vec<&Run>); 2] = [
-            ("training", "PID+RL training curves (default preset, all seeds)", of(&|r| r.preset == "default" && r.controller == "pid" && r.composer)),
-            ("ablation", "composer ablation (seed 0)", of(&|r| r.controller == "pid" && r.summary.seed == 0)),
+            (
+                "training",
+                "PID+RL training curves (default preset, all seeds)",
+                of(&|r| r.preset == "default" && r.controller == "pid" && r.composer),
+            ),
+            (
+                "ablation",
+                "composer ablation (seed 0)",
+                of(&|r| r.controller == "pid" && r.summary.seed == 0),
+            ),
         ];
         for (kind, what, sel) in groups {
             if sel.is_empty() {

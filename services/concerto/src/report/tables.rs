@@ -12,7 +12,10 @@ use crate::baseline::Row;
 fn paper_improvement(c: NamedCondition, controller: &str) -> Option<(f64, Option<f64>)> {
     let i = NamedCondition::TABLE1.iter().position(|x| *x == c)?;
     match controller {
-        "pid" => Some(([63.60, 72.35, 75.84, 74.26][i], Some([31.88, 55.88, 61.44, 64.11][i]))),
+        "pid" => Some((
+            [63.60, 72.35, 75.84, 74.26][i],
+            Some([31.88, 55.88, 61.44, 64.11][i]),
+        )),
         "pi" => Some(([42.93, 51.94, 53.50, 72.53][i], None)),
         "pd" => Some(([48.90, 77.83, 73.69, 68.22][i], None)),
         _ => None,
@@ -20,7 +23,11 @@ fn paper_improvement(c: NamedCondition, controller: &str) -> Option<(f64, Option
 }
 
 fn baseline(rows: &[Row], c: NamedCondition, controller: &str, rate: u32) -> Option<f64> {
-    rows.iter().find(|r| r.condition == c.as_str() && r.controller.as_str() == controller && r.rate_hz == rate)?.avg_reward
+    rows.iter()
+        .find(|r| {
+            r.condition == c.as_str() && r.controller.as_str() == controller && r.rate_hz == rate
+        })?
+        .avg_reward
 }
 
 fn stats(v: &[f64]) -> Option<(f64, f64, f64)> {
@@ -34,7 +41,13 @@ fn stats(v: &[f64]) -> Option<(f64, f64, f64)> {
 }
 
 fn fmt_stats(v: &[f64], digits: usize, pct: bool) -> String {
-    let f = |x: f64| if pct { format!("{:.1} %", 100.0 * x) } else { format!("{x:.digits$}") };
+    let f = |x: f64| {
+        if pct {
+            format!("{:.1} %", 100.0 * x)
+        } else {
+            format!("{x:.digits$}")
+        }
+    };
     match stats(v) {
         None => "–".into(),
         Some((m, _, _)) if v.len() == 1 => f(m),
@@ -42,9 +55,20 @@ fn fmt_stats(v: &[f64], digits: usize, pct: bool) -> String {
     }
 }
 
-fn select<'a>(runs: &'a [Run], c: NamedCondition, preset: &str, controller: &str, composer: bool) -> Vec<&'a Run> {
+fn select<'a>(
+    runs: &'a [Run],
+    c: NamedCondition,
+    preset: &str,
+    controller: &str,
+    composer: bool,
+) -> Vec<&'a Run> {
     runs.iter()
-        .filter(|r| r.summary.condition == c.as_str() && r.preset == preset && r.controller == controller && r.composer == composer)
+        .filter(|r| {
+            r.summary.condition == c.as_str()
+                && r.preset == preset
+                && r.controller == controller
+                && r.composer == composer
+        })
         .collect()
 }
 
@@ -55,33 +79,77 @@ fn improvement_table(out: &mut String, runs: &[Run], rows: &[Row], preset: &str,
         "| condition | 1000 Hz {c} | {two}best avg reward (RL) | improvement vs 1000 Hz {c} (paper) | {two_imp}steps to paper target | eval (deterministic) | damage events | first-500 mean \\|E\\| (deg) | env steps | wall s |",
         c = controller.to_uppercase(),
         two = if with_2000 { "2000 Hz PID | " } else { "" },
-        two_imp = if with_2000 { "vs 2000 Hz PID (paper) | " } else { "" },
+        two_imp = if with_2000 {
+            "vs 2000 Hz PID (paper) | "
+        } else {
+            ""
+        },
     );
     let cols = if with_2000 { 11 } else { 9 };
     let _ = writeln!(out, "|{}", "---|".repeat(cols));
-    for c in NamedCondition::TABLE1 {
-        let sel = select(runs, c, preset, controller, true);
+    let mut lengths: Vec<u64> = runs.iter().map(|r| r.summary.env_steps).collect();
+    lengths.sort_unstable_by(|a, b| b.cmp(a));
+    lengths.dedup();
+    let rows_of = NamedCondition::TABLE1
+        .into_iter()
+        .flat_map(|c| lengths.iter().map(move |&n| (c, n)));
+    for (c, steps) in rows_of {
+        let sel: Vec<&Run> = select(runs, c, preset, controller, true)
+            .into_iter()
+            .filter(|r| r.summary.env_steps == steps)
+            .collect();
         if sel.is_empty() {
             continue;
         }
         let b1 = baseline(rows, c, controller, 1000);
         let b2 = baseline(rows, c, "pid", 2000);
-        let best: Vec<f64> = sel.iter().filter_map(|r| r.summary.best_avg_reward).collect();
-        let imp = |b: Option<f64>| -> Vec<f64> { b.map_or(Vec::new(), |b| best.iter().map(|x| 1.0 - x / b).collect()) };
+        let best: Vec<f64> = sel
+            .iter()
+            .filter_map(|r| r.summary.best_avg_reward)
+            .collect();
+        let imp = |b: Option<f64>| -> Vec<f64> {
+            b.map_or(Vec::new(), |b| best.iter().map(|x| 1.0 - x / b).collect())
+        };
         let paper = paper_improvement(c, controller);
-        let steps: Vec<String> = sel.iter().map(|r| r.summary.steps_to_paper_target.map_or("never".into(), |s| s.to_string())).collect();
-        let eval: Vec<f64> = sel.iter().filter_map(|r| r.summary.eval_avg_reward).collect();
+        let steps: Vec<String> = sel
+            .iter()
+            .map(|r| {
+                r.summary
+                    .steps_to_paper_target
+                    .map_or("never".into(), |s| s.to_string())
+            })
+            .collect();
+        let eval: Vec<f64> = sel
+            .iter()
+            .filter_map(|r| r.summary.eval_avg_reward)
+            .collect();
         let dmg: u64 = sel.iter().map(|r| r.summary.damage_events).sum();
-        let f500: Vec<f64> = sel.iter().filter_map(|r| r.summary.first500_mean_abs_error_deg).collect();
+        let f500: Vec<f64> = sel
+            .iter()
+            .filter_map(|r| r.summary.first500_mean_abs_error_deg)
+            .collect();
         let env = sel[0].summary.env_steps;
         let wall: Vec<f64> = sel.iter().map(|r| r.summary.wall_seconds).collect();
-        let mut line = format!("| {} | {} | ", c, b1.map_or("–".into(), |b| format!("{b:.4}")));
+        let mut line = format!(
+            "| {} | {} | ",
+            c,
+            b1.map_or("–".into(), |b| format!("{b:.4}"))
+        );
         if with_2000 {
             line += &format!("{} | ", b2.map_or("–".into(), |b| format!("{b:.4}")));
         }
-        line += &format!("{} | {} ({:.2} %) | ", fmt_stats(&best, 4, false), fmt_stats(&imp(b1), 0, true), paper.map_or(f64::NAN, |p| p.0));
+        line += &format!(
+            "{} | {} ({:.2} %) | ",
+            fmt_stats(&best, 4, false),
+            fmt_stats(&imp(b1), 0, true),
+            paper.map_or(f64::NAN, |p| p.0)
+        );
         if with_2000 {
-            line += &format!("{} ({:.2} %) | ", fmt_stats(&imp(b2), 0, true), paper.and_then(|p| p.1).unwrap_or(f64::NAN));
+            line += &format!(
+                "{} ({:.2} %) | ",
+                fmt_stats(&imp(b2), 0, true),
+                paper.and_then(|p| p.1).unwrap_or(f64::NAN)
+            );
         }
         line += &format!(
             "{} | {} | {} | {} | {} | {} |",
@@ -97,35 +165,56 @@ fn improvement_table(out: &mut String, runs: &[Run], rows: &[Row], preset: &str,
 }
 
 fn ablation_table(out: &mut String, runs: &[Run]) {
-    let _ = writeln!(out, "| condition | preset | composer | best avg reward | final avg reward | drawdown (final/best − 1) | seeds |");
-    let _ = writeln!(out, "|---|---|---|---|---|---|---|");
+    let _ = writeln!(
+        out,
+        "| condition | env steps | preset | composer | best avg reward | final avg reward | drawdown (final/best − 1) | seeds |"
+    );
+    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|");
+    let mut lengths: Vec<u64> = runs.iter().map(|r| r.summary.env_steps).collect();
+    lengths.sort_unstable();
+    lengths.dedup();
     for c in NamedCondition::TABLE1 {
-        for preset in ["default", "paper"] {
-            for composer in [true, false] {
-                let sel = select(runs, c, preset, "pid", composer);
-                if sel.is_empty() {
-                    continue;
+        for &steps in &lengths {
+            for preset in ["default", "paper"] {
+                for composer in [true, false] {
+                    let sel: Vec<&Run> = select(runs, c, preset, "pid", composer)
+                        .into_iter()
+                        .filter(|r| r.summary.env_steps == steps)
+                        .collect();
+                    if sel.is_empty() {
+                        continue;
+                    }
+                    let best: Vec<f64> = sel
+                        .iter()
+                        .filter_map(|r| r.summary.best_avg_reward)
+                        .collect();
+                    let fin: Vec<f64> = sel
+                        .iter()
+                        .filter_map(|r| r.summary.final_avg_reward)
+                        .collect();
+                    let dd: Vec<f64> = sel.iter().filter_map(|r| r.drawdown()).collect();
+                    let seeds: Vec<String> =
+                        sel.iter().map(|r| r.summary.seed.to_string()).collect();
+                    let _ = writeln!(
+                        out,
+                        "| {c} | {steps} | {preset} | {} | {} | {} | {} | {} |",
+                        if composer { "on" } else { "off" },
+                        fmt_stats(&best, 4, false),
+                        fmt_stats(&fin, 4, false),
+                        fmt_stats(&dd, 0, true),
+                        seeds.join(",")
+                    );
                 }
-                let best: Vec<f64> = sel.iter().filter_map(|r| r.summary.best_avg_reward).collect();
-                let fin: Vec<f64> = sel.iter().filter_map(|r| r.summary.final_avg_reward).collect();
-                let dd: Vec<f64> = sel.iter().filter_map(|r| r.drawdown()).collect();
-                let seeds: Vec<String> = sel.iter().map(|r| r.summary.seed.to_string()).collect();
-                let _ = writeln!(
-                    out,
-                    "| {c} | {preset} | {} | {} | {} | {} | {} |",
-                    if composer { "on" } else { "off" },
-                    fmt_stats(&best, 4, false),
-                    fmt_stats(&fin, 4, false),
-                    fmt_stats(&dd, 0, true),
-                    seeds.join(",")
-                );
             }
         }
     }
 }
 
 fn pure_sac_table(out: &mut String, runs: &[Run]) {
-    let _ = writeln!(out, "| condition | env steps | first 90° event (env step) | terminations | first-500 mean \\|E\\| (deg) | best avg reward |");
+    let _ = writeln!(
+        out,
+        "| condition | env steps | first 90° event (env step) | terminations | first-500 mean \\|E\\| (deg) | best avg reward |"
+    );
     let _ = writeln!(out, "|---|---|---|---|---|---|");
     for r in runs.iter().filter(|r| r.controller == "none") {
         let _ = writeln!(
@@ -135,8 +224,12 @@ fn pure_sac_table(out: &mut String, runs: &[Run]) {
             r.summary.env_steps,
             r.first_termination.map_or("none".into(), |s| s.to_string()),
             r.summary.terminations,
-            r.summary.first500_mean_abs_error_deg.map_or("–".into(), |v| format!("{v:.1}")),
-            r.summary.best_avg_reward.map_or("–".into(), |v| format!("{v:.4}")),
+            r.summary
+                .first500_mean_abs_error_deg
+                .map_or("–".into(), |v| format!("{v:.1}")),
+            r.summary
+                .best_avg_reward
+                .map_or("–".into(), |v| format!("{v:.4}")),
         );
     }
 }
@@ -148,18 +241,32 @@ pub fn render(runs: &[Run], rows: &[Row]) -> String {
         out,
         "Generated by `concerto report` from {} run directories. Average rewards are the paper's cost \
          (mean of r = ¼Σ|E_i| in rad; lower is better); \"best\" is the best 2000-step running average \
-         (eq 99) during online training; improvement = 1 − best/baseline. Baselines: `concerto baseline`.\n",
+         (eq 99) during online training; improvement = 1 − best/baseline. Baselines: `concerto baseline`.\n\n\
+         Every run is one `concerto train` command; `scripts/results.sh` holds the whole matrix (run \
+         directory = `<preset>-<controller>[-nocomposer]-<condition>-s<seed>`, e.g. `concerto train \
+         --condition 40hz-standard --seed 0 --steps 450000 --out runs/default-pid-40hz-standard-s0`), and \
+         `concerto report --runs runs --out docs/results.md --plots docs/img` regenerates this file. Wall \
+         seconds were measured with other jobs sharing the machine's 2 cores.\n",
         runs.len()
     );
     for preset in ["default", "paper"] {
-        if runs.iter().any(|r| r.preset == preset && r.controller == "pid" && r.composer) {
+        if runs
+            .iter()
+            .any(|r| r.preset == preset && r.controller == "pid" && r.composer)
+        {
             let _ = writeln!(out, "## Table 3: 1000 Hz PID+RL, `{preset}` preset\n");
             improvement_table(&mut out, runs, rows, preset, "pid");
             out.push('\n');
         }
     }
-    if runs.iter().any(|r| r.preset == "default" && (r.controller == "pi" || r.controller == "pd")) {
-        let _ = writeln!(out, "## Table 4: PI and PD interleaved with RL, `default` preset\n");
+    if runs
+        .iter()
+        .any(|r| r.preset == "default" && (r.controller == "pi" || r.controller == "pd"))
+    {
+        let _ = writeln!(
+            out,
+            "## Table 4: PI and PD interleaved with RL, `default` preset\n"
+        );
         for c in ["pi", "pd"] {
             let _ = writeln!(out, "### {}\n", c.to_uppercase());
             improvement_table(&mut out, runs, rows, "default", c);
@@ -167,7 +274,10 @@ pub fn render(runs: &[Run], rows: &[Row]) -> String {
         }
     }
     if runs.iter().any(|r| r.controller == "none") {
-        let _ = writeln!(out, "## §4.2: pure SAC, no interleaving (`--controller none`)\n");
+        let _ = writeln!(
+            out,
+            "## §4.2: pure SAC, no interleaving (`--controller none`)\n"
+        );
         pure_sac_table(&mut out, runs);
         out.push('\n');
     }

@@ -11,11 +11,6 @@ mod metrics;
 mod wal;
 pub mod worker;
 
-// The embedded run's configuration resolution and run metrics, shared file for file so that both
-// runs resolve a config and score a run identically.
-#[allow(dead_code)]
-#[path = "../train/config.rs"]
-mod run_config;
-#[allow(dead_code)]
-#[path = "../train/metrics.rs"]
-mod run_metrics;
+// The embedded run's configuration resolution and run metrics, shared so that both runs resolve a
+// config and score a run identically.
+use crate::train::{config as run_config, metrics as run_metrics};

@@ -34,13 +34,20 @@ fn overlay(base: &mut toml::Value, patch: &toml::Value) {
     }
 }
 
-fn merged<T: Serialize + for<'de> Deserialize<'de>>(base: &T, patch: Option<&toml::Value>, table: &str, file: &Path) -> Result<T> {
+fn merged<T: Serialize + for<'de> Deserialize<'de>>(
+    base: &T,
+    patch: Option<&toml::Value>,
+    table: &str,
+    file: &Path,
+) -> Result<T> {
     let Some(patch) = patch else {
         return Ok(serde_json::from_value(serde_json::to_value(base)?)?);
     };
     let mut v = toml::Value::try_from(base).context("encoding defaults")?;
     overlay(&mut v, patch);
-    v.try_into().map_err(|e: toml::de::Error| anyhow::anyhow!("{}: [{table}]: {}", file.display(), e.message()))
+    v.try_into().map_err(|e: toml::de::Error| {
+        anyhow::anyhow!("{}: [{table}]: {}", file.display(), e.message())
+    })
 }
 
 /// Build the run configuration from a preset and an optional TOML file with `[sac]`, `[rollout]`
@@ -50,13 +57,24 @@ pub fn resolve(preset: &str, file: Option<&Path>) -> Result<RunConfig> {
     let rollout = RolloutConfig::default();
     let learner = LearnerConfig::default();
     let Some(path) = file else {
-        return Ok(RunConfig { preset: preset.into(), sac, rollout, learner });
+        return Ok(RunConfig {
+            preset: preset.into(),
+            sac,
+            rollout,
+            learner,
+        });
     };
-    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let doc: toml::Table = text.parse().map_err(|e: toml::de::Error| anyhow::anyhow!("{}: {}", path.display(), e.message()))?;
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let doc: toml::Table = text
+        .parse()
+        .map_err(|e: toml::de::Error| anyhow::anyhow!("{}: {}", path.display(), e.message()))?;
     for k in doc.keys() {
         if !["sac", "rollout", "learner"].contains(&k.as_str()) {
-            bail!("{}: unknown table [{k}] (expected [sac], [rollout], [learner])", path.display());
+            bail!(
+                "{}: unknown table [{k}] (expected [sac], [rollout], [learner])",
+                path.display()
+            );
         }
     }
     Ok(RunConfig {

@@ -95,7 +95,8 @@ impl RunMetrics {
     }
 
     pub fn last500(&self) -> Option<f64> {
-        (!self.last500.is_empty()).then(|| self.last500.iter().sum::<f64>() / self.last500.len() as f64)
+        (!self.last500.is_empty())
+            .then(|| self.last500.iter().sum::<f64>() / self.last500.len() as f64)
     }
 
     /// Mean |E| per wing (degrees) since the last call; resets the accumulator.

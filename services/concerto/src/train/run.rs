@@ -88,7 +88,8 @@ pub fn run(a: TrainArgs) -> Result<()> {
         cfg.learner.composer = None;
     }
     anyhow::ensure!(a.workers >= 1, "--workers must be at least 1");
-    std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
+    std::fs::create_dir_all(&a.out)
+        .with_context(|| format!("cannot create {}", a.out.display()))?;
     std::fs::write(a.out.join("config.json"), serde_json::to_vec_pretty(&cfg)?)?;
 
     let device = concerto_sac::cpu_device();
@@ -96,7 +97,8 @@ pub fn run(a: TrainArgs) -> Result<()> {
     let spec = learner.sac().actor_spec().clone();
     let store_dir = a.out.join("policies");
     if store_dir.exists() {
-        std::fs::remove_dir_all(&store_dir).with_context(|| format!("cannot clear {}", store_dir.display()))?;
+        std::fs::remove_dir_all(&store_dir)
+            .with_context(|| format!("cannot clear {}", store_dir.display()))?;
     }
     let store = PolicyStore::open(&store_dir)?;
     store.set_info("actor_spec", &spec)?;
@@ -117,15 +119,21 @@ pub fn run(a: TrainArgs) -> Result<()> {
     }
 
     let mut csv = std::io::BufWriter::new(std::fs::File::create(a.out.join("metrics.csv"))?);
-    writeln!(csv, "step,avg_reward,mean_abs_error_deg_1,mean_abs_error_deg_2,mean_abs_error_deg_3,mean_abs_error_deg_4,terminations,critic_loss,actor_loss,alpha,updates,policy_version")?;
+    writeln!(
+        csv,
+        "step,avg_reward,mean_abs_error_deg_1,mean_abs_error_deg_2,mean_abs_error_deg_3,mean_abs_error_deg_4,terminations,critic_loss,actor_loss,alpha,updates,policy_version"
+    )?;
     let mut m = RunMetrics::new(paper::pid_rl_value(condition.name));
     let bar = ProgressBar::new(a.steps);
-    bar.set_style(ProgressStyle::with_template("{bar:30} {pos}/{len} env steps  {msg}")?);
+    bar.set_style(ProgressStyle::with_template(
+        "{bar:30} {pos}/{len} env steps  {msg}",
+    )?);
     let start = Instant::now();
     let span = tracing::info_span!("train", condition = %condition.name, seed = a.seed, workers = a.workers);
     let _enter = span.enter();
     let mut buf = Vec::new();
-    let mut term_log = std::io::BufWriter::new(std::fs::File::create(a.out.join("terminations.csv"))?);
+    let mut term_log =
+        std::io::BufWriter::new(std::fs::File::create(a.out.join("terminations.csv"))?);
     writeln!(term_log, "env_step,worker")?;
     for step in 0..a.steps {
         let w = &mut workers[(step % u64::from(a.workers)) as usize];
@@ -183,7 +191,14 @@ pub fn run(a: TrainArgs) -> Result<()> {
     store.flush()?;
 
     let final_policy = Policy::from_weights(&spec, &learner.sac().actor_weights())?;
-    let eval = evaluate(&final_policy, &cfg.rollout, &condition, &params, &realism, 4000)?;
+    let eval = evaluate(
+        &final_policy,
+        &cfg.rollout,
+        &condition,
+        &params,
+        &realism,
+        4000,
+    )?;
     let updates = learner.sac().num_updates();
     let summary = Summary {
         best_avg_reward: m.best_avg,
@@ -201,7 +216,10 @@ pub fn run(a: TrainArgs) -> Result<()> {
         seed: a.seed,
         condition: condition.name.to_string(),
     };
-    std::fs::write(a.out.join("summary.json"), serde_json::to_vec_pretty(&summary)?)?;
+    std::fs::write(
+        a.out.join("summary.json"),
+        serde_json::to_vec_pretty(&summary)?,
+    )?;
     println!("{}", serde_json::to_string_pretty(&summary)?);
     Ok(())
 }
