@@ -16,10 +16,10 @@ pub struct ConditionArgs {
     #[arg(long)]
     pub frequency: Option<f64>,
     /// Four amplitudes in degrees, A1,A2,A3,A4 (custom condition).
-    #[arg(long, value_delimiter = ',', num_args = 4)]
+    #[arg(long, value_delimiter = ',')]
     pub amplitudes: Option<Vec<f64>>,
     /// Four phases in radians, P1,P2,P3,P4 (custom condition; default 0,0,π,π).
-    #[arg(long, value_delimiter = ',', num_args = 4)]
+    #[arg(long, value_delimiter = ',')]
     pub phases: Option<Vec<f64>>,
     /// TOML file with a `[plant]` table of parameters and an optional `[realism]` table.
     #[arg(long)]

@@ -10,17 +10,23 @@ fn concerto(args: &[&str]) -> std::process::Output {
 }
 
 fn train(dir: &std::path::Path, extra: &[&str]) -> serde_json::Value {
+    let seed = if extra.contains(&"--seed") {
+        None
+    } else {
+        Some("7")
+    };
     let mut args = vec![
         "train",
         "--condition",
         "20hz-standard",
         "--steps",
         "6000",
-        "--seed",
-        "7",
         "--out",
         dir.to_str().unwrap(),
     ];
+    if let Some(seed) = seed {
+        args.extend_from_slice(&["--seed", seed]);
+    }
     args.extend_from_slice(extra);
     let out = concerto(&args);
     assert!(

@@ -75,6 +75,58 @@ fn read_run(dir: &Path) -> Result<Run> {
     })
 }
 
+/// A run directory without summary.json: the run stopped with an error (its log says which).
+#[derive(Debug, Clone)]
+pub struct Aborted {
+    pub name: String,
+    /// Last metrics.csv row: env step, running average, α.
+    pub last_step: u64,
+    pub last_avg: f64,
+    pub last_alpha: f64,
+    /// The last line of `<dir>.log`, if there is one.
+    pub error: String,
+}
+
+/// Run directories that have metrics.csv but no summary.json, sorted by path.
+pub fn aborted(root: &Path) -> Result<Vec<Aborted>> {
+    let mut out = Vec::new();
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(root)?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.join("metrics.csv").exists() && !p.join("summary.json").exists())
+        .collect();
+    dirs.sort();
+    for d in dirs {
+        let text = std::fs::read_to_string(d.join("metrics.csv"))?;
+        let last: Vec<&str> = text.lines().last().unwrap_or("").split(',').collect();
+        let num = |i: usize| {
+            last.get(i)
+                .and_then(|v| v.parse::<f64>().ok())
+                .unwrap_or(f64::NAN)
+        };
+        let log = d.with_extension("log");
+        let error = std::fs::read_to_string(&log)
+            .ok()
+            .and_then(|t| {
+                t.lines()
+                    .rev()
+                    .find(|l| !l.trim().is_empty())
+                    .map(|l| l.trim().to_string())
+            })
+            .unwrap_or_default();
+        out.push(Aborted {
+            name: d
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default(),
+            last_step: num(0) as u64,
+            last_avg: num(1),
+            last_alpha: num(9),
+            error,
+        });
+    }
+    Ok(out)
+}
+
 /// Every subdirectory of `root` that holds a finished run, sorted by path.
 pub fn collect(root: &Path) -> Result<Vec<Run>> {
     let mut dirs: Vec<PathBuf> = std::fs::read_dir(root)

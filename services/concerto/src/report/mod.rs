@@ -38,7 +38,8 @@ pub fn run(a: ReportArgs) -> Result<()> {
         a.runs.display()
     );
     let baselines = crate::baseline::rows(&concerto_plant::PlantParams::default(), 4000)?;
-    let mut md = tables::render(&runs, &baselines);
+    let aborted = collect::aborted(&a.runs)?;
+    let mut md = tables::render(&runs, &baselines, &aborted);
     if let Some(dir) = &a.plots {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
         let figs = plots::render(&runs, &baselines, dir, &a.font)?;

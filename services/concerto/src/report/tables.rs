@@ -234,7 +234,7 @@ fn pure_sac_table(out: &mut String, runs: &[Run]) {
     }
 }
 
-pub fn render(runs: &[Run], rows: &[Row]) -> String {
+pub fn render(runs: &[Run], rows: &[Row], aborted: &[super::collect::Aborted]) -> String {
     let mut out = String::new();
     let _ = writeln!(out, "# concerto results\n");
     let _ = writeln!(
@@ -284,6 +284,30 @@ pub fn render(runs: &[Run], rows: &[Row]) -> String {
     if runs.iter().any(|r| !r.composer) {
         let _ = writeln!(out, "## §4.4: composer ablation (PID interleaved)\n");
         ablation_table(&mut out, runs);
+        out.push('\n');
+    }
+    if !aborted.is_empty() {
+        let _ = writeln!(
+            out,
+            "## Runs that stopped with an error
+"
+        );
+        let _ = writeln!(
+            out,
+            "| run | last env step | running average there | α there | error |"
+        );
+        let _ = writeln!(out, "|---|---|---|---|---|");
+        for a in aborted {
+            let _ = writeln!(
+                out,
+                "| {} | {} | {:.4} | {:.3e} | {} |",
+                a.name,
+                a.last_step,
+                a.last_avg,
+                a.last_alpha,
+                a.error.replace('|', "/")
+            );
+        }
         out.push('\n');
     }
     out
