@@ -39,7 +39,7 @@ pub struct ComposerConfig {
     /// Rule set: [`ComposerMode::Faithful`] (default) or [`ComposerMode::Guarded`].
     pub mode: ComposerMode,
     /// Guarded mode only: the largest relative drawdown from the best window mean `V_hist` that is
-    /// tolerated before reverting to `π_hist`. Default 0.5 (a window 50 % costlier than the best).
+    /// tolerated before reverting to `π_hist`. Default 0.2 (a window 20 % costlier than the best).
     /// Should exceed `near_best_factor − 1`, otherwise the guard shadows line 13. Ignored in Faithful.
     pub max_drawdown: f64,
 }
@@ -52,7 +52,7 @@ impl Default for ComposerConfig {
             window: 1000,
             period: 1000,
             mode: ComposerMode::Faithful,
-            max_drawdown: 0.5,
+            max_drawdown: 0.2,
         }
     }
 }

@@ -1,16 +1,52 @@
 //! One bench under one schedule: the loop that samples the error at the start of each 0.5 ms step,
 //! lets the slot owner act, advances the plant and scores the step (eq 98, λ = ¼).
 
-use concerto_plant::{DAMAGE_LIMIT_RAD, DT, Measurement, PerWing, Plant, Reference};
+use concerto_plant::{DAMAGE_LIMIT_RAD, DEG, DT, Measurement, PerWing, Plant, Reference};
 
-use crate::{ControlError, Pid, Schedule, SlotOwner};
+use crate::{ControlError, Pid, PidGains, Schedule, SlotOwner};
 
-/// Keeps the policy away from the damage limit: on a policy slot where some tracking error already
-/// exceeds `threshold_rad`, the classical controller's last command is applied instead of the policy's.
-/// This goes beyond the paper (which relies on interleaving alone).
+/// Keeps the policy away from the damage limit (this goes beyond the paper, which relies on
+/// interleaving alone). On a policy slot where some tracking error E_i, or its linear prediction
+/// E_i + Ė_i·`horizon_s` (Ė_i = φ̇_ref,i − φ̇_i, from the measured rate), exceeds `threshold_rad`,
+/// the supervisor's own PD law u_i = K_P·E_i + K_D·Ė_i replaces the policy's torque on that slot.
+///
+/// Why these parts (measured by `tests/supervisor.rs` against saturated adversarial policies on
+/// all four conditions with PID, PI and PD partners): a check on E alone reacts too late at 60 Hz,
+/// where a wing moves several degrees per 0.5 ms step (peak 103–113°); holding the classical
+/// controller's last command instead of braking fails with the undamped PI partner (peak 94°);
+/// the PD brake with the prediction keeps the peak at 73°. The brake uses Ė from the measured
+/// rate, not a finite difference, so it acts on the first overridden slot.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SafetySupervisor {
     pub threshold_rad: f64,
+    /// Look-ahead of the prediction, s (0 = react to E alone).
+    pub horizon_s: f64,
+    /// K_P of the brake, N·m/rad.
+    pub brake_p: f64,
+    /// K_D of the brake, N·m·s/rad.
+    pub brake_d: f64,
+}
+
+impl SafetySupervisor {
+    /// Threshold 60°, look-ahead 2 ms, brake gains = Table 2's P and D.
+    pub const DEFAULT: SafetySupervisor = SafetySupervisor {
+        threshold_rad: 60.0 * DEG,
+        horizon_s: 2e-3,
+        brake_p: PidGains::TABLE2.p,
+        brake_d: PidGains::TABLE2.d,
+    };
+
+    /// The brake torque for errors `e` and error rates `e_dot`.
+    pub fn brake(&self, e: &PerWing, e_dot: &PerWing) -> PerWing {
+        std::array::from_fn(|i| self.brake_p * e[i] + self.brake_d * e_dot[i])
+    }
+
+    /// Whether the policy must yield this slot, given errors `e` and error rates `e_dot`.
+    pub fn must_override(&self, e: &PerWing, e_dot: &PerWing) -> bool {
+        e.iter().zip(e_dot).any(|(&v, &d)| {
+            v.abs() > self.threshold_rad || (v + d * self.horizon_s).abs() > self.threshold_rad
+        })
+    }
 }
 
 /// What one step did.
@@ -20,7 +56,7 @@ pub struct StepOutcome {
     pub step: u64,
     /// Who owned the slot (after any supervisor override).
     pub owner: SlotOwner,
-    /// Whether the supervisor replaced the policy's torque.
+    /// Whether the supervisor replaced the policy's torque (with its brake).
     pub overridden: bool,
     /// Torque that acted, N·m.
     pub torque: PerWing,
@@ -40,7 +76,6 @@ pub struct ClosedLoop<P> {
     schedule: Schedule,
     classical: Option<Pid>,
     supervisor: Option<SafetySupervisor>,
-    last_classical: PerWing,
     ended_at: Option<u64>,
 }
 
@@ -65,7 +100,6 @@ impl<P: Plant> ClosedLoop<P> {
             schedule,
             classical,
             supervisor,
-            last_classical: [0.0; 4],
             ended_at: None,
         })
     }
@@ -117,12 +151,16 @@ impl<P: Plant> ClosedLoop<P> {
         let e = self.errors_now();
         let mut owner = self.schedule.owner(k);
         let mut overridden = false;
+        let mut brake = [0.0; 4];
         if owner == SlotOwner::Policy
             && let Some(s) = self.supervisor
             && self.classical.is_some()
-            && e.iter().any(|v| v.abs() > s.threshold_rad)
         {
-            overridden = true;
+            let rate = self.reference.rates(self.time());
+            let m = self.plant.measure();
+            let e_dot: PerWing = std::array::from_fn(|i| rate[i] - m.phi_dot[i]);
+            overridden = s.must_override(&e, &e_dot);
+            brake = s.brake(&e, &e_dot);
         }
         let torque = match owner {
             SlotOwner::Classical => {
@@ -130,12 +168,11 @@ impl<P: Plant> ClosedLoop<P> {
                     field: "controller",
                     reason: "missing".into(),
                 })?;
-                self.last_classical = pid.update(e);
-                self.last_classical
+                pid.update(e)
             }
             SlotOwner::Policy if overridden => {
                 owner = SlotOwner::Classical;
-                self.last_classical
+                brake
             }
             SlotOwner::Policy => policy_torque,
             SlotOwner::Empty => [0.0; 4],
@@ -167,7 +204,6 @@ impl<P: Plant> ClosedLoop<P> {
         if let Some(p) = self.classical.as_mut() {
             p.reset();
         }
-        self.last_classical = [0.0; 4];
         self.ended_at = None;
     }
 }

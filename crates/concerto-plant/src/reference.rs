@@ -24,6 +24,13 @@ impl Reference {
         std::array::from_fn(|i| self.amplitudes[i] * (self.omega * t + self.phases[i]).sin())
     }
 
+    /// dφ_ref/dt at time `t`, rad/s (the derivative of eq 1).
+    pub fn rates(&self, t: f64) -> PerWing {
+        std::array::from_fn(|i| {
+            self.amplitudes[i] * self.omega * (self.omega * t + self.phases[i]).cos()
+        })
+    }
+
     /// Amplitudes in rad (used to normalise observations).
     pub fn amplitudes(&self) -> PerWing {
         self.amplitudes

@@ -59,10 +59,13 @@ pub struct RolloutConfig {
     pub m_hist: usize,
     /// Torque of a unit action, N·m (actions are in [−1, 1]).
     pub torque_scale: f64,
-    /// Safety supervisor: on a policy slot where some |E| already exceeds this many degrees, the
-    /// classical controller's last command is held instead of the policy's torque (and no transition
-    /// is recorded for that slot). `None` disables it; it never acts without a classical controller.
+    /// Safety supervisor: on a policy slot where some |E|, or its prediction
+    /// |E + Ė·`supervisor_horizon_ms`|, exceeds this many degrees, the supervisor's PD brake
+    /// (Table 2's P and D) replaces the policy's torque (and no transition is recorded for that
+    /// slot; see `concerto_control::SafetySupervisor`). `None` disables it; it never acts without a classical controller.
     pub supervisor_deg: Option<f64>,
+    /// Look-ahead of the supervisor's error prediction, ms.
+    pub supervisor_horizon_ms: f64,
     /// Torque clamp on the classical controller's output, N·m.
     pub classical_clamp: Option<f64>,
 }
@@ -75,6 +78,7 @@ impl Default for RolloutConfig {
             m_hist: 3,
             torque_scale: 0.5,
             supervisor_deg: Some(60.0),
+            supervisor_horizon_ms: 2.0,
             classical_clamp: None,
         }
     }

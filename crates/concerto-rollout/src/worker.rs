@@ -68,6 +68,8 @@ fn build_loop(
             let pid = Pid::new(kind.default_gains(), 2.0 * DT, cfg.classical_clamp)?;
             let sup = cfg.supervisor_deg.map(|d| SafetySupervisor {
                 threshold_rad: d * DEG,
+                horizon_s: cfg.supervisor_horizon_ms * 1e-3,
+                ..SafetySupervisor::DEFAULT
             });
             (Schedule::Interleaved, Some(pid), sup)
         }

@@ -65,6 +65,8 @@ pub struct Sac {
     replay: ReplayBuffer,
     batch: Batch,
     updates: u64,
+    /// Updates abandoned because a loss or gradient was not finite (see [`Sac::update`]).
+    skipped: u64,
     acts: u64,
     pushes: u64,
     credit: f64,
@@ -101,7 +103,7 @@ fn diverged(what: &str, loss: f32, grads: &[f32]) -> Result<(), SacError> {
     }
 }
 
-const MAGIC: &[u8; 8] = b"CSAC\0\0\0\x02";
+const MAGIC: &[u8; 8] = b"CSAC\0\0\0\x03";
 
 impl Sac {
     /// Builds an agent for `layout` (obs_dim = `layout.obs_dim()`) and `act_dim` actions on
@@ -155,6 +157,7 @@ impl Sac {
             replay: ReplayBuffer::new(cfg.replay_capacity, obs_dim, act_dim)?,
             batch: Batch::default(),
             updates: 0,
+            skipped: 0,
             acts: 0,
             pushes: 0,
             credit: 0.0,
@@ -216,13 +219,25 @@ impl Sac {
         }
     }
 
-    /// Runs every owed update ([`Sac::updates_due`]); returns the stats of the last one.
+    /// Runs every owed update ([`Sac::updates_due`]); returns the stats of the last one that
+    /// succeeded. A diverged update ([`SacError::Diverged`]) is skipped and counted in
+    /// [`Sac::num_skipped`], not returned: online training goes on, and whoever publishes
+    /// decides what to do with a policy that stopped improving (the composer's job).
     pub fn maybe_update(&mut self) -> Result<Option<UpdateStats>, SacError> {
         let mut last = None;
         for _ in 0..self.updates_due() {
-            last = Some(self.update()?);
+            match self.update() {
+                Ok(s) => last = Some(s),
+                Err(SacError::Diverged(_)) => {}
+                Err(e) => return Err(e),
+            }
         }
         Ok(last)
+    }
+
+    /// Updates skipped so far because a loss or gradient was not finite.
+    pub fn num_skipped(&self) -> u64 {
+        self.skipped
     }
 
     /// Number of gradient updates done so far.
@@ -259,8 +274,10 @@ impl Sac {
     /// target critics. Consumes one unit of update credit (if any).
     ///
     /// A non-finite loss or gradient returns [`SacError::Diverged`] before the optimiser step
-    /// it would poison: nothing is changed if the critic loss is bad; if only the actor's is,
-    /// the critics have already stepped, the actor, α and targets have not.
+    /// it would poison: no weight changes if the critic loss is bad; if only the actor's is,
+    /// the critics have already stepped, the actor, α and targets have not. Either way the
+    /// attempt consumes its credit and is counted in [`Sac::num_skipped`], so the next attempt
+    /// draws a fresh minibatch.
     pub fn update(&mut self) -> Result<UpdateStats, SacError> {
         if !self.ready() {
             return Err(SacError::NotReady {
@@ -268,13 +285,24 @@ impl Sac {
                 need: self.min_transitions(),
             });
         }
+        let out = self.update_inner();
+        self.credit = (self.credit - 1.0).max(0.0);
+        match out {
+            Ok(_) => self.updates += 1,
+            Err(SacError::Diverged(_)) => self.skipped += 1,
+            Err(_) => {}
+        }
+        out
+    }
+
+    fn update_inner(&mut self) -> Result<UpdateStats, SacError> {
         let cfg = &self.cfg;
         let (b, od, ad) = (cfg.batch_size, self.obs_dim, self.act_dim);
         let dev = &self.device;
 
         // Minibatch B ~ D (uniform), and the two ε ~ N(0, I) of the reparameterisation trick,
         // all from this update's own seeded stream.
-        let mut rng = stream_rng(cfg.seed, STREAM_UPDATE, self.updates);
+        let mut rng = stream_rng(cfg.seed, STREAM_UPDATE, self.updates + self.skipped);
         self.replay.sample_into(b, &mut rng, &mut self.batch);
         let eps_next = Noise::new(normals(&mut rng, b * ad), b, ad, dev);
         let eps_pi = Noise::new(normals(&mut rng, b * ad), b, ad, dev);
@@ -334,8 +362,6 @@ impl Sac {
         }
         self.target = load_flat(self.target.clone(), &self.target_w);
 
-        self.updates += 1;
-        self.credit = (self.credit - 1.0).max(0.0);
         Ok(UpdateStats {
             critic_loss: critic_loss_v,
             actor_loss: actor_loss_v,
@@ -417,6 +443,7 @@ impl Sac {
             self.critic_opt.t,
             self.alpha_opt.t,
             self.credit.to_bits(),
+            self.skipped,
         ];
         for v in u {
             out.extend_from_slice(&v.to_le_bytes());
@@ -454,7 +481,7 @@ impl Sac {
         if r.take(MAGIC.len()).ok_or_else(|| ck("truncated"))? != MAGIC {
             return Err(ck("not a concerto-sac checkpoint (bad magic / version)"));
         }
-        let mut u = [0u64; 9];
+        let mut u = [0u64; 10];
         for x in &mut u {
             *x = r.u64().ok_or_else(|| ck("truncated header"))?;
         }
@@ -502,6 +529,7 @@ impl Sac {
         self.critic_opt.t = u[6];
         self.alpha_opt.t = u[7];
         self.credit = f64::from_bits(u[8]);
+        self.skipped = u[9];
         self.actor = load_flat(self.actor.clone(), &self.actor_w);
         self.critic = load_flat(self.critic.clone(), &self.critic_w);
         self.target = load_flat(self.target.clone(), &self.target_w);

@@ -404,3 +404,25 @@ fn divergence_is_reported_before_the_step() {
     assert_eq!((sac.actor_weights(), sac.critic_weights()), (a, c));
     assert_eq!(sac.num_updates(), 0);
 }
+
+#[test]
+fn a_diverged_update_is_skipped_and_training_goes_on() {
+    let mut sac = Sac::new(&small_cfg(ActorKind::Mlp), ObsLayout::new(2, 2), 4, &dev()).unwrap();
+    let huge = [3e38f32; 24];
+    for _ in 0..64 {
+        sac.push(&huge, &[0.0; 4], -1.0, &huge, false).unwrap();
+    }
+    let due = sac.updates_due();
+    assert!(due > 0);
+    let (a, c) = (sac.actor_weights(), sac.critic_weights());
+    assert_eq!(sac.maybe_update().unwrap(), None);
+    assert_eq!(sac.num_skipped(), due as u64);
+    assert_eq!(sac.num_updates(), 0);
+    assert_eq!(sac.updates_due(), 0, "a skipped update consumes its credit");
+    assert_eq!((sac.actor_weights(), sac.critic_weights()), (a, c));
+    // The skip count survives a checkpoint round trip.
+    let bytes = sac.state_bytes();
+    let mut other = Sac::new(&small_cfg(ActorKind::Mlp), ObsLayout::new(2, 2), 4, &dev()).unwrap();
+    other.load_state_bytes(&bytes).unwrap();
+    assert_eq!(other.num_skipped(), due as u64);
+}

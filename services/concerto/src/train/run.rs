@@ -7,6 +7,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use clap::Args;
+use concerto_composer::ComposerMode;
 use concerto_learner::{Learner, Publication};
 use concerto_rollout::{TrainController, Worker, evaluate};
 use concerto_sac::{ActorKind, Policy};
@@ -46,6 +47,10 @@ pub struct TrainArgs {
     /// Publish SAC's actor as is: no rule-based policy composer (the §4.4 ablation).
     #[arg(long)]
     pub no_composer: bool,
+    /// Rule set of the composer: `faithful` (Algorithm 2 as printed) or `guarded` (plus the
+    /// drawdown guard of docs/composer.md). Default: the configuration's (faithful).
+    #[arg(long, conflicts_with = "no_composer")]
+    pub composer_mode: Option<String>,
     /// Output directory.
     #[arg(long)]
     pub out: PathBuf,
@@ -87,6 +92,17 @@ pub fn run(a: TrainArgs) -> Result<()> {
     if a.no_composer {
         cfg.learner.composer = None;
     }
+    if let Some(mode) = &a.composer_mode {
+        let c =
+            cfg.learner.composer.as_mut().context(
+                "--composer-mode needs the composer, which the configuration turned off",
+            )?;
+        c.mode = match mode.as_str() {
+            "faithful" => ComposerMode::Faithful,
+            "guarded" => ComposerMode::Guarded,
+            other => anyhow::bail!("--composer-mode must be faithful or guarded, got `{other}`"),
+        };
+    }
     anyhow::ensure!(a.workers >= 1, "--workers must be at least 1");
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("cannot create {}", a.out.display()))?;
@@ -121,7 +137,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
     let mut csv = std::io::BufWriter::new(std::fs::File::create(a.out.join("metrics.csv"))?);
     writeln!(
         csv,
-        "step,avg_reward,mean_abs_error_deg_1,mean_abs_error_deg_2,mean_abs_error_deg_3,mean_abs_error_deg_4,terminations,critic_loss,actor_loss,alpha,updates,policy_version"
+        "step,avg_reward,mean_abs_error_deg_1,mean_abs_error_deg_2,mean_abs_error_deg_3,mean_abs_error_deg_4,terminations,critic_loss,actor_loss,alpha,updates,policy_version,skipped_updates,supervisor_overrides"
     )?;
     let mut m = RunMetrics::new(paper::pid_rl_value(condition.name));
     let bar = ProgressBar::new(a.steps);
@@ -156,7 +172,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
             let f = |v: Option<f32>| v.map_or(String::new(), |x| x.to_string());
             writeln!(
                 csv,
-                "{},{},{},{},{},{},{},{},{},{},{},{}",
+                "{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
                 step + 1,
                 m.avg().unwrap_or(f64::NAN),
                 e[0],
@@ -168,18 +184,24 @@ pub fn run(a: TrainArgs) -> Result<()> {
                 f(s.map(|s| s.actor_loss)),
                 learner.sac().alpha(),
                 learner.sac().num_updates(),
-                learner.version()
+                learner.version(),
+                learner.sac().num_skipped(),
+                workers.iter().map(Worker::overrides).sum::<u64>()
             )?;
             if (step + 1) % (10 * ROW_EVERY) == 0 || step + 1 == a.steps {
                 let secs = start.elapsed().as_secs_f64();
                 bar.set_position(step + 1);
                 bar.set_message(format!(
-                    "{:.0} steps/s  {:.0} upd/s  avg {:.4}  best {:.4}  term {}",
+                    "{:.0} steps/s  {:.0} upd/s  avg {:.4}  best {:.4}  term {}{}",
                     (step + 1) as f64 / secs,
                     learner.sac().num_updates() as f64 / secs,
                     m.avg().unwrap_or(f64::NAN),
                     m.best_avg.unwrap_or(f64::NAN),
-                    m.terminations
+                    m.terminations,
+                    match learner.sac().num_skipped() {
+                        0 => String::new(),
+                        n => format!("  skipped {n}"),
+                    }
                 ));
             }
         }
