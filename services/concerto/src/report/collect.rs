@@ -26,13 +26,34 @@ pub struct Run {
     pub summary: Summary,
     pub preset: String,
     pub controller: String,
-    pub composer: bool,
+    /// `off`, `faithful` or `guarded`.
+    pub composer: String,
+    /// `mlp` or `concerto`.
+    pub actor: String,
     /// (env step, running average) from metrics.csv.
     pub curve: Vec<(u64, f64)>,
     pub first_termination: Option<u64>,
+    /// SAC updates skipped as non-finite, from the last metrics.csv row (0 for older runs).
+    pub skipped_updates: u64,
+    /// Policy slots the safety supervisor took over, from the last metrics.csv row.
+    pub overrides: u64,
+}
+
+/// The actor a preset builds when `--actor` is not given.
+pub fn preset_actor(preset: &str) -> String {
+    concerto_sac::preset(preset)
+        .ok()
+        .and_then(|c| serde_json::to_value(c.actor).ok())
+        .and_then(|v| v.as_str().map(str::to_string))
+        .unwrap_or_default()
 }
 
 impl Run {
+    /// Ran the preset's own actor (not an `--actor` comparison run).
+    pub fn preset_actor(&self) -> bool {
+        self.actor == preset_actor(&self.preset)
+    }
+
     /// Drawdown after the best: final running average over the best, minus one.
     pub fn drawdown(&self) -> Option<f64> {
         Some(self.summary.final_avg_reward? / self.summary.best_avg_reward? - 1.0)
@@ -45,14 +66,18 @@ fn read_run(dir: &Path) -> Result<Run> {
     let cfg: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("config.json"))?)
         .with_context(|| format!("{}/config.json", dir.display()))?;
     let mut curve = Vec::new();
+    let (mut skipped_updates, mut overrides) = (0, 0);
     if let Ok(text) = std::fs::read_to_string(dir.join("metrics.csv")) {
         for line in text.lines().skip(1) {
-            let mut cols = line.split(',');
-            if let (Some(s), Some(a)) = (cols.next(), cols.next())
+            let cols: Vec<&str> = line.split(',').collect();
+            if let (Some(s), Some(a)) = (cols.first(), cols.get(1))
                 && let (Ok(s), Ok(a)) = (s.parse::<u64>(), a.parse::<f64>())
             {
                 curve.push((s, a));
             }
+            let num = |i: usize| cols.get(i).and_then(|v| v.parse::<u64>().ok());
+            skipped_updates = num(12).unwrap_or(skipped_updates);
+            overrides = num(13).unwrap_or(overrides);
         }
     }
     let first_termination = std::fs::read_to_string(dir.join("terminations.csv"))
@@ -69,9 +94,15 @@ fn read_run(dir: &Path) -> Result<Run> {
             .as_str()
             .unwrap_or("?")
             .to_string(),
-        composer: !cfg["learner"]["composer"].is_null(),
+        composer: match &cfg["learner"]["composer"] {
+            serde_json::Value::Null => "off".to_string(),
+            c => c["mode"].as_str().unwrap_or("faithful").to_string(),
+        },
+        actor: cfg["sac"]["actor"].as_str().unwrap_or("?").to_string(),
         curve,
         first_termination,
+        skipped_updates,
+        overrides,
     })
 }
 

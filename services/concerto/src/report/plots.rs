@@ -30,10 +30,15 @@ fn register_font(font: &Path) -> Result<()> {
 
 fn label(r: &Run) -> String {
     format!(
-        "{} {}{} seed {}",
+        "{} {} composer {}{} seed {}",
         r.preset,
         r.controller.to_uppercase(),
-        if r.composer { "" } else { " no-composer" },
+        r.composer,
+        if r.preset_actor() {
+            String::new()
+        } else {
+            format!(" {} actor", r.actor)
+        },
         r.summary.seed
     )
 }
@@ -158,12 +163,17 @@ pub fn render(runs: &[Run], rows: &[Row], dir: &Path, font: &Path) -> Result<Vec
             (
                 "training",
                 "PID+RL training curves (default preset, all seeds)",
-                of(&|r| r.preset == "default" && r.controller == "pid" && r.composer),
+                of(&|r| {
+                    r.preset == "default"
+                        && r.controller == "pid"
+                        && r.composer == "faithful"
+                        && r.preset_actor()
+                }),
             ),
             (
                 "ablation",
-                "composer ablation (seed 0)",
-                of(&|r| r.controller == "pid" && r.summary.seed == 0),
+                "composer ablation, both presets (seed 0)",
+                of(&|r| r.controller == "pid" && r.summary.seed == 0 && r.preset_actor()),
             ),
         ];
         for (kind, what, sel) in groups {

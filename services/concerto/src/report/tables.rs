@@ -55,12 +55,13 @@ fn fmt_stats(v: &[f64], digits: usize, pct: bool) -> String {
     }
 }
 
+/// Runs of condition `c`, `preset` and `controller` with the preset's own actor and `composer`.
 fn select<'a>(
     runs: &'a [Run],
     c: NamedCondition,
     preset: &str,
     controller: &str,
-    composer: bool,
+    composer: &str,
 ) -> Vec<&'a Run> {
     runs.iter()
         .filter(|r| {
@@ -68,15 +69,24 @@ fn select<'a>(
                 && r.preset == preset
                 && r.controller == controller
                 && r.composer == composer
+                && r.preset_actor()
         })
         .collect()
+}
+
+/// Distinct run lengths, longest first.
+fn lengths(runs: &[Run]) -> Vec<u64> {
+    let mut v: Vec<u64> = runs.iter().map(|r| r.summary.env_steps).collect();
+    v.sort_unstable_by(|a, b| b.cmp(a));
+    v.dedup();
+    v
 }
 
 fn improvement_table(out: &mut String, runs: &[Run], rows: &[Row], preset: &str, controller: &str) {
     let with_2000 = controller == "pid";
     let _ = writeln!(
         out,
-        "| condition | 1000 Hz {c} | {two}best avg reward (RL) | improvement vs 1000 Hz {c} (paper) | {two_imp}steps to paper target | eval (deterministic) | damage events | first-500 mean \\|E\\| (deg) | env steps | wall s |",
+        "| condition | 1000 Hz {c} | {two}best avg reward (RL) | improvement vs 1000 Hz {c} (paper) | {two_imp}steps to paper target | eval (deterministic) | damage events | supervisor overrides | first-500 mean \\|E\\| (deg) | env steps | wall s |",
         c = controller.to_uppercase(),
         two = if with_2000 { "2000 Hz PID | " } else { "" },
         two_imp = if with_2000 {
@@ -85,16 +95,14 @@ fn improvement_table(out: &mut String, runs: &[Run], rows: &[Row], preset: &str,
             ""
         },
     );
-    let cols = if with_2000 { 11 } else { 9 };
+    let cols = if with_2000 { 12 } else { 10 };
     let _ = writeln!(out, "|{}", "---|".repeat(cols));
-    let mut lengths: Vec<u64> = runs.iter().map(|r| r.summary.env_steps).collect();
-    lengths.sort_unstable_by(|a, b| b.cmp(a));
-    lengths.dedup();
+    let lengths = lengths(runs);
     let rows_of = NamedCondition::TABLE1
         .into_iter()
         .flat_map(|c| lengths.iter().map(move |&n| (c, n)));
     for (c, steps) in rows_of {
-        let sel: Vec<&Run> = select(runs, c, preset, controller, true)
+        let sel: Vec<&Run> = select(runs, c, preset, controller, "faithful")
             .into_iter()
             .filter(|r| r.summary.env_steps == steps)
             .collect();
@@ -152,10 +160,14 @@ fn improvement_table(out: &mut String, runs: &[Run], rows: &[Row], preset: &str,
             );
         }
         line += &format!(
-            "{} | {} | {} | {} | {} | {} |",
+            "{} | {} | {} | {} | {} | {} | {} |",
             steps.join(", "),
             fmt_stats(&eval, 4, false),
             dmg,
+            sel.iter()
+                .map(|r| r.overrides.to_string())
+                .collect::<Vec<_>>()
+                .join(", "),
             fmt_stats(&f500, 1, false),
             env,
             fmt_stats(&wall, 0, false)
@@ -167,16 +179,15 @@ fn improvement_table(out: &mut String, runs: &[Run], rows: &[Row], preset: &str,
 fn ablation_table(out: &mut String, runs: &[Run]) {
     let _ = writeln!(
         out,
-        "| condition | env steps | preset | composer | best avg reward | final avg reward | drawdown (final/best − 1) | seeds |"
+        "| condition | env steps | preset | composer | best avg reward | final avg reward | drawdown (final/best − 1) | damage events | skipped updates | seeds |"
     );
-    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|");
-    let mut lengths: Vec<u64> = runs.iter().map(|r| r.summary.env_steps).collect();
-    lengths.sort_unstable();
-    lengths.dedup();
+    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|---|");
+    let mut lengths = lengths(runs);
+    lengths.reverse();
     for c in NamedCondition::TABLE1 {
         for &steps in &lengths {
             for preset in ["default", "paper"] {
-                for composer in [true, false] {
+                for composer in ["faithful", "guarded", "off"] {
                     let sel: Vec<&Run> = select(runs, c, preset, "pid", composer)
                         .into_iter()
                         .filter(|r| r.summary.env_steps == steps)
@@ -184,28 +195,71 @@ fn ablation_table(out: &mut String, runs: &[Run]) {
                     if sel.is_empty() {
                         continue;
                     }
-                    let best: Vec<f64> = sel
-                        .iter()
-                        .filter_map(|r| r.summary.best_avg_reward)
-                        .collect();
-                    let fin: Vec<f64> = sel
-                        .iter()
-                        .filter_map(|r| r.summary.final_avg_reward)
-                        .collect();
-                    let dd: Vec<f64> = sel.iter().filter_map(|r| r.drawdown()).collect();
+                    let of = |f: &dyn Fn(&Run) -> Option<f64>| -> Vec<f64> {
+                        sel.iter().filter_map(|r| f(r)).collect()
+                    };
+                    let best = of(&|r| r.summary.best_avg_reward);
+                    let fin = of(&|r| r.summary.final_avg_reward);
+                    let dd = of(&|r| r.drawdown());
                     let seeds: Vec<String> =
                         sel.iter().map(|r| r.summary.seed.to_string()).collect();
                     let _ = writeln!(
                         out,
-                        "| {c} | {steps} | {preset} | {} | {} | {} | {} | {} |",
-                        if composer { "on" } else { "off" },
+                        "| {c} | {steps} | {preset} | {composer} | {} | {} | {} | {} | {} | {} |",
                         fmt_stats(&best, 4, false),
                         fmt_stats(&fin, 4, false),
                         fmt_stats(&dd, 0, true),
+                        sel.iter().map(|r| r.summary.damage_events).sum::<u64>(),
+                        sel.iter().map(|r| r.skipped_updates).sum::<u64>(),
                         seeds.join(",")
                     );
                 }
             }
+        }
+    }
+}
+
+/// `--actor concerto` against the MLP, default preset, PID, faithful composer, same seeds.
+fn actor_table(out: &mut String, runs: &[Run]) {
+    let _ = writeln!(
+        out,
+        "| condition | env steps | seed | MLP best | Concerto best | Concerto / MLP − 1 | MLP eval | Concerto eval |"
+    );
+    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|");
+    let f4 = |v: Option<f64>| v.map_or("–".into(), |x| format!("{x:.4}"));
+    for c in NamedCondition::TABLE1 {
+        let of = |actor: &str| -> Vec<&Run> {
+            runs.iter()
+                .filter(|r| {
+                    r.summary.condition == c.as_str()
+                        && r.preset == "default"
+                        && r.controller == "pid"
+                        && r.composer == "faithful"
+                        && r.actor == actor
+                })
+                .collect()
+        };
+        for con in of("concerto") {
+            let Some(mlp) = of("mlp").into_iter().find(|m| {
+                m.summary.seed == con.summary.seed && m.summary.env_steps == con.summary.env_steps
+            }) else {
+                continue;
+            };
+            let (a, b) = (mlp.summary.best_avg_reward, con.summary.best_avg_reward);
+            let _ = writeln!(
+                out,
+                "| {c} | {} | {} | {} | {} | {} | {} | {} |",
+                con.summary.env_steps,
+                con.summary.seed,
+                f4(a),
+                f4(b),
+                match (a, b) {
+                    (Some(a), Some(b)) => format!("{:+.1} %", 100.0 * (b / a - 1.0)),
+                    _ => "–".into(),
+                },
+                f4(mlp.summary.eval_avg_reward),
+                f4(con.summary.eval_avg_reward),
+            );
         }
     }
 }
@@ -243,18 +297,24 @@ pub fn render(runs: &[Run], rows: &[Row], aborted: &[super::collect::Aborted]) -
          (mean of r = ¼Σ|E_i| in rad; lower is better); \"best\" is the best 2000-step running average \
          (eq 99) during online training; improvement = 1 − best/baseline. Baselines: `concerto baseline`.\n\n\
          Every run is one `concerto train` command; `scripts/results.sh` holds the whole matrix (run \
-         directory = `<preset>-<controller>[-nocomposer]-<condition>-s<seed>`, e.g. `concerto train \
+         directory = `<preset>-<controller>[-nocomposer|-guarded|-concerto]-<condition>-s<seed>[-<steps>]`, e.g. `concerto train \
          --condition 40hz-standard --seed 0 --steps 450000 --out runs/default-pid-40hz-standard-s0`), and \
          `concerto report --runs runs --out docs/results.md --plots docs/img` regenerates this file. Wall \
          seconds were measured with other jobs sharing the machine's 2 cores.\n",
         runs.len()
     );
     for preset in ["default", "paper"] {
-        if runs
-            .iter()
-            .any(|r| r.preset == preset && r.controller == "pid" && r.composer)
-        {
-            let _ = writeln!(out, "## Table 3: 1000 Hz PID+RL, `{preset}` preset\n");
+        if runs.iter().any(|r| {
+            r.preset == preset
+                && r.controller == "pid"
+                && r.composer == "faithful"
+                && r.preset_actor()
+        }) {
+            let _ = writeln!(
+                out,
+                "## Table 3: 1000 Hz PID+RL, `{preset}` preset ({} actor)\n",
+                super::collect::preset_actor(preset)
+            );
             improvement_table(&mut out, runs, rows, preset, "pid");
             out.push('\n');
         }
@@ -281,9 +341,20 @@ pub fn render(runs: &[Run], rows: &[Row], aborted: &[super::collect::Aborted]) -
         pure_sac_table(&mut out, runs);
         out.push('\n');
     }
-    if runs.iter().any(|r| !r.composer) {
-        let _ = writeln!(out, "## §4.4: composer ablation (PID interleaved)\n");
+    if runs.iter().any(|r| r.composer != "faithful") {
+        let _ = writeln!(
+            out,
+            "## §4.4: composer ablation (PID interleaved; `faithful` = Algorithm 2 as printed, `guarded` = plus the drawdown guard, `off` = `--no-composer`)\n"
+        );
         ablation_table(&mut out, runs);
+        out.push('\n');
+    }
+    if runs.iter().any(|r| !r.preset_actor()) {
+        let _ = writeln!(
+            out,
+            "## Actors: `--actor concerto` against the MLP (`default` preset, PID, faithful composer)\n"
+        );
+        actor_table(&mut out, runs);
         out.push('\n');
     }
     if !aborted.is_empty() {
