@@ -12,6 +12,18 @@
 
 use crate::config::{OptimizerKind, SacConfig};
 
+/// Moments below this magnitude are stored as zero. A parameter whose gradient stays zero (a dead
+/// ReLU unit) has its moments decay geometrically into subnormal floats, where every `sqrt` and
+/// multiply takes a microcode assist (measured: the Adam step was 9 % of an update, almost all of
+/// it stalls on subnormals). 1e-30 is far below anything that can move a weight: √1e-30 = 1e-15
+/// against ε = 1e-8.
+const FLUSH_BELOW: f32 = 1e-30;
+
+#[inline]
+fn flush(x: f32) -> f32 {
+    if x.abs() < FLUSH_BELOW { 0.0 } else { x }
+}
+
 /// Optimiser state for one flat parameter vector.
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) struct FlatOptimizer {
@@ -63,8 +75,8 @@ impl FlatOptimizer {
                     .zip(self.m.iter_mut())
                     .zip(self.v.iter_mut())
                 {
-                    *m = fb1 * *m + (1.0 - fb1) * g;
-                    *v = fb2 * *v + (1.0 - fb2) * g * g;
+                    *m = flush(fb1 * *m + (1.0 - fb1) * g);
+                    *v = flush(fb2 * *v + (1.0 - fb2) * g * g);
                     *p -= step * *m / (v.sqrt() * inv_sqrt_bc2 + eps);
                 }
             }
@@ -81,7 +93,7 @@ impl FlatOptimizer {
                         0.0
                     };
                     *p -= lr * s;
-                    *m = fb2 * *m + (1.0 - fb2) * g;
+                    *m = flush(fb2 * *m + (1.0 - fb2) * g);
                 }
             }
         }
