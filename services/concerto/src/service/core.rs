@@ -116,6 +116,8 @@ struct Core {
     store: PolicyStore,
     ledger: Ledger,
     wal: Wal,
+    /// Reused encoding buffer of the write-ahead log.
+    wal_buf: Vec<u8>,
     reports: BTreeMap<u32, WorkerReport>,
     best_avg: Option<f64>,
     metrics: Arc<Metrics>,
@@ -158,8 +160,12 @@ impl Core {
         flat.validate(self.learner.obs_dim(), 4)
             .map_err(|e| invalid(b, e))?;
         if !self.replaying {
+            // One reused buffer: a fresh ~300 B-per-transition Vec per batch costs page faults.
+            self.wal_buf.clear();
+            b.encode(&mut self.wal_buf)
+                .map_err(|e| Status::internal(format!("encoding the batch: {e}")))?;
             self.wal
-                .append(&b.encode_to_vec())
+                .append(&self.wal_buf)
                 .map_err(|e| Status::unavailable(format!("write-ahead log: {e:#}")))?;
         }
         let n = self.learner.ingest_flat(&flat).map_err(|e| invalid(b, e))?;
@@ -338,6 +344,7 @@ pub fn start(
         store: store.clone(),
         ledger,
         wal: Wal::open(&wal_dir, next_segment, opts.wal)?,
+        wal_buf: Vec::new(),
         reports: BTreeMap::new(),
         best_avg: best,
         metrics,

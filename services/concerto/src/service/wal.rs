@@ -1,6 +1,6 @@
 //! The learner's write-ahead log: every accepted batch is appended (as its protobuf encoding) before it
 //! is acknowledged, so a kill -9 after an acknowledgement loses nothing: a restart loads the last
-//! checkpoint and re-ingests the log written since. Records are `len u32 | fnv1a64 u64 | bytes`; a torn
+//! checkpoint and re-ingests the log written since. Records are `len u32 | crc32 u32 | bytes`; a torn
 //! tail (the record being written when the process died, never acknowledged) is cut off on reading.
 //!
 //! Writes go to the page cache (no fsync per batch): they survive a process crash, not a power cut.
@@ -11,14 +11,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 
-fn fnv1a(bytes: &[u8]) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for &b in bytes {
-        h ^= u64::from(b);
-        h = h.wrapping_mul(0x0100_0000_01b3);
-    }
-    h
-}
+/// Record header: length and CRC-32 of the payload, little-endian.
+const HEAD: usize = 8;
 
 pub struct Wal {
     dir: PathBuf,
@@ -58,14 +52,14 @@ pub fn read_segment(path: &Path) -> Result<Vec<Vec<u8>>> {
     );
     let mut out = Vec::new();
     loop {
-        let mut head = [0u8; 12];
+        let mut head = [0u8; HEAD];
         if r.read_exact(&mut head).is_err() {
             break;
         }
         let len = u32::from_le_bytes([head[0], head[1], head[2], head[3]]) as usize;
-        let sum = u64::from_le_bytes(head[4..12].try_into().unwrap_or([0; 8]));
+        let sum = u32::from_le_bytes([head[4], head[5], head[6], head[7]]);
         let mut buf = vec![0u8; len];
-        if r.read_exact(&mut buf).is_err() || fnv1a(&buf) != sum {
+        if r.read_exact(&mut buf).is_err() || crc32fast::hash(&buf) != sum {
             tracing::warn!(path = %path.display(), "write-ahead log ends in a torn record (never acknowledged); ignoring it");
             break;
         }
@@ -107,8 +101,9 @@ impl Wal {
         let Some(out) = self.out.as_mut() else {
             return Ok(());
         };
-        out.write_all(&(bytes.len() as u32).to_le_bytes())?;
-        out.write_all(&fnv1a(bytes).to_le_bytes())?;
+        let len = u32::try_from(bytes.len()).context("write-ahead record over 4 GiB")?;
+        out.write_all(&len.to_le_bytes())?;
+        out.write_all(&crc32fast::hash(bytes).to_le_bytes())?;
         out.write_all(bytes)?;
         out.flush()?;
         Ok(())
