@@ -3,7 +3,9 @@
 //! burn's `ModuleOptimizer` (`AdamConfig` / `LionConfig`) was the first implementation; it
 //! runs ~12 small tensor ops per parameter tensor (≈150 ops per SAC update) and measured ~14 %
 //! of the update time on the flex backend. The same formulas on one contiguous vector cost a
-//! few µs, and their state is plain vectors, so checkpoints hold it exactly.
+//! few µs, and their state is plain vectors, so checkpoints hold it exactly. burn's
+//! optimisers stay the reference: the tests below step a module with `burn::optim::AdamConfig`
+//! / `LionConfig` and with this code on the same gradients and require the same weights.
 //!
 //! * Adam (Kingma & Ba; torch / burn form): `m ← β₁m + (1−β₁)g`, `v ← β₂v + (1−β₂)g²`,
 //!   `θ ← θ − lr · (m / (1−β₁ᵗ)) / (√(v / (1−β₂ᵗ)) + ε)`.
@@ -103,6 +105,73 @@ impl FlatOptimizer {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::critic::TwinCritic;
+    use crate::flat::{grads_flat, load_flat, to_flat};
+    use burn::module::Module;
+    use burn::optim::{AdamConfig, GradientsParams, LionConfig};
+    use burn::tensor::{Device, Tensor, TensorData};
+    use rand::SeedableRng;
+    use rand::rngs::StdRng;
+
+    /// A loss whose gradients reach every critic parameter.
+    fn loss(c: &TwinCritic, x: &Tensor<2>) -> Tensor<1> {
+        c.forward(x.clone().narrow(1, 0, 6), x.clone().narrow(1, 6, 2))
+            .square()
+            .mean()
+    }
+
+    /// This host-side optimiser against burn's `AdamConfig` / `LionConfig` (the reference the issue
+    /// names) on the same module, gradients and hyper-parameters, over several steps.
+    fn agrees_with_burn(cfg: &SacConfig, lr: f64) {
+        let ad = Device::flex().autodiff();
+        let mut rng = StdRng::seed_from_u64(3);
+        let start = TwinCritic::new(8, &[16, 16], &mut rng, &ad);
+        let xs: Vec<f32> = (0..32 * 8)
+            .map(|i| ((i * 37 % 101) as f32 / 50.0) - 1.0)
+            .collect();
+        let x = Tensor::<2>::from_data(TensorData::new(xs, [32, 8]), &ad);
+
+        let mut burn_module = start.clone();
+        let mut burn_opt = match cfg.optimizer {
+            OptimizerKind::Adam => AdamConfig::new()
+                .with_beta_1(cfg.adam_betas[0] as f32)
+                .with_beta_2(cfg.adam_betas[1] as f32)
+                .with_epsilon(cfg.adam_eps as f32)
+                .init(),
+            OptimizerKind::Lion => LionConfig::new()
+                .with_beta_1(cfg.lion_betas[0] as f32)
+                .with_beta_2(cfg.lion_betas[1] as f32)
+                .init(),
+        };
+        let mut flat_module = start;
+        let mut w = to_flat(&flat_module).unwrap();
+        let mut ours = FlatOptimizer::new(cfg, lr, w.len());
+        for step in 0..5 {
+            let g = GradientsParams::from_grads(loss(&burn_module, &x).backward(), &burn_module);
+            burn_module = burn_opt.step(lr, burn_module, g);
+            let grads = grads_flat(&flat_module, &loss(&flat_module, &x).backward()).unwrap();
+            ours.step(&mut w, &grads);
+            flat_module = load_flat(flat_module, &w);
+            let reference = to_flat(&burn_module.valid()).unwrap();
+            for (i, (a, b)) in w.iter().zip(&reference).enumerate() {
+                assert!(
+                    (a - b).abs() <= 1e-5 * (1.0 + b.abs()),
+                    "{:?} step {step} param {i}: ours {a}, burn {b}",
+                    cfg.optimizer
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn adam_matches_burn_optim() {
+        agrees_with_burn(&SacConfig::default(), 1e-2);
+    }
+
+    #[test]
+    fn lion_matches_burn_optim() {
+        agrees_with_burn(&SacConfig::paper(), 1e-2);
+    }
 
     #[test]
     fn adam_first_step_is_lr_times_sign() {
