@@ -30,11 +30,14 @@ pub enum Branch {
     Hold,
     /// Guarded mode only (not in the paper): `V_curr > V_hist·(1 + max_drawdown)`; publish `π_hist`.
     GuardRevert,
+    /// Guarded mode only (not in the paper): a back-off window after repeated guard reverts; `π_hist`
+    /// stays published and Algorithm 2 does not run.
+    GuardHold,
 }
 
 impl Branch {
     /// Every branch, in the order above.
-    pub const ALL: [Branch; 8] = [
+    pub const ALL: [Branch; 9] = [
         Branch::NewBest,
         Branch::ImprovingNearBest,
         Branch::TrendAccept,
@@ -43,6 +46,7 @@ impl Branch {
         Branch::RevertToLastUpdate,
         Branch::Hold,
         Branch::GuardRevert,
+        Branch::GuardHold,
     ];
 
     /// Stable snake_case name (identical to the serde name).
@@ -56,6 +60,7 @@ impl Branch {
             Branch::RevertToLastUpdate => "revert_to_last_update",
             Branch::Hold => "hold",
             Branch::GuardRevert => "guard_revert",
+            Branch::GuardHold => "guard_hold",
         }
     }
 
@@ -69,7 +74,7 @@ impl Branch {
             Branch::Blend => Some("25"),
             Branch::RevertToLastUpdate => Some("27"),
             Branch::Hold => Some("31-35"),
-            Branch::GuardRevert => None,
+            Branch::GuardRevert | Branch::GuardHold => None,
         }
     }
 

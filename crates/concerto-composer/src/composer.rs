@@ -36,6 +36,16 @@ pub struct ComposerState {
     pub pi_lastup: Option<Vec<f32>>,
     /// `π_last`: SAC's raw policy as given to the previous call that ran line 31.
     pub pi_last: Option<Vec<f32>>,
+    /// Guarded mode: consecutive guard reverts (reset by a window of SAC's actor that passes).
+    #[serde(default)]
+    pub guard_failures: u32,
+    /// Guarded mode: back-off windows still to hold `π_hist`.
+    #[serde(default)]
+    pub guard_hold: u32,
+    /// Guarded mode: the last decision published `π_hist` by the guard, so the window now
+    /// measured is `π_hist`'s, not SAC's.
+    #[serde(default)]
+    pub guarding: bool,
 }
 
 impl ComposerState {
@@ -190,6 +200,12 @@ impl Composer {
         self.state.pi_hist.as_deref()
     }
 
+    /// Guarded mode: the guard published `π_hist` for the window now starting; whoever publishes
+    /// must not replace it with SAC's actor before the next decision.
+    pub fn guarding(&self) -> bool {
+        self.state.guarding
+    }
+
     /// One run of Algorithm 2. `rewards` is `R_deque`, the window of per-step costs (lower is
     /// better); `pi` is the actor's weights as SAC produced them now. Returns the branch and
     /// `π_targ`, the weights to publish.
@@ -256,6 +272,15 @@ impl Composer {
             set_lastup,
             c_sca,
         };
+        // Not in the paper: a back-off window of Guarded mode; Algorithm 2 does not run.
+        if cfg.mode == ComposerMode::Guarded && s.guard_hold > 0 {
+            return Ok(Plan {
+                branch: Branch::GuardHold,
+                weights: stored(&s.pi_hist, "pi_hist")?.to_vec(),
+                set_lastup: false,
+                c_sca: None,
+            });
+        }
         // Line 3: `V_curr < V_hist`, with an unset V_hist as +∞.
         let v_hist = match s.v_hist {
             Some(h) if v_curr >= h => h,
@@ -313,9 +338,40 @@ impl Composer {
         }
     }
 
-    /// Applies a plan: the assignments of lines 4–8, 14–15 and 31–35. Cannot fail.
+    /// Applies a plan: the assignments of lines 4–8, 14–15 and 31–35 (and the guard's back-off).
+    /// Cannot fail.
     fn apply(&mut self, plan: Plan, v_curr: f64, fit: LineFit, pi: &[f32]) -> Decision {
+        let max_hold = self.config.max_guard_hold;
         let s = &mut self.state;
+        match plan.branch {
+            Branch::GuardHold => {
+                s.guard_hold -= 1;
+                s.guarding = true;
+                s.pi_targ = Some(plan.weights.clone());
+                s.pi = Some(plan.weights.clone());
+                return Decision {
+                    branch: plan.branch,
+                    weights: plan.weights,
+                    v_curr,
+                    slope: fit.slope,
+                    intercept: fit.intercept,
+                    c_sca: None,
+                };
+            }
+            Branch::GuardRevert => {
+                s.guard_failures = s.guard_failures.saturating_add(1);
+                let backoff = 1u64 << (s.guard_failures - 1).min(32);
+                s.guard_hold = (backoff - 1).min(u64::from(max_hold)) as u32;
+                s.guarding = true;
+            }
+            _ => {
+                // A window of SAC's own actor within the guard ends the back-off.
+                if !s.guarding {
+                    s.guard_failures = 0;
+                }
+                s.guarding = false;
+            }
+        }
         if plan.branch == Branch::NewBest {
             // Lines 4–8. Lines 31–35 belong to the `else` of line 9 and do not run.
             s.pi_targ = Some(pi.to_vec());

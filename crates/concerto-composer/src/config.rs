@@ -13,7 +13,10 @@ pub enum ComposerMode {
     Faithful,
     /// Algorithm 2 plus one extra rule, checked between lines 10 and 11: if
     /// `V_curr > V_hist · (1 + max_drawdown)` publish `π_hist` ([`crate::Branch::GuardRevert`])
-    /// instead of running lines 11–30; lines 31–35 still run. Not in the paper; off by default.
+    /// instead of running lines 11–30; lines 31–35 still run. After the k-th consecutive guard
+    /// revert, `π_hist` stays published for `min(2^(k−1) − 1, max_guard_hold)` more windows
+    /// ([`crate::Branch::GuardHold`]) before SAC's actor is tried again, and while `π_hist` is
+    /// published the learner publishes nothing else. Not in the paper; off by default.
     Guarded,
 }
 
@@ -42,6 +45,8 @@ pub struct ComposerConfig {
     /// tolerated before reverting to `π_hist`. Default 0.2 (a window 20 % costlier than the best).
     /// Should exceed `near_best_factor − 1`, otherwise the guard shadows line 13. Ignored in Faithful.
     pub max_drawdown: f64,
+    /// Guarded mode only: the longest back-off, in windows, after repeated guard reverts.
+    pub max_guard_hold: u32,
 }
 
 impl Default for ComposerConfig {
@@ -53,6 +58,7 @@ impl Default for ComposerConfig {
             period: 1000,
             mode: ComposerMode::Faithful,
             max_drawdown: 0.2,
+            max_guard_hold: 31,
         }
     }
 }

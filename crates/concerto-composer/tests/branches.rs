@@ -215,7 +215,8 @@ fn guard_reverts_to_best_where_faithful_holds() {
     let d = step(&mut g, &[3.5, 3.5], &P2);
     assert_eq!(d.branch, Branch::GuardRevert);
     assert_eq!(d.weights, P1.to_vec());
-    // Back near the best: normal rules again.
+    // Two reverts in a row: one back-off window (see the next test), then normal rules again.
+    assert_eq!(step(&mut g, &[1.0, 1.0], &P3).branch, Branch::GuardHold);
     let d = step(&mut g, &[1.02, 1.02], &P3);
     assert_eq!(d.branch, Branch::ImprovingNearBest);
     assert_eq!(d.weights, P3.to_vec());
@@ -353,4 +354,64 @@ fn decision_serialises_branch_by_name() {
     let d = step(&mut c, &[1.0], &P1);
     let v: serde_json::Value = serde_json::to_value(&d).expect("serialise");
     assert_eq!(v["branch"], "new_best");
+}
+
+/// Guarded mode's back-off: after the k-th consecutive guard revert π_hist stays published for
+/// 2^(k−1) − 1 more windows (GuardHold), then SAC's actor is tried again; a trial that passes the
+/// guard ends the back-off.
+#[test]
+fn guard_backs_off_exponentially_and_a_passing_trial_resets_it() {
+    let mut c = guarded(0.2);
+    assert_eq!(step(&mut c, &[1.0, 1.0], &P1).branch, Branch::NewBest);
+    // k = 1: revert, no hold; the window after it measures π_hist (guarding), then a trial.
+    let d = step(&mut c, &[3.0, 3.0], &P2);
+    assert_eq!(
+        (d.branch, d.weights.as_slice()),
+        (Branch::GuardRevert, &P1[..])
+    );
+    assert!(c.guarding());
+    let d = step(&mut c, &[1.02, 1.02], &P3); // π_hist's own window: near best → accept P3
+    assert_eq!(d.branch, Branch::ImprovingNearBest);
+    assert!(!c.guarding());
+    // The trial (P3) fails: k = 2 → one hold window.
+    assert_eq!(step(&mut c, &[3.0, 3.0], &P3).branch, Branch::GuardRevert);
+    let d = step(&mut c, &[1.0, 1.0], &P4);
+    assert_eq!(
+        (d.branch, d.weights.as_slice()),
+        (Branch::GuardHold, &P1[..])
+    );
+    assert!(c.guarding());
+    assert_eq!(
+        step(&mut c, &[1.03, 1.03], &P4).branch,
+        Branch::ImprovingNearBest
+    );
+    // Fails again: k = 3 → three hold windows, whatever the windows say.
+    assert_eq!(step(&mut c, &[3.0, 3.0], &P4).branch, Branch::GuardRevert);
+    for _ in 0..3 {
+        let d = step(&mut c, &[0.5, 0.5], &P2);
+        assert_eq!(
+            (d.branch, d.weights.as_slice()),
+            (Branch::GuardHold, &P1[..])
+        );
+    }
+    assert_eq!(c.state().guard_failures, 3);
+    // A trial that passes resets the count: the next failure reverts without holding.
+    assert_eq!(
+        step(&mut c, &[1.04, 1.04], &P2).branch,
+        Branch::ImprovingNearBest
+    );
+    assert_ne!(step(&mut c, &[1.1, 1.1], &P2).branch, Branch::GuardRevert);
+    assert_eq!(c.state().guard_failures, 0);
+    assert_eq!(step(&mut c, &[3.0, 3.0], &P2).branch, Branch::GuardRevert);
+    assert_ne!(step(&mut c, &[1.0, 1.0], &P3).branch, Branch::GuardHold);
+}
+
+#[test]
+fn faithful_mode_never_guards() {
+    let mut c = faithful();
+    step(&mut c, &[1.0, 1.0], &P1);
+    for _ in 0..4 {
+        assert_ne!(step(&mut c, &[3.0, 3.0], &P2).branch, Branch::GuardHold);
+        assert!(!c.guarding());
+    }
 }

@@ -144,7 +144,8 @@ impl Learner {
 
     /// The one publish step. The first call publishes the initial actor; afterwards, when a composer
     /// window is due, Algorithm 2 decides the weights (and SAC's actor is set to them, line 32:
-    /// π ← π_targ); otherwise SAC's actor is published every `publish_every_updates` updates.
+    /// π ← π_targ); otherwise SAC's actor is published every `publish_every_updates` updates,
+    /// except while a guarded composer holds its best policy.
     pub fn maybe_publish(&mut self) -> Result<Option<Publication>, LearnerError> {
         if self.pending_initial {
             self.pending_initial = false;
@@ -178,6 +179,10 @@ impl Learner {
                 d.branch.as_str().to_string(),
                 Some(stats),
             )));
+        }
+        // While the guarded composer holds π_hist, SAC trains on but is not published.
+        if self.composer.as_ref().is_some_and(|(c, _)| c.guarding()) {
+            return Ok(None);
         }
         let updates = self.sac.num_updates();
         if updates >= self.updates_at_publish + self.cfg.publish_every_updates {
