@@ -75,6 +75,36 @@ impl State {
     }
 }
 
+type Reply = Result<v1::PushAck, Status>;
+
+/// Batches of one push stream in flight at the experiment thread.
+const PIPELINE: usize = 4;
+
+/// Give a batch to the experiment thread; its reply arrives on `reply`. On failure the error is
+/// sent there and `false` returned.
+async fn hand_over(
+    exp: &Experiment,
+    b: v1::TransitionBatch,
+    reply: oneshot::Sender<Reply>,
+) -> bool {
+    match tokio::time::timeout(CORE_DEADLINE, exp.tx.reserve()).await {
+        Ok(Ok(slot)) => {
+            slot.send(Cmd::Ingest(Box::new(b), reply));
+            true
+        }
+        Ok(Err(_)) => {
+            let _ = reply.send(Err(Status::unavailable("experiment is shutting down")));
+            false
+        }
+        Err(_) => {
+            let _ = reply.send(Err(Status::unavailable(
+                "learner busy: batch not taken within 30 s; resend",
+            )));
+            false
+        }
+    }
+}
+
 async fn ingest(exp: &Experiment, b: v1::TransitionBatch) -> Result<v1::PushAck, Status> {
     let (tx, rx) = oneshot::channel();
     let work = async {
@@ -283,6 +313,9 @@ impl LearnerService for Svc {
         let mut inbound = r.into_inner();
         let st = self.0.clone();
         let (tx, rx) = mpsc::channel::<Result<v1::PushAck, Status>>(64);
+        // Up to PIPELINE batches of one stream are with the experiment thread at once, so decoding
+        // the next batch overlaps with storing this one; acknowledgements leave in arrival order.
+        let (pending_tx, mut pending_rx) = mpsc::channel::<oneshot::Receiver<Reply>>(PIPELINE);
         tokio::spawn(async move {
             let mut exp: Option<Arc<Experiment>> = None;
             loop {
@@ -294,20 +327,34 @@ impl LearnerService for Svc {
                         return;
                     }
                 };
+                let (reply_tx, reply_rx) = oneshot::channel();
                 let e = match &exp {
-                    Some(e) if e.id == msg.experiment_id => e.clone(),
-                    _ => match st.get(&msg.experiment_id) {
-                        Ok(e) => {
-                            exp = Some(e.clone());
-                            e
-                        }
-                        Err(s) => {
-                            let _ = tx.send(Err(s)).await;
-                            return;
-                        }
-                    },
+                    Some(e) if e.id == msg.experiment_id => Ok(e.clone()),
+                    _ => st
+                        .get(&msg.experiment_id)
+                        .inspect(|e| exp = Some(e.clone())),
                 };
-                let r = ingest(&e, msg).await;
+                let handed = match e {
+                    Ok(e) => hand_over(&e, msg, reply_tx).await,
+                    Err(s) => {
+                        let _ = reply_tx.send(Err(s));
+                        false
+                    }
+                };
+                if pending_tx.send(reply_rx).await.is_err() || !handed {
+                    return;
+                }
+            }
+        });
+        tokio::spawn(async move {
+            while let Some(reply) = pending_rx.recv().await {
+                let r = match tokio::time::timeout(CORE_DEADLINE, reply).await {
+                    Ok(Ok(r)) => r,
+                    Ok(Err(_)) => Err(Status::internal("experiment thread dropped the batch")),
+                    Err(_) => Err(Status::unavailable(
+                        "learner busy: batch not stored within 30 s; resend",
+                    )),
+                };
                 let fatal = r.is_err();
                 if tx.send(r).await.is_err() || fatal {
                     return;
