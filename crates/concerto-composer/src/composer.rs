@@ -200,10 +200,15 @@ impl Composer {
         self.state.pi_hist.as_deref()
     }
 
-    /// Guarded mode: the guard published `π_hist` for the window now starting; whoever publishes
-    /// must not replace it with SAC's actor before the next decision.
+    /// Guarded mode: the guard published `π_hist` for the window now starting.
     pub fn guarding(&self) -> bool {
         self.state.guarding
+    }
+
+    /// Guarded mode: whoever publishes must publish only this composer's decisions, so that each
+    /// window measures exactly one policy, the one the next decision credits (docs/composer.md).
+    pub fn publishes_only_decisions(&self) -> bool {
+        self.config.mode == ComposerMode::Guarded
     }
 
     /// One run of Algorithm 2. `rewards` is `R_deque`, the window of per-step costs (lower is
@@ -342,6 +347,7 @@ impl Composer {
     /// Cannot fail.
     fn apply(&mut self, plan: Plan, v_curr: f64, fit: LineFit, pi: &[f32]) -> Decision {
         let max_hold = self.config.max_guard_hold;
+        let guarded = self.config.mode == ComposerMode::Guarded;
         let s = &mut self.state;
         match plan.branch {
             Branch::GuardHold => {
@@ -374,8 +380,15 @@ impl Composer {
         }
         if plan.branch == Branch::NewBest {
             // Lines 4–8. Lines 31–35 belong to the `else` of line 9 and do not run.
+            // Guarded mode credits the window to the policy that acted in it (the last published
+            // one), not to SAC's weights at its end, so a revert restores a policy whose cost was
+            // measured (docs/composer.md).
+            let acted = match (&s.pi, guarded) {
+                (Some(p), true) => p.clone(),
+                _ => pi.to_vec(),
+            };
             s.pi_targ = Some(pi.to_vec());
-            s.pi_hist = Some(pi.to_vec());
+            s.pi_hist = Some(acted);
             s.pi_lastup = Some(pi.to_vec());
             s.v_hist = Some(v_curr);
             s.v_last = Some(v_curr);

@@ -15,8 +15,9 @@ pub enum ComposerMode {
     /// `V_curr > V_hist · (1 + max_drawdown)` publish `π_hist` ([`crate::Branch::GuardRevert`])
     /// instead of running lines 11–30; lines 31–35 still run. After the k-th consecutive guard
     /// revert, `π_hist` stays published for `min(2^(k−1) − 1, max_guard_hold)` more windows
-    /// ([`crate::Branch::GuardHold`]) before SAC's actor is tried again, and while `π_hist` is
-    /// published the learner publishes nothing else. Not in the paper; off by default.
+    /// ([`crate::Branch::GuardHold`]) before SAC's actor is tried again. The learner publishes
+    /// only the composer's decisions, and a new best credits the policy that acted in the window
+    /// (`π_hist` ← the last published policy). Not in the paper; off by default.
     Guarded,
 }
 

@@ -415,3 +415,24 @@ fn faithful_mode_never_guards() {
         assert!(!c.guarding());
     }
 }
+
+/// Guarded mode credits a window to the policy that acted in it (the one published by the previous
+/// decision); the faithful algorithm credits SAC's weights at the window's end.
+#[test]
+fn guarded_new_best_credits_the_policy_that_acted() {
+    let mut g = guarded(0.2);
+    let mut f = faithful();
+    for c in [&mut g, &mut f] {
+        assert_eq!(step(c, &[1.0, 1.0], &P1).branch, Branch::NewBest);
+        let d = step(c, &[0.5, 0.5], &P2); // P1 acted in this window; P2 is SAC's actor now
+        assert_eq!((d.branch, d.weights.as_slice()), (Branch::NewBest, &P2[..]));
+    }
+    assert_eq!(f.best(), Some(&P2[..]));
+    assert_eq!(g.best(), Some(&P1[..]));
+    let d = step(&mut g, &[3.0, 3.0], &P3);
+    assert_eq!(
+        (d.branch, d.weights.as_slice()),
+        (Branch::GuardRevert, &P1[..])
+    );
+    assert!(g.publishes_only_decisions() && !f.publishes_only_decisions());
+}

@@ -145,7 +145,7 @@ impl Learner {
     /// The one publish step. The first call publishes the initial actor; afterwards, when a composer
     /// window is due, Algorithm 2 decides the weights (and SAC's actor is set to them, line 32:
     /// π ← π_targ); otherwise SAC's actor is published every `publish_every_updates` updates,
-    /// except while a guarded composer holds its best policy.
+    /// except with a guarded composer, which publishes only its own decisions.
     pub fn maybe_publish(&mut self) -> Result<Option<Publication>, LearnerError> {
         if self.pending_initial {
             self.pending_initial = false;
@@ -180,8 +180,12 @@ impl Learner {
                 Some(stats),
             )));
         }
-        // While the guarded composer holds π_hist, SAC trains on but is not published.
-        if self.composer.as_ref().is_some_and(|(c, _)| c.guarding()) {
+        // A guarded composer publishes one policy per window; SAC trains on between its decisions.
+        if self
+            .composer
+            .as_ref()
+            .is_some_and(|(c, _)| c.publishes_only_decisions())
+        {
             return Ok(None);
         }
         let updates = self.sac.num_updates();
