@@ -46,6 +46,10 @@ pub struct ComposerState {
     /// measured is `π_hist`'s, not SAC's.
     #[serde(default)]
     pub guarding: bool,
+    /// The policy published for the window now running (the last decision's, or what the
+    /// learner published before the first decision, [`Composer::note_published`]).
+    #[serde(default)]
+    pub acting: Option<Vec<f32>>,
 }
 
 impl ComposerState {
@@ -85,6 +89,7 @@ impl ComposerState {
             &self.pi_hist,
             &self.pi_lastup,
             &self.pi_last,
+            &self.acting,
         ];
         if !weights
             .into_iter()
@@ -205,6 +210,14 @@ impl Composer {
         self.state.guarding
     }
 
+    /// Records weights published outside a decision (the learner's initial policy), so that the
+    /// first window is credited to the policy that acted in it. Non-finite weights are ignored.
+    pub fn note_published(&mut self, weights: &[f32]) {
+        if weights.iter().all(|w| w.is_finite()) {
+            self.state.acting = Some(weights.to_vec());
+        }
+    }
+
     /// Guarded mode: whoever publishes must publish only this composer's decisions, so that each
     /// window measures exactly one policy, the one the next decision credits (docs/composer.md).
     pub fn publishes_only_decisions(&self) -> bool {
@@ -253,9 +266,16 @@ impl Composer {
     /// Every stored policy must have the length of `pi`.
     fn check_lengths(&self, got: usize) -> Result<(), ComposerError> {
         let s = &self.state;
-        for v in [&s.pi, &s.pi_targ, &s.pi_hist, &s.pi_lastup, &s.pi_last]
-            .into_iter()
-            .flatten()
+        for v in [
+            &s.pi,
+            &s.pi_targ,
+            &s.pi_hist,
+            &s.pi_lastup,
+            &s.pi_last,
+            &s.acting,
+        ]
+        .into_iter()
+        .flatten()
         {
             if v.len() != got {
                 return Err(ComposerError::WeightLenMismatch {
@@ -355,6 +375,7 @@ impl Composer {
                 s.guarding = true;
                 s.pi_targ = Some(plan.weights.clone());
                 s.pi = Some(plan.weights.clone());
+                s.acting = Some(plan.weights.clone());
                 return Decision {
                     branch: plan.branch,
                     weights: plan.weights,
@@ -383,7 +404,7 @@ impl Composer {
             // Guarded mode credits the window to the policy that acted in it (the last published
             // one), not to SAC's weights at its end, so a revert restores a policy whose cost was
             // measured (docs/composer.md).
-            let acted = match (&s.pi, guarded) {
+            let acted = match (&s.acting, guarded) {
                 (Some(p), true) => p.clone(),
                 _ => pi.to_vec(),
             };
@@ -403,6 +424,7 @@ impl Composer {
             s.v_last = Some(v_curr); // line 35
         }
         s.pi = Some(plan.weights.clone()); // line 32 (in NewBest π = π_targ already)
+        s.acting = Some(plan.weights.clone());
         Decision {
             branch: plan.branch,
             weights: plan.weights,

@@ -435,4 +435,10 @@ fn guarded_new_best_credits_the_policy_that_acted() {
         (Branch::GuardRevert, &P1[..])
     );
     assert!(g.publishes_only_decisions() && !f.publishes_only_decisions());
+
+    // The first window is credited to what was published before any decision.
+    let mut g = guarded(0.2);
+    g.note_published(&P4);
+    step(&mut g, &[1.0, 1.0], &P1);
+    assert_eq!(g.best(), Some(&P4[..]));
 }

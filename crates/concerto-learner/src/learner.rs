@@ -149,12 +149,11 @@ impl Learner {
     pub fn maybe_publish(&mut self) -> Result<Option<Publication>, LearnerError> {
         if self.pending_initial {
             self.pending_initial = false;
-            return Ok(Some(self.publish(
-                self.sac.actor_weights(),
-                Vec::new(),
-                "init".into(),
-                None,
-            )));
+            let w = self.sac.actor_weights();
+            if let Some((c, _)) = self.composer.as_mut() {
+                c.note_published(&w);
+            }
+            return Ok(Some(self.publish(w, Vec::new(), "init".into(), None)));
         }
         if let Some((composer, window)) = self.composer.as_mut()
             && window.is_due()
