@@ -176,7 +176,10 @@ pub fn render(runs: &[Run], rows: &[Row], dir: &Path, font: &Path) -> Result<Vec
                 of(&|r| r.controller == "pid" && r.summary.seed == 0 && r.preset_actor()),
             ),
         ];
-        for (kind, what, sel) in groups {
+        for (kind, what, mut sel) in groups {
+            // One run length per figure: the longest (shorter runs of the same kind overlap it).
+            let longest = sel.iter().map(|r| r.summary.env_steps).max().unwrap_or(0);
+            sel.retain(|r| r.summary.env_steps == longest);
             if sel.is_empty() {
                 continue;
             }
