@@ -14,7 +14,7 @@
 
 use crate::config::{OptimizerKind, SacConfig};
 
-/// Moments below this magnitude are stored as zero. A parameter whose gradient stays zero (a dead
+/// Adam's moments below this magnitude are stored as zero. A parameter whose gradient stays zero (a dead
 /// ReLU unit) has its moments decay geometrically into subnormal floats, where every `sqrt` and
 /// multiply takes a microcode assist (measured: the Adam step was 9 % of an update, almost all of
 /// it stalls on subnormals). 1e-30 is far below anything that can move a weight: √1e-30 = 1e-15
@@ -95,7 +95,9 @@ impl FlatOptimizer {
                         0.0
                     };
                     *p -= lr * s;
-                    *m = flush(fb2 * *m + (1.0 - fb2) * g);
+                    // No flush here: Lion steps by the sign of a subnormal momentum too, and the
+                    // paper preset stays the reference algorithm.
+                    *m = fb2 * *m + (1.0 - fb2) * g;
                 }
             }
         }
