@@ -3,7 +3,7 @@
 # finished runs (with summary.json) are skipped, so the script can be resumed. Then `concerto report`
 # turns runs/ into docs/results.md and docs/img/*.png.
 #
-#   scripts/results.sh [GROUP...]     GROUP: paper pure table4 core ablation seeds actor guarded
+#   scripts/results.sh [GROUP...]     GROUP: paper pure table4 core ablation seeds actor actor100 guarded
 #                                     (default: all but guarded, in that order)
 #   CONCERTO=path/to/concerto JOBS=2 STEPS=450000 RUNS=runs REPORT=1 scripts/results.sh core
 set -euo pipefail
@@ -16,7 +16,7 @@ RUNS="${RUNS:-runs}"
 SUF=""; [ "$STEPS" = 450000 ] || SUF="-$STEPS"
 CONDS="${CONDS:-20hz-standard 40hz-standard 40hz-maneuvering 60hz-standard}"
 groups=("$@")
-[ "${#groups[@]}" -eq 0 ] && groups=(paper pure table4 core ablation seeds actor)
+[ "${#groups[@]}" -eq 0 ] && groups=(paper pure table4 core ablation seeds actor actor100)
 # Table 4 does not fix a run length; its runs are shorter.
 T4STEPS="${T4STEPS:-100000}"
 T4SUF=""; [ "$T4STEPS" = 450000 ] || T4SUF="-$T4STEPS"
@@ -38,6 +38,11 @@ jobs_for() {
             done ;;
         guarded) for c in $CONDS; do echo "default-pid-guarded-$c-s0$SUF --condition $c --seed 0 --steps $STEPS --composer-mode guarded"; done ;;
         actor) for c in $CONDS; do echo "default-pid-concerto-$c-s0$SUF --condition $c --seed 0 --steps $STEPS --actor concerto"; done ;;
+        actor100)
+            for c in $CONDS; do
+                echo "default-pid-concerto-$c-s0-100000 --condition $c --seed 0 --steps 100000 --actor concerto"
+                echo "default-pid-$c-s0-100000 --condition $c --seed 0 --steps 100000 --actor mlp"
+            done ;;
         seeds) for s in 1 2; do for c in $CONDS; do echo "default-pid-$c-s$s --condition $c --seed $s --steps $STEPS"; done; done ;;
         table4) for k in pi pd; do for c in $CONDS; do echo "default-$k-$c-s0$T4SUF --condition $c --controller $k --seed 0 --steps $T4STEPS"; done; done ;;
         *) echo "unknown group $1" >&2; exit 2 ;;
