@@ -279,3 +279,37 @@ pub fn scrape(port: u16) -> Result<String> {
     s.read_to_string(&mut out)?;
     Ok(out)
 }
+
+/// A scratch directory, a learner on free ports with `checkpoint_secs`, and an experiment `id` with
+/// the small config: (scratch dir, learner, experiment id).
+pub fn learner_with_experiment(
+    name: &str,
+    id: &str,
+    seed: u64,
+    checkpoint_secs: f64,
+) -> Result<(PathBuf, Learner, String)> {
+    let dir = scratch(name);
+    let cfg = small_config(&dir);
+    let learner = start_learner(
+        &dir.join("data"),
+        free_port(),
+        free_port(),
+        checkpoint_secs,
+        &dir.join("learner.log"),
+    )?;
+    let id = create_experiment(&learner.url, id, &cfg, seed)?;
+    Ok((dir, learner, id))
+}
+
+/// Workers `0..n` of experiment `id`, each a bounded run of `steps` (`worker_args`).
+pub fn spawn_workers(url: &str, id: &str, n: u32, steps: u64, dir: &Path) -> Result<Vec<Proc>> {
+    (0..n)
+        .map(|w| {
+            spawn(
+                &format!("worker{w}"),
+                &worker_args(url, id, w, steps, dir),
+                &dir.join(format!("worker{w}.log")),
+            )
+        })
+        .collect()
+}

@@ -156,7 +156,10 @@ fn bad_batches_are_refused_with_the_right_code() -> anyhow::Result<()> {
         "nothing of a rejected batch may be stored: {s}"
     );
     let m = scrape(learner.metrics_port)?;
-    assert!(m.contains("concerto_batches_rejected_total 4"), "{m}");
+    assert!(
+        m.contains("concerto_batches_rejected_total{experiment=\"err\"} 4"),
+        "{m}"
+    );
     learner.proc.sigterm();
     assert!(learner.proc.wait(Duration::from_secs(60))?);
     Ok(())

@@ -12,14 +12,13 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use concerto_learner::{Admission, Learner, Ledger, Publication};
 use concerto_proto::v1;
-use concerto_sac::ActorKind;
 use concerto_store::PolicyStore;
 use prost::Message;
 use tokio::sync::{mpsc, oneshot, watch};
 use tonic::Status;
 
 use super::checkpoint::{self, Header};
-use super::metrics::Metrics;
+use super::metrics::{ExperimentMetrics, Metrics};
 use super::run_config::{RunConfig, resolve};
 use super::wal::{self, Wal};
 
@@ -97,11 +96,8 @@ pub fn run_config(spec: &v1::ExperimentSpec, dir: &Path) -> Result<RunConfig> {
             .parse()
             .map_err(|e: String| anyhow::anyhow!("controller: {e}"))?;
     }
-    match spec.actor.as_str() {
-        "" => {}
-        "concerto" => cfg.sac.actor = ActorKind::Concerto,
-        "mlp" => cfg.sac.actor = ActorKind::Mlp,
-        other => anyhow::bail!("actor must be concerto or mlp, got `{other}`"),
+    if !spec.actor.is_empty() {
+        cfg.sac.actor = spec.actor.parse().map_err(|e: String| anyhow::anyhow!(e))?;
     }
     if spec.no_composer {
         cfg.learner.composer = None;
@@ -120,7 +116,7 @@ struct Core {
     wal_buf: Vec<u8>,
     reports: BTreeMap<u32, WorkerReport>,
     best_avg: Option<f64>,
-    metrics: Arc<Metrics>,
+    metrics: ExperimentMetrics,
     snapshot: Arc<Mutex<Snapshot>>,
     version_tx: watch::Sender<u64>,
     replaying: bool,
@@ -174,13 +170,9 @@ impl Core {
         r.policy_version = b.policy_version;
         if b.avg_reward.is_finite() {
             r.avg_reward = Some(b.avg_reward);
-            let w = b.worker_id.to_string();
-            self.metrics
-                .avg_reward
-                .with_label_values(&[self.id.as_str(), w.as_str()])
-                .set(b.avg_reward);
         }
-        self.metrics.transitions_accepted.inc_by(n as u64);
+        self.metrics
+            .worker_batch(b.worker_id, n as u64, b.avg_reward, b.env_steps);
         let ack = v1::PushAck {
             worker_id: b.worker_id,
             sequence: b.sequence,
@@ -228,6 +220,9 @@ impl Core {
         {
             self.best_avg = Some(c);
         }
+        if let Some(b) = self.best_avg {
+            self.metrics.set_best_avg_reward(b);
+        }
         let replay = self.learner.sac().replay().len() as u64;
         self.metrics.replay_size.set(replay as i64);
         let mut s = self.snapshot.lock().unwrap_or_else(|e| e.into_inner());
@@ -258,6 +253,9 @@ impl Core {
         checkpoint::write(&self.dir.join("checkpoint.bin"), &ck, header)?;
         self.store.flush()?;
         self.wal.prune(wal_from)?;
+        self.metrics
+            .checkpoint_duration
+            .observe(t.elapsed().as_secs_f64());
         tracing::info!(experiment = %self.id, updates = self.learner.sac().num_updates(), replay = ck.replay.rew.len(), secs = t.elapsed().as_secs_f64(), "checkpoint written");
         Ok(())
     }
@@ -268,8 +266,10 @@ impl Core {
                 Cmd::Ingest(b, reply) => {
                     let r = self.ingest(&b);
                     let ok = r.as_ref().is_ok_and(|a| !a.duplicate);
-                    if r.is_err() {
-                        self.metrics.batches_rejected.inc();
+                    match &r {
+                        Err(_) => self.metrics.batches_rejected.inc(),
+                        Ok(a) if a.duplicate => self.metrics.batches_duplicate.inc(),
+                        Ok(_) => {}
                     }
                     let _ = reply.send(r);
                     if ok && let Err(e) = self.train() {
@@ -280,6 +280,7 @@ impl Core {
                 Cmd::Checkpoint(reply) => {
                     let r = self.checkpoint();
                     if let Err(e) = &r {
+                        self.metrics.checkpoint_failures.inc();
                         tracing::error!(experiment = %self.id, "checkpoint failed: {e:#}");
                     }
                     if let Some(reply) = reply {
@@ -347,7 +348,7 @@ pub fn start(
         wal_buf: Vec::new(),
         reports: BTreeMap::new(),
         best_avg: best,
-        metrics,
+        metrics: metrics.experiment(id),
         snapshot: snapshot.clone(),
         version_tx,
         replaying: true,

@@ -1,70 +1,222 @@
 //! Prometheus metrics of the learner and a minimal text endpoint (`GET` anything → the exposition).
+//!
+//! Every series is labelled with its `experiment`; per-worker series add `worker` (the worker id).
+//! An experiment's series are created at zero when the experiment opens, so a dashboard's `rate()`
+//! has a series to show before the first rejected batch or checkpoint.
 
+use std::collections::BTreeMap;
 use std::sync::Arc;
 
 use anyhow::Result;
-use prometheus::{Encoder, GaugeVec, IntCounter, IntGauge, Opts, Registry, TextEncoder};
+use prometheus::{
+    Encoder, Gauge, GaugeVec, Histogram, HistogramOpts, HistogramVec, IntCounter, IntCounterVec,
+    IntGauge, IntGaugeVec, Opts, Registry, TextEncoder,
+};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
+
+/// Checkpoint durations span a small replay (milliseconds) to a full 1M-transition ring (seconds).
+const CHECKPOINT_BUCKETS: [f64; 12] = [
+    0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0,
+];
 
 pub struct Metrics {
     pub registry: Registry,
-    pub transitions_accepted: IntCounter,
-    pub batches_rejected: IntCounter,
-    pub sac_updates: IntCounter,
-    pub policy_version: IntGauge,
-    pub replay_size: IntGauge,
-    pub avg_reward: GaugeVec,
+    transitions_accepted: IntCounterVec,
+    batches_rejected: IntCounterVec,
+    batches_duplicate: IntCounterVec,
+    sac_updates: IntCounterVec,
+    checkpoint_failures: IntCounterVec,
+    checkpoint_duration: HistogramVec,
+    policy_version: IntGaugeVec,
+    replay_size: IntGaugeVec,
+    best_avg_reward: GaugeVec,
+    avg_reward: GaugeVec,
+    worker_env_steps: IntGaugeVec,
+    worker_transitions_accepted: IntCounterVec,
 }
+
+fn counter(r: &Registry, name: &str, help: &str, labels: &[&str]) -> Result<IntCounterVec> {
+    let c = IntCounterVec::new(Opts::new(name, help), labels)?;
+    r.register(Box::new(c.clone()))?;
+    Ok(c)
+}
+
+fn int_gauge(r: &Registry, name: &str, help: &str, labels: &[&str]) -> Result<IntGaugeVec> {
+    let g = IntGaugeVec::new(Opts::new(name, help), labels)?;
+    r.register(Box::new(g.clone()))?;
+    Ok(g)
+}
+
+fn gauge(r: &Registry, name: &str, help: &str, labels: &[&str]) -> Result<GaugeVec> {
+    let g = GaugeVec::new(Opts::new(name, help), labels)?;
+    r.register(Box::new(g.clone()))?;
+    Ok(g)
+}
+
+const E: &[&str] = &["experiment"];
+const EW: &[&str] = &["experiment", "worker"];
 
 impl Metrics {
     pub fn new() -> Result<Self> {
-        let registry = Registry::new();
-        let transitions_accepted = IntCounter::new(
-            "concerto_transitions_accepted_total",
-            "Transitions accepted into replay (resends counted once).",
+        let r = Registry::new();
+        let checkpoint_duration = HistogramVec::new(
+            HistogramOpts::new(
+                "concerto_checkpoint_duration_seconds",
+                "Time to write one checkpoint (rotate the log, serialise, fsync, rename, flush the store).",
+            )
+            .buckets(CHECKPOINT_BUCKETS.to_vec()),
+            E,
         )?;
-        let batches_rejected = IntCounter::new(
-            "concerto_batches_rejected_total",
-            "Transition batches rejected as malformed (nothing of them stored).",
-        )?;
-        let sac_updates =
-            IntCounter::new("concerto_sac_updates_total", "SAC gradient updates done.")?;
-        let policy_version = IntGauge::new(
-            "concerto_policy_version",
-            "Latest published policy version.",
-        )?;
-        let replay_size = IntGauge::new(
-            "concerto_replay_size",
-            "Transitions held in the replay buffer.",
-        )?;
-        let avg_reward = GaugeVec::new(
-            Opts::new(
+        r.register(Box::new(checkpoint_duration.clone()))?;
+        Ok(Metrics {
+            transitions_accepted: counter(
+                &r,
+                "concerto_transitions_accepted_total",
+                "Transitions accepted into replay (resends counted once; includes batches re-ingested from the write-ahead log at restore).",
+                E,
+            )?,
+            batches_rejected: counter(
+                &r,
+                "concerto_batches_rejected_total",
+                "Transition batches rejected as malformed (nothing of them stored).",
+                E,
+            )?,
+            batches_duplicate: counter(
+                &r,
+                "concerto_batches_duplicate_total",
+                "Resent batches acknowledged again as duplicates (nothing stored twice).",
+                E,
+            )?,
+            sac_updates: counter(
+                &r,
+                "concerto_sac_updates_total",
+                "SAC gradient updates done.",
+                E,
+            )?,
+            checkpoint_failures: counter(
+                &r,
+                "concerto_checkpoint_failures_total",
+                "Checkpoints that failed to be written.",
+                E,
+            )?,
+            checkpoint_duration,
+            policy_version: int_gauge(
+                &r,
+                "concerto_policy_version",
+                "Latest published policy version.",
+                E,
+            )?,
+            replay_size: int_gauge(
+                &r,
+                "concerto_replay_size",
+                "Transitions held in the replay buffer.",
+                E,
+            )?,
+            best_avg_reward: gauge(
+                &r,
+                "concerto_best_avg_reward",
+                "Best (lowest) mean over workers of their running average cost, taken once every worker has reported.",
+                E,
+            )?,
+            avg_reward: gauge(
+                &r,
                 "concerto_avg_reward",
                 "Running average cost (eq 99, lower is better) a worker reported with its latest batch.",
-            ),
-            &["experiment", "worker"],
-        )?;
-        registry.register(Box::new(transitions_accepted.clone()))?;
-        registry.register(Box::new(batches_rejected.clone()))?;
-        registry.register(Box::new(sac_updates.clone()))?;
-        registry.register(Box::new(policy_version.clone()))?;
-        registry.register(Box::new(replay_size.clone()))?;
-        registry.register(Box::new(avg_reward.clone()))?;
-        Ok(Metrics {
-            registry,
-            transitions_accepted,
-            batches_rejected,
-            sac_updates,
-            policy_version,
-            replay_size,
-            avg_reward,
+                EW,
+            )?,
+            worker_env_steps: int_gauge(
+                &r,
+                "concerto_worker_env_steps",
+                "Env steps (0.5 ms slots) a worker's bench had run at its latest batch (restarts at 0 with the worker).",
+                EW,
+            )?,
+            worker_transitions_accepted: counter(
+                &r,
+                "concerto_worker_transitions_accepted_total",
+                "Transitions of one worker accepted into replay.",
+                EW,
+            )?,
+            registry: r,
         })
+    }
+
+    /// The handles of one experiment's series, created at zero.
+    pub fn experiment(self: &Arc<Self>, id: &str) -> ExperimentMetrics {
+        let l = [id];
+        ExperimentMetrics {
+            id: id.to_string(),
+            all: self.clone(),
+            transitions_accepted: self.transitions_accepted.with_label_values(&l),
+            batches_rejected: self.batches_rejected.with_label_values(&l),
+            batches_duplicate: self.batches_duplicate.with_label_values(&l),
+            sac_updates: self.sac_updates.with_label_values(&l),
+            checkpoint_failures: self.checkpoint_failures.with_label_values(&l),
+            checkpoint_duration: self.checkpoint_duration.with_label_values(&l),
+            policy_version: self.policy_version.with_label_values(&l),
+            replay_size: self.replay_size.with_label_values(&l),
+            best_avg_reward: None,
+            workers: BTreeMap::new(),
+        }
     }
 
     pub fn render(&self) -> Vec<u8> {
         let mut out = Vec::new();
         let _ = TextEncoder::new().encode(&self.registry.gather(), &mut out);
         out
+    }
+}
+
+/// One worker's series. Its average cost appears with the first finite value it reports (a gauge
+/// at 0 would read as a perfect cost).
+struct WorkerMetrics {
+    avg_reward: Option<Gauge>,
+    env_steps: IntGauge,
+    transitions_accepted: IntCounter,
+}
+
+/// One experiment's series, resolved once so the ingest path does no label lookups.
+pub struct ExperimentMetrics {
+    id: String,
+    all: Arc<Metrics>,
+    pub transitions_accepted: IntCounter,
+    pub batches_rejected: IntCounter,
+    pub batches_duplicate: IntCounter,
+    pub sac_updates: IntCounter,
+    pub checkpoint_failures: IntCounter,
+    pub checkpoint_duration: Histogram,
+    pub policy_version: IntGauge,
+    pub replay_size: IntGauge,
+    /// Created with the first best value, for the same reason as a worker's average cost.
+    best_avg_reward: Option<Gauge>,
+    workers: BTreeMap<u32, WorkerMetrics>,
+}
+
+impl ExperimentMetrics {
+    /// An accepted batch of `n` transitions from worker `w`, with what the worker reported.
+    pub fn worker_batch(&mut self, w: u32, n: u64, avg_reward: f64, env_steps: u64) {
+        let (id, all) = (&self.id, &self.all);
+        let l = || [id.clone(), w.to_string()];
+        let m = self.workers.entry(w).or_insert_with(|| WorkerMetrics {
+            avg_reward: None,
+            env_steps: all.worker_env_steps.with_label_values(&l()),
+            transitions_accepted: all.worker_transitions_accepted.with_label_values(&l()),
+        });
+        m.transitions_accepted.inc_by(n);
+        m.env_steps
+            .set(i64::try_from(env_steps).unwrap_or(i64::MAX));
+        if avg_reward.is_finite() {
+            m.avg_reward
+                .get_or_insert_with(|| all.avg_reward.with_label_values(&l()))
+                .set(avg_reward);
+        }
+        self.transitions_accepted.inc_by(n);
+    }
+
+    pub fn set_best_avg_reward(&mut self, v: f64) {
+        let (id, all) = (&self.id, &self.all);
+        self.best_avg_reward
+            .get_or_insert_with(|| all.best_avg_reward.with_label_values(&[id.as_str()]))
+            .set(v);
     }
 }
 
