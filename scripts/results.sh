@@ -37,11 +37,11 @@ jobs_for() {
                 echo "default-pid-nocomposer-$c-s0$SUF --condition $c --seed 0 --steps $STEPS --no-composer"
             done ;;
         guarded) for c in $CONDS; do echo "default-pid-guarded-$c-s0$SUF --condition $c --seed 0 --steps $STEPS --composer-mode guarded"; done ;;
-        actor) for c in $CONDS; do echo "default-pid-concerto-$c-s0$SUF --condition $c --seed 0 --steps $STEPS --actor concerto"; done ;;
+        actor) for c in $CONDS; do echo "default-pid-mlp-$c-s0$SUF --condition $c --seed 0 --steps $STEPS --actor mlp"; done ;;
         actor100)
             for c in $CONDS; do
-                echo "default-pid-concerto-$c-s0-100000 --condition $c --seed 0 --steps 100000 --actor concerto"
-                echo "default-pid-$c-s0-100000 --condition $c --seed 0 --steps 100000 --actor mlp"
+                echo "default-pid-$c-s0-100000 --condition $c --seed 0 --steps 100000"
+                echo "default-pid-mlp-$c-s0-100000 --condition $c --seed 0 --steps 100000 --actor mlp"
             done ;;
         seeds) for s in 1 2; do for c in $CONDS; do echo "default-pid-$c-s$s --condition $c --seed $s --steps $STEPS"; done; done ;;
         table4) for k in pi pd; do for c in $CONDS; do echo "default-$k-$c-s0$T4SUF --condition $c --controller $k --seed 0 --steps $T4STEPS"; done; done ;;

@@ -40,11 +40,11 @@ fn main() -> Result<(), concerto_sac::SacError> {
     let only = std::env::args().nth(2).unwrap_or_default();
     let layout = ObsLayout::new(4, 4);
     for (name, cfg) in [
-        ("default (Adam, Mlp)", SacConfig::default()),
+        ("default (Adam, Concerto)", SacConfig::default()),
         (
-            "default, Concerto actor",
+            "default, Mlp actor",
             SacConfig {
-                actor: ActorKind::Concerto,
+                actor: ActorKind::Mlp,
                 ..SacConfig::default()
             },
         ),

@@ -26,12 +26,11 @@ pub struct MlpNet {
 /// differences, a gated linear (multiplicative) layer, a ReLU mixing layer, the Gaussian head.
 #[derive(Module, Debug)]
 pub struct ConcertoNet {
+    /// The subtraction feature map as a constant matrix `[obs_dim, F]` (no gradient).
+    features: Tensor<2>,
     gate_value: Linear,
     mix: Linear,
     head: Linear,
-    n_ref: usize,
-    m_hist: usize,
-    wings: usize,
     hidden: usize,
 }
 
@@ -104,13 +103,13 @@ impl Actor {
             ActorKind::Concerto => {
                 let mix = layers.pop().expect("mix layer");
                 let gate_value = layers.pop().expect("gate/value layer");
+                let (d, f) = (spec.layout.obs_dim(), spec.layout.feature_dim());
+                let m = crate::spec::feature_matrix(&spec.layout);
                 ActorNet::Concerto(ConcertoNet {
+                    features: Tensor::from_data(TensorData::new(m, [d, f]), device),
                     gate_value,
                     mix,
                     head,
-                    n_ref: spec.layout.n_ref,
-                    m_hist: spec.layout.m_hist,
-                    wings: spec.layout.wings,
                     hidden: spec.concerto_hidden,
                 })
             }
@@ -177,24 +176,12 @@ impl Actor {
 }
 
 impl ConcertoNet {
-    /// Feature map (tensor subtraction, see [`crate::spec::concerto_features`]) → gated linear
-    /// unit `σ(W_g f) ⊙ (W_v f)` (tensor multiplication) → ReLU mix → head.
+    /// Feature map (tensor subtraction, see [`crate::spec::concerto_features`], as one matmul
+    /// by its constant matrix) → gated linear unit `σ(W_g f) ⊙ (W_v f)` (tensor
+    /// multiplication) → ReLU mix → head.
     fn forward(&self, obs: Tensor<2>) -> Tensor<2> {
-        let (w, n, m, h) = (self.wings, self.n_ref, self.m_hist, self.hidden);
-        let refs = obs.clone().narrow(1, 0, n * w);
-        let meas = obs.clone().narrow(1, n * w, m * w);
-        let tq = obs.narrow(1, (n + m) * w, m * w);
-        let meas0 = meas.clone().narrow(1, 0, w);
-        let mut parts = vec![refs.clone() - meas0.clone().repeat_dim(1, n)];
-        if m > 1 {
-            parts.push(meas.clone().narrow(1, 0, (m - 1) * w) - meas.narrow(1, w, (m - 1) * w));
-        }
-        if n > 1 {
-            parts.push(refs.clone().narrow(1, w, (n - 1) * w) - refs.narrow(1, 0, (n - 1) * w));
-        }
-        parts.push(meas0);
-        parts.push(tq);
-        let f = Tensor::cat(parts, 1);
+        let h = self.hidden;
+        let f = obs.matmul(self.features.clone());
         let gv = self.gate_value.forward(f);
         let gate = sigmoid(gv.clone().narrow(1, 0, h));
         let value = gv.narrow(1, h, h);

@@ -30,6 +30,19 @@ pub enum ActorKind {
     Mlp,
 }
 
+impl std::str::FromStr for ActorKind {
+    type Err = String;
+
+    /// `concerto` or `mlp`, as on the command line and in an experiment spec.
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "concerto" => Ok(Self::Concerto),
+            "mlp" => Ok(Self::Mlp),
+            other => Err(format!("actor must be concerto or mlp, got `{other}`")),
+        }
+    }
+}
+
 /// All hyper-parameters of the agent.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -88,8 +101,9 @@ pub struct SacConfig {
 
 impl Default for SacConfig {
     /// What works per `shared/rl-prototype.md`: Adam 3e-4 / 1e-3 / 1e-3, α₀ 0.1, H̄ −8,
-    /// reward × 10, MLP [64, 64], γ 0.9, τ 0.05, batch 128, updates from 256 transitions on,
-    /// one update per transition, terminal penalty −(π/2)/(1−γ)·10.
+    /// reward × 10, γ 0.9, τ 0.05, batch 128, updates from 256 transitions on, one update per
+    /// transition, terminal penalty −(π/2)/(1−γ)·10; the §3.6 Concerto actor (H = 32), which
+    /// beat the prototype's MLP [64, 64] in every condition (docs/actor.md, docs/results.md).
     fn default() -> Self {
         let gamma = 0.9;
         let reward_scale = 10.0;
@@ -117,7 +131,7 @@ impl Default for SacConfig {
             terminal_penalty: -std::f64::consts::FRAC_PI_2 / (1.0 - gamma) * reward_scale,
             log_std_min: -5.0,
             log_std_max: 2.0,
-            actor: ActorKind::Mlp,
+            actor: ActorKind::Concerto,
             seed: 0,
         }
     }
@@ -125,7 +139,7 @@ impl Default for SacConfig {
 
 impl SacConfig {
     /// ConcertoRL §4.1 exactly: Lion, lr 0.015 (actor) / 0.0015 (critic), batch 128, γ 0.9,
-    /// τ 0.05, with the §3.6 Concerto actor. The paper gives no temperature learning rate, so
+    /// τ 0.05, and (like the default) the §3.6 Concerto actor. The paper gives no temperature learning rate, so
     /// log α uses the critic's 0.0015. Everything the paper does not name is `default()`.
     /// (The prototype found these Lion rates diverge on this plant; see rl-prototype.md.)
     pub fn paper() -> Self {
@@ -137,7 +151,6 @@ impl SacConfig {
             batch_size: 128,
             gamma: 0.9,
             tau: 0.05,
-            actor: ActorKind::Concerto,
             ..Self::default()
         }
     }

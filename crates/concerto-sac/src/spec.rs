@@ -132,6 +132,22 @@ pub fn concerto_features(layout: &ObsLayout, obs: &[f32], out: &mut [f32]) -> Re
     Ok(())
 }
 
+/// The feature map as a matrix `M [obs_dim, feature_dim]`, row-major, with `f = obs · M`: the
+/// map is linear (differences and copies), so row `i` is the features of the unit vector `e_i`.
+/// The burn actor multiplies by it: one matmul instead of a dozen narrow/sub/cat nodes in the
+/// autodiff graph per forward.
+pub(crate) fn feature_matrix(layout: &ObsLayout) -> Vec<f32> {
+    let (d, f) = (layout.obs_dim(), layout.feature_dim());
+    let mut m = vec![0.0; d * f];
+    let mut e = vec![0.0; d];
+    for (i, row) in m.chunks_exact_mut(f).enumerate() {
+        e[i] = 1.0;
+        features_unchecked(layout, &e, row);
+        e[i] = 0.0;
+    }
+    m
+}
+
 /// [`concerto_features`] without the length checks (lengths validated by the caller).
 pub(crate) fn features_unchecked(layout: &ObsLayout, obs: &[f32], out: &mut [f32]) {
     let (w, n, m) = (layout.wings, layout.n_ref, layout.m_hist);

@@ -53,12 +53,13 @@ fn fill(sac: &mut Sac, n: usize, seed: u64) {
 #[test]
 fn parameter_counts_match_docs() {
     let layout = ObsLayout::new(4, 4);
-    let mlp = SacConfig::default().actor_spec(layout, 4);
-    let con = SacConfig {
-        actor: ActorKind::Concerto,
+    let mlp = SacConfig {
+        actor: ActorKind::Mlp,
         ..SacConfig::default()
     }
     .actor_spec(layout, 4);
+    // The default actor is the Concerto network.
+    let con = SacConfig::default().actor_spec(layout, 4);
     // docs/actor.md: obs 48 → 64 → 64 → 8 ; features 60 → 64 (gate|value 32+32), 32 → 32, 32 → 8.
     assert_eq!(mlp.num_params(), 48 * 64 + 64 + 64 * 64 + 64 + 64 * 8 + 8);
     assert_eq!(mlp.num_params(), 7816);
@@ -73,8 +74,17 @@ fn parameter_counts_match_docs() {
     // n = m = 2 (the prototype's smallest setting).
     let l2 = ObsLayout::new(2, 2);
     assert_eq!(
-        SacConfig::default().actor_spec(l2, 4).num_params(),
+        SacConfig {
+            actor: ActorKind::Mlp,
+            ..SacConfig::default()
+        }
+        .actor_spec(l2, 4)
+        .num_params(),
         24 * 64 + 64 + 4160 + 520
+    );
+    assert_eq!(
+        SacConfig::default().actor_spec(l2, 4).num_params(),
+        28 * 64 + 64 + 1056 + 264
     );
 }
 

@@ -25,6 +25,9 @@ pub struct SacBench {
     /// Hyper-parameter preset whose networks are timed.
     #[arg(long, default_value = "default")]
     pub preset: String,
+    /// Actor network to time instead of the preset's (`concerto` or `mlp`).
+    #[arg(long)]
+    pub actor: Option<concerto_sac::ActorKind>,
     #[arg(long)]
     pub json: bool,
 }
@@ -47,7 +50,10 @@ pub fn run(b: BenchCommand) -> Result<()> {
 }
 
 fn sac(a: SacBench) -> Result<()> {
-    let cfg = concerto_sac::preset(&a.preset)?;
+    let mut cfg = concerto_sac::preset(&a.preset)?;
+    if let Some(actor) = a.actor {
+        cfg.actor = actor;
+    }
     let layout = concerto_rollout::RolloutConfig::default().layout();
     let r = concerto_sac::bench_updates(&cfg, layout, a.seconds)?;
     if a.json {

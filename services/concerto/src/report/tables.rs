@@ -219,7 +219,7 @@ fn ablation_table(out: &mut String, runs: &[Run]) {
     }
 }
 
-/// `--actor concerto` against the MLP, default preset, PID, faithful composer, same seeds.
+/// The Concerto actor against `--actor mlp`, default preset, PID, faithful composer, same seeds.
 fn actor_table(out: &mut String, runs: &[Run]) {
     let _ = writeln!(
         out,
@@ -297,7 +297,7 @@ pub fn render(runs: &[Run], rows: &[Row], aborted: &[super::collect::Aborted]) -
          (mean of r = ¼Σ|E_i| in rad; lower is better); \"best\" is the best 2000-step running average \
          (eq 99) during online training; improvement = 1 − best/baseline. Baselines: `concerto baseline`.\n\n\
          Every run is one `concerto train` command; `scripts/results.sh` holds the whole matrix (run \
-         directory = `<preset>-<controller>[-nocomposer|-guarded|-concerto]-<condition>-s<seed>[-<steps>]`, e.g. `concerto train \
+         directory = `<preset>-<controller>[-nocomposer|-guarded|-mlp]-<condition>-s<seed>[-<steps>]`, e.g. `concerto train \
          --condition 40hz-standard --seed 0 --steps 450000 --out runs/default-pid-40hz-standard-s0`), and \
          `concerto report --runs runs --out docs/results.md --plots docs/img` regenerates this file. Wall \
          seconds were measured with other jobs sharing the machine's 2 cores.\n",
@@ -352,7 +352,7 @@ pub fn render(runs: &[Run], rows: &[Row], aborted: &[super::collect::Aborted]) -
     if runs.iter().any(|r| !r.preset_actor()) {
         let _ = writeln!(
             out,
-            "## Actors: `--actor concerto` against the MLP (`default` preset, PID, faithful composer)\n"
+            "## Actors: the Concerto actor (the default) against `--actor mlp` (`default` preset, PID, faithful composer)\n"
         );
         actor_table(&mut out, runs);
         out.push('\n');

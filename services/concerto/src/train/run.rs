@@ -29,7 +29,7 @@ pub struct TrainArgs {
     pub controller: TrainController,
     /// Actor network (default: the preset's).
     #[arg(long)]
-    pub actor: Option<String>,
+    pub actor: Option<ActorKind>,
     /// Hyper-parameter preset: `default` (what works here) or `paper` (§4.1 exactly).
     #[arg(long, default_value = "default")]
     pub preset: String,
@@ -82,12 +82,8 @@ pub fn run(a: TrainArgs) -> Result<()> {
     let mut cfg = resolve(&a.preset, a.config.as_deref())?;
     cfg.sac.seed = a.seed;
     cfg.rollout.controller = a.controller;
-    if let Some(actor) = &a.actor {
-        cfg.sac.actor = match actor.as_str() {
-            "concerto" => ActorKind::Concerto,
-            "mlp" => ActorKind::Mlp,
-            other => anyhow::bail!("--actor must be concerto or mlp, got `{other}`"),
-        };
+    if let Some(actor) = a.actor {
+        cfg.sac.actor = actor;
     }
     if a.no_composer {
         cfg.learner.composer = None;
