@@ -127,3 +127,4 @@ for w in "${!before[@]}"; do echo "  $w: ${before[$w]} -> $(worker_accepted "${w
 
 ok=1
 echo "compose.sh: OK (series for all ${#WORKERS[@]} workers ${t_series}s after up; farm went on after docker kill $KILLED)"
+echo "compose: 1 passed, 0 failed"
