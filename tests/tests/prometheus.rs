@@ -213,6 +213,74 @@ fn documented_families() -> Result<BTreeSet<String>> {
     Ok(names)
 }
 
+/// (worker label, value) of each series of `q`, by worker.
+fn by_worker(api: &Api, q: &str) -> Result<Vec<(String, f64)>> {
+    let mut v: Vec<(String, f64)> = api
+        .query(q)?
+        .into_iter()
+        .map(|(m, v)| (m["worker"].as_str().unwrap_or("?").to_string(), v))
+        .collect();
+    v.sort_by(|a, b| a.0.cmp(&b.0));
+    Ok(v)
+}
+
+/// What Prometheus and the learner's status `s` disagree on, if anything: the experiment's counts
+/// and gauges, each worker's average cost, and the per-worker counts adding up.
+fn disagreement(api: &Api, s: &Value) -> Result<Option<String>> {
+    let e = format!("{{experiment=\"{EXPERIMENT}\"}}");
+    let mut out = Vec::new();
+    for (metric, key) in [
+        (
+            "concerto_transitions_accepted_total",
+            "transitions_accepted",
+        ),
+        ("concerto_sac_updates_total", "learner_step"),
+        ("concerto_policy_version", "policy_version"),
+        ("concerto_replay_size", "replay_size"),
+    ] {
+        let got = api.scalar(&format!("{metric}{e}"))?;
+        if got != Some(u(s, key) as f64) {
+            out.push(format!("{metric} {got:?} vs status {key} {}", u(s, key)));
+        }
+    }
+    // serde_json (without float_roundtrip) may parse the status' values one ulp off.
+    let close = |a: f64, b: Option<f64>| b.is_some_and(|b| (a - b).abs() <= 1e-12 * a.abs());
+    let best = api.scalar(&format!("concerto_best_avg_reward{e}"))?;
+    if !best.is_some_and(|b| close(b, s["best_avg_reward"].as_f64())) {
+        out.push(format!(
+            "concerto_best_avg_reward {best:?} vs status {}",
+            s["best_avg_reward"]
+        ));
+    }
+    let workers = s["workers"]
+        .as_array()
+        .map(Vec::as_slice)
+        .unwrap_or_default();
+    for (w, v) in by_worker(api, &format!("concerto_avg_reward{e}"))? {
+        let reported = workers
+            .iter()
+            .find(|x| x["worker_id"].as_u64().map(|i| i.to_string()).as_deref() == Some(w.as_str()))
+            .and_then(|x| x["avg_reward"].as_f64());
+        if !close(v, reported) {
+            out.push(format!("worker {w} avg_reward {v} vs status {reported:?}"));
+        }
+    }
+    let per_worker: f64 = by_worker(
+        api,
+        &format!("concerto_worker_transitions_accepted_total{e}"),
+    )?
+    .iter()
+    .map(|x| x.1)
+    .sum();
+    if per_worker != u(s, "transitions_accepted") as f64 {
+        out.push(format!(
+            "per-worker transitions add up to {per_worker}, status says {}",
+            u(s, "transitions_accepted")
+        ));
+    }
+    Ok((!out.is_empty()).then(|| out.join("; ")))
+}
+
 #[test]
 fn prometheus_scrapes_the_learner_and_every_dashboard_query_answers() -> Result<()> {
     let _g = serial();
@@ -237,87 +305,53 @@ fn prometheus_scrapes_the_learner_and_every_dashboard_query_answers() -> Result<
             dir.display()
         );
     }
-    let status = status(&learner.url, &id)?;
-    let accepted = u(&status, "transitions_accepted");
-    let updates = u(&status, "learner_step");
-    let version = u(&status, "policy_version");
+    // The learner trains after it acknowledges a batch, so its last counts may land a moment after
+    // the workers exit: poll until a fresh status and the latest scrape agree on everything.
+    let mut agreed = None;
+    eventually(Duration::from_secs(30), || {
+        let s = status(&learner.url, &id)?;
+        let m = disagreement(&api, &s)?;
+        if m.is_none() {
+            agreed = Some(s);
+        }
+        Ok(m)
+    })?;
+    let status = agreed.context("no agreeing status")?;
     ensure!(
-        accepted > 0 && updates > 0 && version > 0,
+        u(&status, "transitions_accepted") > 0
+            && u(&status, "learner_step") > 0
+            && u(&status, "policy_version") > 0,
         "the run trained nothing: {status}"
     );
-
-    // Once a scrape after the workers' end is in, Prometheus holds the learner's own counts.
     let e = format!("{{experiment=\"{EXPERIMENT}\"}}");
-    eventually(Duration::from_secs(30), || {
-        let got = api.scalar(&format!("concerto_transitions_accepted_total{e}"))?;
-        Ok((got != Some(accepted as f64))
-            .then(|| format!("transitions_accepted_total {got:?}, learner says {accepted}")))
-    })?;
     let one = |name: &str| -> Result<f64> {
         api.scalar(&format!("{name}{e}"))?
             .with_context(|| format!("{name}{e}: not exactly one series"))
     };
-    assert_eq!(one("concerto_sac_updates_total")?, updates as f64);
-    assert_eq!(one("concerto_policy_version")?, version as f64);
-    assert_eq!(
-        one("concerto_replay_size")?,
-        u(&status, "replay_size") as f64
-    );
     assert_eq!(one("concerto_batches_rejected_total")?, 0.0);
     assert_eq!(one("concerto_batches_duplicate_total")?, 0.0);
+    assert_eq!(one("concerto_checkpoint_failures_total")?, 0.0);
     assert!(one("concerto_checkpoint_duration_seconds_count")? >= 1.0);
-    let best = one("concerto_best_avg_reward")?;
-    let learner_best = status["best_avg_reward"].as_f64().unwrap_or(f64::NAN);
-    assert!(
-        best.is_finite() && (best - learner_best).abs() < 1e-9,
-        "best_avg_reward {best} vs learner {learner_best}"
-    );
-    let worker_ids = |q: &str| -> Result<Vec<(String, f64)>> {
-        let mut v: Vec<(String, f64)> = api
-            .query(q)?
-            .into_iter()
-            .map(|(m, v)| (m["worker"].as_str().unwrap_or("?").to_string(), v))
-            .collect();
-        v.sort_by(|a, b| a.0.cmp(&b.0));
-        Ok(v)
-    };
     let expected: Vec<String> = (0..WORKERS).map(|w| w.to_string()).collect();
-    let avg = worker_ids(&format!("concerto_avg_reward{e}"))?;
+    let avg = by_worker(&api, &format!("concerto_avg_reward{e}"))?;
     assert_eq!(
         avg.iter().map(|x| x.0.clone()).collect::<Vec<_>>(),
         expected,
         "concerto_avg_reward series: {avg:?}"
     );
-    for (w, v) in &avg {
-        assert!(
-            v.is_finite() && *v > 0.0,
-            "worker {w} average cost {v} should be finite and positive"
-        );
-        let reported = status["workers"]
-            .as_array()
-            .and_then(|a| {
-                a.iter().find(|x| {
-                    x["worker_id"].as_u64().map(|i| i.to_string()).as_deref() == Some(w.as_str())
-                })
-            })
-            .and_then(|x| x["avg_reward"].as_f64());
-        // serde_json (without float_roundtrip) may parse the status' value one ulp off.
-        assert!(
-            reported.is_some_and(|r| (r - v).abs() <= 1e-12 * v.abs()),
-            "worker {w}: Prometheus {v} vs learner status {reported:?}"
-        );
-    }
-    let steps = worker_ids(&format!("concerto_worker_env_steps{e}"))?;
-    assert_eq!(steps.len(), WORKERS as usize, "{steps:?}");
+    assert!(
+        avg.iter().all(|(_, v)| v.is_finite() && *v > 0.0),
+        "average costs should be finite and positive: {avg:?}"
+    );
+    let steps = by_worker(&api, &format!("concerto_worker_env_steps{e}"))?;
+    assert_eq!(
+        steps.iter().map(|x| x.0.clone()).collect::<Vec<_>>(),
+        expected,
+        "{steps:?}"
+    );
     assert!(
         steps.iter().all(|(_, s)| *s > 0.0 && *s <= 4000.0),
         "{steps:?}"
-    );
-    let per_worker = worker_ids(&format!("concerto_worker_transitions_accepted_total{e}"))?;
-    assert_eq!(
-        per_worker.iter().map(|x| x.1).sum::<f64>(),
-        accepted as f64,
-        "per-worker counts should add up to the experiment's: {per_worker:?}"
     );
 
     // The dashboard against the real endpoint: its variable, then every expression.
