@@ -89,3 +89,31 @@ impl ConditionArgs {
         Ok((c, f.plant, f.realism))
     }
 }
+
+/// How to reach a learner: its URL, and optionally a bearer token and TLS.
+#[derive(Args, Debug, Clone)]
+pub struct ConnectArgs {
+    /// Learner URL: http://host:port, or https://host:port with --tls-ca.
+    #[arg(long)]
+    pub learner: String,
+    /// File whose first line is the bearer token the learner expects (`learner --token-file`).
+    #[arg(long)]
+    pub token_file: Option<PathBuf>,
+    /// PEM certificate of the CA that signed the learner's certificate (TLS).
+    #[arg(long)]
+    pub tls_ca: Option<PathBuf>,
+    /// Name to check the learner's certificate against (default: the URL's host).
+    #[arg(long)]
+    pub tls_domain: Option<String>,
+}
+
+impl ConnectArgs {
+    pub fn connector(&self) -> Result<concerto_client::Connector> {
+        let cfg = concerto_client::ClientConfig::new(&self.learner).with_files(
+            self.token_file.as_deref(),
+            self.tls_ca.as_deref(),
+            self.tls_domain.clone(),
+        )?;
+        Ok(concerto_client::Connector::new(&cfg)?)
+    }
+}

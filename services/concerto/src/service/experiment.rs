@@ -1,14 +1,13 @@
 //! `concerto experiment create|status`: a thin client of the experiment service.
 
 use std::path::PathBuf;
-use std::time::Duration;
 
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use concerto_proto::v1;
-use concerto_proto::v1::experiment_service_client::ExperimentServiceClient;
 use concerto_rollout::TrainController;
-use tonic::transport::Endpoint;
+
+use crate::args::ConnectArgs;
 
 #[derive(Subcommand, Debug)]
 pub enum ExperimentCommand {
@@ -20,8 +19,8 @@ pub enum ExperimentCommand {
 
 #[derive(Args, Debug)]
 pub struct CreateArgs {
-    #[arg(long)]
-    pub learner: String,
+    #[command(flatten)]
+    pub connect: ConnectArgs,
     /// Table 1 condition.
     #[arg(long, default_value = "40hz-standard")]
     pub condition: concerto_plant::NamedCondition,
@@ -45,21 +44,14 @@ pub struct CreateArgs {
 
 #[derive(Args, Debug)]
 pub struct StatusArgs {
-    #[arg(long)]
-    pub learner: String,
+    #[command(flatten)]
+    pub connect: ConnectArgs,
     #[arg(long)]
     pub id: String,
 }
 
-async fn client(url: &str) -> Result<ExperimentServiceClient<tonic::transport::Channel>> {
-    let ch = Endpoint::from_shared(url.to_string())
-        .with_context(|| format!("bad learner URL `{url}`"))?
-        .connect_timeout(Duration::from_secs(5))
-        .timeout(Duration::from_secs(60))
-        .connect()
-        .await
-        .with_context(|| format!("cannot connect to {url}"))?;
-    Ok(ExperimentServiceClient::new(ch))
+async fn client(c: &ConnectArgs) -> Result<concerto_client::LearnerClient> {
+    Ok(c.connector()?.connect().await?)
 }
 
 fn nan_none(v: f64) -> Option<f64> {
@@ -104,8 +96,9 @@ pub fn run(c: ExperimentCommand) -> Result<()> {
                     actor: a.actor.clone().unwrap_or_default(),
                     no_composer: a.no_composer,
                 };
-                let r = client(&a.learner)
+                let r = client(&a.connect)
                     .await?
+                    .experiment_service()
                     .create_experiment(v1::CreateExperimentRequest {
                         spec: Some(spec),
                         experiment_id: a.id.clone().unwrap_or_default(),
@@ -115,17 +108,8 @@ pub fn run(c: ExperimentCommand) -> Result<()> {
                 println!("{}", r.into_inner().experiment_id);
             }
             ExperimentCommand::Status(a) => {
-                let r = client(&a.learner)
-                    .await?
-                    .get_experiment(v1::GetExperimentRequest {
-                        experiment_id: a.id.clone(),
-                    })
-                    .await
-                    .map_err(|s| anyhow::anyhow!("{:?}: {}", s.code(), s.message()))?;
-                println!(
-                    "{}",
-                    serde_json::to_string_pretty(&status_json(&r.into_inner()))?
-                );
+                let r = client(&a.connect).await?.experiment(&a.id).await?;
+                println!("{}", serde_json::to_string_pretty(&status_json(&r))?);
             }
         }
         Ok(())

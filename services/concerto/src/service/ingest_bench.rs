@@ -52,6 +52,9 @@ async fn bench(a: IngestBench) -> Result<()> {
         metrics: None,
         checkpoint_secs: 1e9,
         no_wal: a.no_wal,
+        tls_cert: None,
+        tls_key: None,
+        token_file: None,
     };
     let server = tokio::spawn(serve(largs, listener, async move {
         let _ = stop_rx.await;

@@ -19,8 +19,10 @@ use concerto_proto::v1::policy_service_server::{PolicyService, PolicyServiceServ
 use tokio::sync::{mpsc, oneshot};
 use tokio_stream::Stream;
 use tokio_stream::wrappers::ReceiverStream;
+use tonic::service::interceptor::InterceptedService;
 use tonic::{Request, Response, Status, Streaming};
 
+use super::auth::RequireToken;
 use super::core::{self, Cmd, Experiment, Options};
 use super::metrics::{self, Metrics};
 
@@ -41,6 +43,16 @@ pub struct LearnerArgs {
     /// Do not write the write-ahead log (a kill -9 then loses what was acknowledged since the last checkpoint).
     #[arg(long)]
     pub no_wal: bool,
+    /// PEM certificate (chain) to serve TLS with; clients then use https:// and --tls-ca.
+    #[arg(long, requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// PEM private key of --tls-cert.
+    #[arg(long, requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
+    /// File whose first line is the bearer token every call must carry (health and reflection
+    /// excepted); a call without it is answered UNAUTHENTICATED.
+    #[arg(long)]
+    pub token_file: Option<PathBuf>,
 }
 
 /// How long a handler waits for an experiment thread before answering UNAVAILABLE.
@@ -522,13 +534,36 @@ pub async fn serve(
         .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
         .build_v1()?;
     let svc = || Svc(st.clone());
-    let server = tonic::transport::Server::builder()
-        .tcp_nodelay(true)
+    let token = a
+        .token_file
+        .as_deref()
+        .map(concerto_client::read_token)
+        .transpose()?;
+    let auth = RequireToken::new(token);
+    let mut builder = tonic::transport::Server::builder().tcp_nodelay(true);
+    if let (Some(cert), Some(key)) = (&a.tls_cert, &a.tls_key) {
+        let read =
+            |p: &PathBuf| std::fs::read(p).with_context(|| format!("cannot read {}", p.display()));
+        let identity = tonic::transport::Identity::from_pem(read(cert)?, read(key)?);
+        builder = builder
+            .tls_config(tonic::transport::ServerTlsConfig::new().identity(identity))
+            .context("TLS certificate or key")?;
+    }
+    let server = builder
         .add_service(health_svc)
         .add_service(reflection)
-        .add_service(ExperimentServiceServer::new(svc()))
-        .add_service(LearnerServiceServer::new(svc()).max_decoding_message_size(MAX_MESSAGE))
-        .add_service(PolicyServiceServer::new(svc()));
+        .add_service(InterceptedService::new(
+            ExperimentServiceServer::new(svc()),
+            auth.clone(),
+        ))
+        .add_service(InterceptedService::new(
+            LearnerServiceServer::new(svc()).max_decoding_message_size(MAX_MESSAGE),
+            auth.clone(),
+        ))
+        .add_service(InterceptedService::new(
+            PolicyServiceServer::new(svc()),
+            auth,
+        ));
     let (stop_tx, stop_rx) = oneshot::channel::<()>();
     let incoming = tokio_stream::wrappers::TcpListenerStream::new(listener);
     let server_task = tokio::spawn(server.serve_with_incoming_shutdown(incoming, async move {

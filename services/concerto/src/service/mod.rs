@@ -2,6 +2,7 @@
 //! `concerto experiment`, and `concerto bench ingest`. Thin: the learning is `concerto-learner`'s and
 //! the bench loop `concerto-rollout`'s, exactly as in the embedded `concerto train`.
 
+mod auth;
 mod checkpoint;
 mod core;
 pub mod experiment;

@@ -1,0 +1,298 @@
+//! One connection to a learner: the endpoint (deadlines, keep-alive, TLS), the bearer-token
+//! interceptor, and the unary calls a bench host makes.
+
+use std::time::Duration;
+
+use concerto_proto::v1;
+use concerto_proto::v1::experiment_service_client::ExperimentServiceClient;
+use concerto_proto::v1::learner_service_client::LearnerServiceClient;
+use concerto_proto::v1::policy_service_client::PolicyServiceClient;
+use concerto_sac::{ActorSpec, Policy};
+use rand::Rng;
+use tonic::metadata::{Ascii, MetadataValue};
+use tonic::service::Interceptor;
+use tonic::service::interceptor::InterceptedService;
+use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint};
+
+use crate::{ClientConfig, ClientError};
+
+/// Largest message either side sends (a batch of a few thousand transitions).
+const MAX_MESSAGE: usize = 64 << 20;
+
+/// Adds `authorization: Bearer <token>` to every call.
+#[derive(Clone)]
+pub struct BearerToken(Option<MetadataValue<Ascii>>);
+
+impl Interceptor for BearerToken {
+    fn call(&mut self, mut r: tonic::Request<()>) -> Result<tonic::Request<()>, tonic::Status> {
+        if let Some(v) = &self.0 {
+            r.metadata_mut().insert("authorization", v.clone());
+        }
+        Ok(r)
+    }
+}
+
+type AuthChannel = InterceptedService<Channel, BearerToken>;
+
+/// Makes connections to one learner (cheap to clone; reconnecting is [`Connector::connect`]).
+#[derive(Clone)]
+pub struct Connector {
+    url: String,
+    endpoint: Endpoint,
+    token: BearerToken,
+    rpc_deadline: Duration,
+}
+
+impl Connector {
+    /// Checks the URL, the TLS material and the token; does not connect yet.
+    pub fn new(cfg: &ClientConfig) -> Result<Self, ClientError> {
+        let bad_url = |reason: String| ClientError::Url {
+            url: cfg.url.clone(),
+            reason,
+        };
+        let https = cfg.url.starts_with("https://");
+        if !https && !cfg.url.starts_with("http://") {
+            return Err(bad_url("the scheme must be http:// or https://".into()));
+        }
+        if https != cfg.tls.is_some() {
+            return Err(bad_url(if https {
+                "https:// needs a CA certificate to trust (--tls-ca)".into()
+            } else {
+                "a TLS CA was given: use https://".into()
+            }));
+        }
+        let mut endpoint = Endpoint::from_shared(cfg.url.clone())
+            .map_err(|e| bad_url(e.to_string()))?
+            .connect_timeout(cfg.connect_timeout)
+            .timeout(cfg.rpc_deadline)
+            .tcp_nodelay(true)
+            .http2_keep_alive_interval(Duration::from_secs(10))
+            .keep_alive_timeout(Duration::from_secs(10));
+        if let Some(tls) = &cfg.tls {
+            let mut t = ClientTlsConfig::new().ca_certificate(Certificate::from_pem(&tls.ca_pem));
+            if let Some(d) = &tls.domain {
+                t = t.domain_name(d.clone());
+            }
+            endpoint = endpoint
+                .tls_config(t)
+                .map_err(|e| ClientError::Config(format!("TLS: {e}")))?;
+        }
+        let token = match &cfg.token {
+            None => BearerToken(None),
+            Some(t) => BearerToken(Some(format!("Bearer {t}").parse().map_err(|_| {
+                ClientError::Config("the token must be printable ASCII".into())
+            })?)),
+        };
+        Ok(Self {
+            url: cfg.url.clone(),
+            endpoint,
+            token,
+            rpc_deadline: cfg.rpc_deadline,
+        })
+    }
+
+    pub fn url(&self) -> &str {
+        &self.url
+    }
+
+    /// One TCP (+ TLS) connection with HTTP/2 keep-alive.
+    pub async fn connect(&self) -> Result<LearnerClient, ClientError> {
+        let ch = self
+            .endpoint
+            .connect()
+            .await
+            .map_err(|source| ClientError::Connect {
+                url: self.url.clone(),
+                source,
+            })?;
+        Ok(LearnerClient {
+            ch: InterceptedService::new(ch, self.token.clone()),
+            rpc_deadline: self.rpc_deadline,
+        })
+    }
+
+    /// Connect and register, retrying with [`backoff`] while the learner is unreachable or
+    /// restoring (up to `max_attempts`); a permanent refusal ends it at once.
+    pub async fn register_with_retry(
+        &self,
+        experiment: &str,
+        worker_id: u32,
+        max_attempts: u32,
+    ) -> Result<(LearnerClient, Registration), ClientError> {
+        let mut attempt = 0;
+        loop {
+            let r = match self.connect().await {
+                Ok(c) => c.register(experiment, worker_id).await.map(|r| (c, r)),
+                Err(e) => Err(e),
+            };
+            match r {
+                Ok(ok) => return Ok(ok),
+                Err(e) if e.is_permanent() || attempt + 1 >= max_attempts => return Err(e),
+                Err(e) => tracing::info!("register: {e}; retrying"),
+            }
+            tokio::time::sleep(backoff(attempt)).await;
+            attempt += 1;
+        }
+    }
+}
+
+/// What the learner tells a worker id that registers.
+#[derive(Clone, Debug)]
+pub struct Registration {
+    /// The experiment's resolved run configuration (JSON; `rollout` builds the bench).
+    pub run_config_json: String,
+    pub actor_spec: ActorSpec,
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    /// Highest sequence already acknowledged for this worker id: resend only what is above.
+    pub last_sequence: u64,
+    /// Transitions of this worker id already in replay.
+    pub accepted_transitions: u64,
+    pub latest_version: u64,
+    /// The Table 1 condition the experiment trains on.
+    pub condition: String,
+}
+
+/// A connected client; clones share the connection.
+#[derive(Clone)]
+pub struct LearnerClient {
+    ch: AuthChannel,
+    rpc_deadline: Duration,
+}
+
+impl LearnerClient {
+    fn req<T>(&self, m: T) -> tonic::Request<T> {
+        let mut r = tonic::Request::new(m);
+        r.set_timeout(self.rpc_deadline);
+        r
+    }
+
+    pub(crate) fn learner_service(&self) -> LearnerServiceClient<AuthChannel> {
+        LearnerServiceClient::new(self.ch.clone())
+            .max_decoding_message_size(MAX_MESSAGE)
+            .max_encoding_message_size(MAX_MESSAGE)
+    }
+
+    pub fn experiment_service(&self) -> ExperimentServiceClient<AuthChannel> {
+        ExperimentServiceClient::new(self.ch.clone())
+    }
+
+    /// Register a worker id with an experiment.
+    pub async fn register(
+        &self,
+        experiment: &str,
+        worker_id: u32,
+    ) -> Result<Registration, ClientError> {
+        let r = self
+            .learner_service()
+            .register(self.req(v1::RegisterRequest {
+                experiment_id: experiment.to_string(),
+                worker_id,
+            }))
+            .await
+            .map_err(|s| ClientError::rpc("register", s))?
+            .into_inner();
+        let actor_spec: ActorSpec = serde_json_spec(&r.actor_spec_json)?;
+        Ok(Registration {
+            run_config_json: r.run_config_json,
+            actor_spec,
+            obs_dim: r.obs_dim as usize,
+            act_dim: r.act_dim as usize,
+            last_sequence: r.last_sequence,
+            accepted_transitions: r.accepted_transitions,
+            latest_version: r.latest_version,
+            condition: r.condition,
+        })
+    }
+
+    /// The experiment's latest published policy version (cheap; poll it).
+    pub async fn latest_version(&self, experiment: &str) -> Result<u64, ClientError> {
+        Ok(PolicyServiceClient::new(self.ch.clone())
+            .latest_version(self.req(v1::LatestVersionRequest {
+                experiment_id: experiment.to_string(),
+            }))
+            .await
+            .map_err(|s| ClientError::rpc("latest_version", s))?
+            .into_inner()
+            .version)
+    }
+
+    /// The flat weights of a policy version (0 = latest), chunk offsets checked.
+    pub async fn fetch_weights(
+        &self,
+        experiment: &str,
+        version: u64,
+    ) -> Result<(u64, Vec<f32>), ClientError> {
+        let mut s = PolicyServiceClient::new(self.ch.clone())
+            .get_policy(self.req(v1::GetPolicyRequest {
+                experiment_id: experiment.to_string(),
+                version,
+            }))
+            .await
+            .map_err(|s| ClientError::rpc("get_policy", s))?
+            .into_inner();
+        let mut w = Vec::new();
+        let mut got_version = version;
+        let mut total = None;
+        loop {
+            let chunk = tokio::time::timeout(self.rpc_deadline, s.message())
+                .await
+                .map_err(|_| ClientError::Timeout(self.rpc_deadline))?
+                .map_err(|s| ClientError::rpc("get_policy", s))?;
+            let Some(chunk) = chunk else { break };
+            if chunk.offset != w.len() as u64 {
+                return Err(ClientError::Protocol(format!(
+                    "policy chunk at offset {} after {} floats",
+                    chunk.offset,
+                    w.len()
+                )));
+            }
+            got_version = chunk.version;
+            total = Some(chunk.total);
+            w.extend_from_slice(&chunk.weights);
+        }
+        if total != Some(w.len() as u64) {
+            return Err(ClientError::Protocol(format!(
+                "policy download incomplete: {} of {:?} floats",
+                w.len(),
+                total
+            )));
+        }
+        Ok((got_version, w))
+    }
+
+    /// A policy version (0 = latest) built for local inference.
+    pub async fn fetch_policy(
+        &self,
+        experiment: &str,
+        version: u64,
+        spec: &ActorSpec,
+    ) -> Result<(u64, Policy), ClientError> {
+        let (v, w) = self.fetch_weights(experiment, version).await?;
+        Ok((v, Policy::from_weights(spec, &w)?))
+    }
+
+    /// An experiment's status (learner step, versions, replay, per-worker ledger).
+    pub async fn experiment(&self, id: &str) -> Result<v1::ExperimentStatus, ClientError> {
+        Ok(self
+            .experiment_service()
+            .get_experiment(self.req(v1::GetExperimentRequest {
+                experiment_id: id.to_string(),
+            }))
+            .await
+            .map_err(|s| ClientError::rpc("get_experiment", s))?
+            .into_inner())
+    }
+}
+
+fn serde_json_spec(s: &str) -> Result<ActorSpec, ClientError> {
+    serde_json::from_str(s)
+        .map_err(|e| ClientError::Protocol(format!("unreadable actor spec: {e}")))
+}
+
+/// Jittered exponential backoff: 100 ms · 2^attempt, at most 5 s, times 0.5–1.5.
+pub fn backoff(attempt: u32) -> Duration {
+    let base = 100.0 * 2f64.powi(attempt.min(6) as i32);
+    let jitter = rand::rng().random_range(0.5..1.5);
+    Duration::from_millis((base.min(5000.0) * jitter) as u64)
+}

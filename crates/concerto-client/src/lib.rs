@@ -1,0 +1,32 @@
+//! `concerto-client`: what a bench host links to train with a concerto learner — the simulated
+//! bench of `concerto worker` and a real bench controller alike.
+//!
+//! * [`ClientConfig`] / [`Connector`]: the learner's URL, optional TLS (a CA to trust, the server
+//!   name) and an optional bearer token sent with every call; deadlines on every call.
+//! * [`LearnerClient`]: register a worker id (learn the run configuration and the last
+//!   acknowledged sequence), read the latest policy version, download a policy (checked chunk by
+//!   chunk, then built into a plain-f32 [`concerto_sac::Policy`] for local inference), read an
+//!   experiment's status.
+//! * [`PolicySlot`] + [`watch_policies`]: keep a local policy at the learner's latest version; the
+//!   control loop swaps it in between slots without waiting on the network.
+//! * [`Uploader`]: stream transition batches, keep every unacknowledged one, reconnect with jittered
+//!   exponential backoff and resend what the learner does not have; the learner's (worker id,
+//!   sequence) ledger makes a resend count once.
+//!
+//! Errors are [`ClientError`]; [`ClientError::is_permanent`] tells a refusal that a retry cannot fix
+//! (unknown experiment, bad input, wrong credentials) from a learner that is away.
+
+mod config;
+mod connection;
+mod error;
+mod policy_watch;
+mod uploader;
+
+pub use config::{ClientConfig, ClientTls, read_token};
+pub use connection::{Connector, LearnerClient, Registration, backoff};
+pub use error::ClientError;
+pub use policy_watch::{PolicySlot, watch_policies};
+pub use uploader::{Batch, UploadConfig, UploadStatus, Uploader};
+
+/// The generated protocol, for callers that need a message type (experiment status, spec).
+pub use concerto_proto::v1;
