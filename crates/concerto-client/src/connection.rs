@@ -7,7 +7,7 @@ use concerto_proto::v1;
 use concerto_proto::v1::experiment_service_client::ExperimentServiceClient;
 use concerto_proto::v1::learner_service_client::LearnerServiceClient;
 use concerto_proto::v1::policy_service_client::PolicyServiceClient;
-use concerto_sac::{ActorSpec, Policy};
+use concerto_policy::{ActorSpec, Policy};
 use rand::Rng;
 use tonic::metadata::{Ascii, MetadataValue};
 use tonic::service::Interceptor;
@@ -109,6 +109,15 @@ impl Connector {
             ch: InterceptedService::new(ch, self.token.clone()),
             rpc_deadline: self.rpc_deadline,
         })
+    }
+
+    /// A client that connects on its first call instead of now (a learner that is away shows as
+    /// that call's error, e.g. `UNAVAILABLE`). Must be called inside a tokio runtime.
+    pub fn connect_lazy(&self) -> LearnerClient {
+        LearnerClient {
+            ch: InterceptedService::new(self.endpoint.connect_lazy(), self.token.clone()),
+            rpc_deadline: self.rpc_deadline,
+        }
     }
 
     /// Connect and register, retrying with [`backoff`] while the learner is unreachable or

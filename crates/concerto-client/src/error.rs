@@ -29,9 +29,14 @@ pub enum ClientError {
     #[error("protocol: {0}")]
     Protocol(String),
     #[error("policy: {0}")]
-    Policy(#[from] concerto_sac::SacError),
+    Policy(#[from] concerto_policy::PolicyError),
     #[error("no acknowledgement within {0:?}")]
     Timeout(std::time::Duration),
+    /// Worker `worker_id` has used every batch sequence number up to `u64::MAX`: the next batch
+    /// cannot be numbered (numbers never wrap: the learner would count a wrapped one as a
+    /// duplicate). Upload under a new worker id.
+    #[error("worker {worker_id}: batch sequence numbers exhausted (u64::MAX used)")]
+    SequenceExhausted { worker_id: u32 },
 }
 
 impl ClientError {
@@ -51,22 +56,78 @@ impl ClientError {
         }
     }
 
-    /// A refusal that retrying cannot fix: unknown experiment, bad input, wrong or missing
-    /// credentials, a configuration or file error.
+    /// A refusal that retrying cannot fix: unknown experiment or policy (`NOT_FOUND`), bad input
+    /// (`INVALID_ARGUMENT`), a state the learner will not leave by itself (`FAILED_PRECONDITION`),
+    /// a quota or size limit (`RESOURCE_EXHAUSTED`), wrong or missing credentials
+    /// (`UNAUTHENTICATED`, `PERMISSION_DENIED`), an existing experiment (`ALREADY_EXISTS`), a call
+    /// the learner does not serve (`UNIMPLEMENTED`); a configuration or file error; exhausted
+    /// sequence numbers. Everything else (`UNAVAILABLE`, `DEADLINE_EXCEEDED`, `OUT_OF_RANGE`, …,
+    /// a broken connection, a timeout) is a learner that is away: retry with backoff.
     pub fn is_permanent(&self) -> bool {
         match self {
-            ClientError::Rpc { code, .. } => matches!(
-                code,
-                Code::NotFound
-                    | Code::InvalidArgument
-                    | Code::Unauthenticated
-                    | Code::PermissionDenied
-                    | Code::AlreadyExists
-                    | Code::FailedPrecondition
-                    | Code::Unimplemented
-            ),
-            ClientError::Config(_) | ClientError::File { .. } | ClientError::Url { .. } => true,
+            ClientError::Rpc { code, .. } => is_permanent_code(*code),
+            ClientError::Config(_)
+            | ClientError::File { .. }
+            | ClientError::Url { .. }
+            | ClientError::SequenceExhausted { .. } => true,
             _ => false,
         }
+    }
+}
+
+/// The gRPC codes [`ClientError::is_permanent`] treats as a refusal.
+pub(crate) fn is_permanent_code(code: Code) -> bool {
+    matches!(
+        code,
+        Code::NotFound
+            | Code::InvalidArgument
+            | Code::FailedPrecondition
+            | Code::ResourceExhausted
+            | Code::Unauthenticated
+            | Code::PermissionDenied
+            | Code::AlreadyExists
+            | Code::Unimplemented
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rpc(code: Code) -> ClientError {
+        ClientError::rpc("push", tonic::Status::new(code, "x"))
+    }
+
+    #[test]
+    fn permanent_codes() {
+        for code in [
+            Code::ResourceExhausted,
+            Code::InvalidArgument,
+            Code::FailedPrecondition,
+            Code::Unauthenticated,
+            Code::PermissionDenied,
+            Code::NotFound,
+            Code::AlreadyExists,
+            Code::Unimplemented,
+        ] {
+            assert!(rpc(code).is_permanent(), "{code:?}");
+        }
+        for code in [
+            Code::Ok,
+            Code::Cancelled,
+            Code::Unknown,
+            Code::DeadlineExceeded,
+            Code::Aborted,
+            Code::OutOfRange,
+            Code::Internal,
+            Code::Unavailable,
+            Code::DataLoss,
+        ] {
+            assert!(!rpc(code).is_permanent(), "{code:?}");
+        }
+        assert!(ClientError::SequenceExhausted { worker_id: 3 }.is_permanent());
+        assert!(ClientError::Config("x".into()).is_permanent());
+        assert!(!ClientError::Timeout(std::time::Duration::from_secs(1)).is_permanent());
+        assert!(!ClientError::Protocol("x".into()).is_permanent());
     }
 }

@@ -5,13 +5,16 @@
 //!   name) and an optional bearer token sent with every call; deadlines on every call.
 //! * [`LearnerClient`]: register a worker id (learn the run configuration and the last
 //!   acknowledged sequence), read the latest policy version, download a policy (checked chunk by
-//!   chunk, then built into a plain-f32 [`concerto_sac::Policy`] for local inference), read an
+//!   chunk, then built into a plain-f32 [`concerto_policy::Policy`] for local inference), read an
 //!   experiment's status.
 //! * [`PolicySlot`] + [`watch_policies`]: keep a local policy at the learner's latest version; the
 //!   control loop swaps it in between slots without waiting on the network.
-//! * [`Uploader`]: stream transition batches, keep every unacknowledged one, reconnect with jittered
-//!   exponential backoff and resend what the learner does not have; the learner's (worker id,
-//!   sequence) ledger makes a resend count once.
+//! * [`Uploader`]: stream transition batches (cut by concerto-policy's [`Batcher`]), keep every
+//!   unacknowledged one, reconnect with jittered exponential backoff and resend what the learner
+//!   does not have; the learner's (worker id, sequence) ledger makes a resend count once.
+//!
+//! Links no burn, sled, SAC, composer or learner: the policy it runs and the batches it cuts are
+//! concerto-policy's plain values.
 //!
 //! Errors are [`ClientError`]; [`ClientError::is_permanent`] tells a refusal that a retry cannot fix
 //! (unknown experiment, bad input, wrong credentials) from a learner that is away.
@@ -19,7 +22,9 @@
 mod config;
 mod connection;
 mod error;
+mod lag;
 mod policy_watch;
+mod sequence;
 mod uploader;
 
 pub use config::{ClientConfig, ClientTls, read_token};
@@ -27,6 +32,8 @@ pub use connection::{Connector, LearnerClient, Registration, backoff};
 pub use error::ClientError;
 pub use policy_watch::{PolicySlot, watch_policies};
 pub use uploader::{Batch, UploadConfig, UploadStatus, Uploader};
+/// What cuts a host's transitions into [`Batch`]es (one policy version each, metrics attached).
+pub use concerto_policy::Batcher;
 
 /// The generated protocol, for callers that need a message type (experiment status, spec).
 pub use concerto_proto::v1;

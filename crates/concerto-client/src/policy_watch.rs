@@ -5,7 +5,7 @@ use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 
-use concerto_sac::{ActorSpec, Policy};
+use concerto_policy::{ActorSpec, Policy};
 
 use crate::LearnerClient;
 

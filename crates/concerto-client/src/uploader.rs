@@ -5,28 +5,23 @@
 //! A broken stream, a missing acknowledgement or a restarted learner means: reconnect with
 //! jittered exponential backoff, register again to learn what the learner has, drop that, resend
 //! the rest in order. The buffer is bounded: when it is full the host's channel fills and the
-//! control loop waits between slots (backpressure) — nothing is dropped.
+//! control loop waits between slots (backpressure) — nothing is dropped. So is everything else
+//! the uploader keeps over an unbounded run (the version-lag record is a fixed-size window), and
+//! sequence numbers end at `u64::MAX` with [`ClientError::SequenceExhausted`] instead of wrapping.
 
 use std::collections::VecDeque;
 use std::pin::pin;
 use std::time::{Duration, Instant};
 
+pub use concerto_policy::Batch;
 use concerto_proto::v1;
-use concerto_rollout::Transition;
 use serde::Serialize;
 use tokio::sync::mpsc;
 
+use crate::error::is_permanent_code;
+use crate::lag::LagWindow;
+use crate::sequence::Sequencer;
 use crate::{ClientError, Connector, LearnerClient, Registration, backoff};
-
-/// One batch from the control loop: transitions all chosen by one policy version.
-#[derive(Clone, Debug)]
-pub struct Batch {
-    pub transitions: Vec<Transition>,
-    pub policy_version: u64,
-    /// The host's running average cost (eq 99), shown per worker on the learner's metrics.
-    pub avg_reward: f64,
-    pub env_steps: u64,
-}
 
 /// Bounds of the upload.
 #[derive(Clone, Debug)]
@@ -69,7 +64,8 @@ pub struct UploadStatus {
     /// Policy version of the newest acknowledged batch.
     pub policy_version: u64,
     pub latest_version_seen: u64,
-    /// Over the second half of the acknowledgements: the largest (latest − version that produced the batch).
+    /// The largest (latest − version that produced the batch) over the second half of the
+    /// acknowledgements, but at most over the last 1024 (a bounded record: `lag.rs`).
     pub max_version_lag: u64,
     pub env_steps: u64,
 }
@@ -82,6 +78,8 @@ enum Phase {
     Reconnect,
     /// The stop signal came.
     Stopped,
+    /// A permanent error: uploading further cannot succeed.
+    Failed(ClientError),
 }
 
 /// One worker id's upload to one experiment.
@@ -92,9 +90,9 @@ pub struct Uploader {
     worker_id: u32,
     cfg: UploadConfig,
     pending: VecDeque<v1::TransitionBatch>,
-    next_seq: u64,
+    seq: Sequencer,
     status: UploadStatus,
-    lags: Vec<u64>,
+    lags: LagWindow,
     attempt: u32,
     host_done: bool,
 }
@@ -116,14 +114,14 @@ impl Uploader {
             worker_id,
             cfg,
             pending: VecDeque::new(),
-            next_seq: reg.last_sequence + 1,
+            seq: Sequencer::after(worker_id, reg.last_sequence),
             status: UploadStatus {
                 acked_transitions: reg.accepted_transitions,
                 last_acked_sequence: reg.last_sequence,
                 last_sent_sequence: reg.last_sequence,
                 ..Default::default()
             },
-            lags: Vec::new(),
+            lags: LagWindow::default(),
             attempt: 0,
             host_done: false,
         }
@@ -141,7 +139,10 @@ impl Uploader {
     /// Upload until the host closes `batches` and every batch is acknowledged, or until `stop`
     /// resolves (then flush for at most [`UploadConfig::flush`]). `on_ack(status, latest)` runs
     /// after every acknowledgement with the learner's latest policy version. Returns an error
-    /// only for a permanent refusal on reconnect (e.g. the token was revoked).
+    /// only for a permanent one ([`ClientError::is_permanent`]): a refusal on reconnect or on the
+    /// stream (e.g. the token was revoked) other than a rejected batch (`INVALID_ARGUMENT`: that
+    /// batch is dropped and counted), or exhausted sequence numbers. Batches still unacknowledged
+    /// then stay in [`UploadStatus::pending_batches`].
     pub async fn run(
         &mut self,
         batches: &mut mpsc::Receiver<Batch>,
@@ -150,35 +151,33 @@ impl Uploader {
     ) -> Result<(), ClientError> {
         let mut stop = pin!(stop);
         let mut first = true;
-        loop {
-            if !first && !self.reconnect(batches, &mut stop).await? {
-                break;
+        let r = loop {
+            if !first {
+                match self.reconnect(batches, &mut stop).await {
+                    Ok(true) => {}
+                    Ok(false) => break Ok(()),
+                    Err(e) => break Err(e),
+                }
             }
             first = false;
             match self.connected(batches, &mut stop, &mut on_ack).await {
-                Phase::Done | Phase::Stopped => break,
+                Phase::Done | Phase::Stopped => break Ok(()),
                 Phase::Reconnect => {}
+                Phase::Failed(e) => break Err(e),
             }
-        }
+        };
         self.status.pending_batches = self.pending.len();
-        Ok(())
+        r
     }
 
-    fn enqueue(&mut self, b: Batch) -> v1::TransitionBatch {
-        let m = concerto_proto::batch_from_transitions(
-            &self.experiment,
-            self.worker_id,
-            self.next_seq,
-            b.policy_version,
-            &b.transitions,
-            b.avg_reward,
-            b.env_steps,
-        );
-        self.next_seq += 1;
+    /// Number `b` and keep it until acknowledged; the message to send.
+    fn enqueue(&mut self, b: Batch) -> Result<v1::TransitionBatch, ClientError> {
+        let sequence = self.seq.next()?;
+        let m = concerto_proto::batch_message(&self.experiment, self.worker_id, sequence, &b);
         self.status.last_sent_sequence = m.sequence;
         self.status.env_steps = b.env_steps;
         self.pending.push_back(m.clone());
-        m
+        Ok(m)
     }
 
     /// Wait out the backoff (still taking batches into the bounded buffer), then connect and
@@ -195,7 +194,7 @@ impl Uploader {
                 tokio::select! {
                     _ = tokio::time::sleep_until(until) => break,
                     o = batches.recv(), if can_take => match o {
-                        Some(b) => { self.enqueue(b); }
+                        Some(b) => { self.enqueue(b)?; }
                         None => self.host_done = true,
                     },
                     _ = stop.as_mut() => return Ok(false),
@@ -221,7 +220,7 @@ impl Uploader {
                     }
                     self.status.acked_transitions = r.accepted_transitions;
                     self.status.last_acked_sequence = r.last_sequence;
-                    self.next_seq = self.next_seq.max(r.last_sequence + 1);
+                    self.seq.skip_past(r.last_sequence);
                     self.client = c;
                     tracing::info!(resend = self.pending.len(), "reconnected");
                     return Ok(true);
@@ -278,7 +277,10 @@ impl Uploader {
             tokio::select! {
                 o = batches.recv(), if can_take => match o {
                     Some(b) => {
-                        let m = self.enqueue(b);
+                        let m = match self.enqueue(b) {
+                            Ok(m) => m,
+                            Err(e) => return Phase::Failed(e),
+                        };
                         if otx.send(m).await.is_err() { return Phase::Reconnect; }
                         in_flight += 1;
                     }
@@ -300,6 +302,8 @@ impl Uploader {
                             tracing::error!("batch rejected: {}", s.message());
                             self.pending.pop_front();
                             self.status.rejected_batches += 1;
+                        } else if is_permanent_code(s.code()) {
+                            return Phase::Failed(ClientError::rpc("push_stream", s));
                         } else {
                             tracing::info!("push stream ended: {}", s.message());
                         }
@@ -311,8 +315,10 @@ impl Uploader {
                     }
                 },
                 _ = stop.as_mut() => {
-                    self.flush(batches, &otx, &mut acks).await;
-                    return Phase::Stopped;
+                    return match self.flush(batches, &otx, &mut acks).await {
+                        Ok(()) => Phase::Stopped,
+                        Err(e) => Phase::Failed(e),
+                    };
                 }
             }
         }
@@ -349,26 +355,31 @@ impl Uploader {
             }
         }
         st.pending_batches = self.pending.len();
-        st.max_version_lag = self.lags[self.lags.len() / 2..]
-            .iter()
-            .copied()
-            .max()
-            .unwrap_or(0);
+        st.max_version_lag = self.lags.max();
         true
     }
 
     /// On stop: send what the host still hands over and wait for acknowledgements, bounded.
+    /// Exhausted sequence numbers end it with that error (after waiting for what was sent).
     async fn flush(
         &mut self,
         batches: &mut mpsc::Receiver<Batch>,
         otx: &mpsc::Sender<v1::TransitionBatch>,
         acks: &mut tonic::Streaming<v1::PushAck>,
-    ) {
+    ) -> Result<(), ClientError> {
         tracing::info!("stopping: flushing");
         let deadline = Instant::now() + self.cfg.flush;
+        let mut exhausted = Ok(());
         while let Ok(Some(b)) = tokio::time::timeout_at(deadline.into(), batches.recv()).await {
-            let m = self.enqueue(b);
-            let _ = otx.send(m).await;
+            match self.enqueue(b) {
+                Ok(m) => {
+                    let _ = otx.send(m).await;
+                }
+                Err(e) => {
+                    exhausted = Err(e);
+                    break;
+                }
+            }
         }
         while !self.pending.is_empty() && Instant::now() < deadline {
             match tokio::time::timeout_at(deadline.into(), acks.message()).await {
@@ -386,5 +397,126 @@ impl Uploader {
                 _ => break,
             }
         }
+        exhausted
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use concerto_policy::{ActorKind, ActorSpec, ObsLayout};
+
+    use super::*;
+    use crate::ClientConfig;
+    use crate::lag::LAG_WINDOW;
+
+    fn registration(last_sequence: u64) -> Registration {
+        Registration {
+            run_config_json: "{}".into(),
+            actor_spec: ActorSpec {
+                layout: ObsLayout::new(1, 1),
+                act_dim: 4,
+                kind: ActorKind::Concerto,
+                mlp_hidden: vec![4],
+                concerto_hidden: 4,
+                log_std_min: -5.0,
+                log_std_max: 2.0,
+            },
+            obs_dim: 8,
+            act_dim: 4,
+            last_sequence,
+            accepted_transitions: 0,
+            latest_version: 1,
+            condition: "40hz-standard".into(),
+        }
+    }
+
+    /// An uploader towards a port where no learner listens (connections are refused).
+    fn uploader(last_sequence: u64, worker_id: u32) -> Uploader {
+        let connector = Connector::new(&ClientConfig::new("http://127.0.0.1:1")).unwrap();
+        let client = connector.connect_lazy();
+        Uploader::new(
+            connector,
+            client,
+            &registration(last_sequence),
+            "e",
+            worker_id,
+            UploadConfig::default(),
+        )
+    }
+
+    fn batch(policy_version: u64) -> Batch {
+        Batch {
+            transitions: Vec::new(),
+            policy_version,
+            avg_reward: None,
+            env_steps: 0,
+            progress: Default::default(),
+        }
+    }
+
+    #[tokio::test]
+    async fn sequence_exhaustion_stops_the_upload_without_wrapping() {
+        let mut up = uploader(u64::MAX - 1, 4);
+        let (tx, mut rx) = mpsc::channel(4);
+        tx.send(batch(1)).await.unwrap();
+        tx.send(batch(1)).await.unwrap();
+        // The first connection fails; while backing off the uploader numbers what the host
+        // hands over: u64::MAX, then nothing.
+        let r = tokio::time::timeout(
+            Duration::from_secs(30),
+            up.run(&mut rx, std::future::pending(), |_, _| {}),
+        )
+        .await
+        .expect("the upload ends by itself");
+        assert!(
+            matches!(r, Err(ClientError::SequenceExhausted { worker_id: 4 })),
+            "{r:?}"
+        );
+        assert!(r.unwrap_err().is_permanent());
+        let st = up.status();
+        assert_eq!(st.last_sent_sequence, u64::MAX);
+        assert_eq!(st.pending_batches, 1, "u64::MAX is kept for resending");
+        assert_eq!(up.pending.front().map(|b| b.sequence), Some(u64::MAX));
+    }
+
+    #[tokio::test]
+    async fn a_registration_at_u64_max_numbers_nothing() {
+        let mut up = uploader(u64::MAX, 2);
+        assert!(matches!(
+            up.enqueue(batch(1)),
+            Err(ClientError::SequenceExhausted { worker_id: 2 })
+        ));
+        assert!(up.pending.is_empty());
+    }
+
+    #[tokio::test]
+    async fn the_version_lag_record_is_bounded() {
+        let mut up = uploader(0, 1);
+        let n = 3 * LAG_WINDOW as u64;
+        for k in 1..=n {
+            let m = up.enqueue(batch(k)).unwrap();
+            assert_eq!(m.sequence, k);
+            // The learner is 3 versions ahead, except once, early on (10 ahead).
+            let lag = if k == 5 { 10 } else { 3 };
+            let ack = v1::PushAck {
+                worker_id: 1,
+                sequence: k,
+                accepted: 0,
+                duplicate: false,
+                worker_accepted_transitions: 0,
+                latest_version: k + lag,
+            };
+            assert!(up.acknowledged(&ack));
+            if k == 8 {
+                assert_eq!(up.status().max_version_lag, 10, "in the second half of 8");
+            }
+            if k == 10 {
+                assert_eq!(up.status().max_version_lag, 3, "5 is in the first half of 10");
+            }
+        }
+        assert_eq!(up.status().acked_batches, n);
+        assert_eq!(up.status().max_version_lag, 3);
+        assert!(up.lags.len() <= LAG_WINDOW, "{} lags kept", up.lags.len());
+        assert!(up.pending.is_empty());
     }
 }

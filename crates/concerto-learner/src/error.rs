@@ -10,3 +10,16 @@ pub enum LearnerError {
     #[error("transition {index} rejected: {reason}")]
     BadTransition { index: usize, reason: String },
 }
+
+/// A malformed transition stays [`LearnerError::BadTransition`]; the policy crate's shape and
+/// configuration errors are SAC's.
+impl From<concerto_policy::PolicyError> for LearnerError {
+    fn from(e: concerto_policy::PolicyError) -> Self {
+        match e {
+            concerto_policy::PolicyError::BadTransition { index, reason } => {
+                LearnerError::BadTransition { index, reason }
+            }
+            other => LearnerError::Sac(other.into()),
+        }
+    }
+}

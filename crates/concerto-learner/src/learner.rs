@@ -1,7 +1,7 @@
 //! The learner: replay + SAC + the publish step.
 
 use concerto_composer::{Composer, ComposerConfig, RewardWindow};
-use concerto_rollout::Transition;
+use concerto_policy::Transition;
 use concerto_sac::{Device, ObsLayout, Sac, SacConfig, UpdateStats};
 use serde::{Deserialize, Serialize};
 

@@ -15,4 +15,6 @@ mod resume;
 pub use error::LearnerError;
 pub use learner::{Learner, LearnerConfig, Publication};
 pub use lineage::Lineage;
-pub use resume::{Admission, FlatBatch, LearnerCheckpoint, LearnerCounters, Ledger, WorkerEntry};
+pub use resume::{Admission, LearnerCheckpoint, LearnerCounters, Ledger, WorkerEntry};
+// The wire's flat batch and its validation are concerto-policy's (shared with the protocol crate).
+pub use concerto_policy::FlatBatch;

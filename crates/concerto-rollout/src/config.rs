@@ -85,7 +85,7 @@ impl Default for RolloutConfig {
 }
 
 impl RolloutConfig {
-    pub fn layout(&self) -> concerto_sac::ObsLayout {
-        concerto_sac::ObsLayout::new(self.n_ref, self.m_hist)
+    pub fn layout(&self) -> concerto_policy::ObsLayout {
+        concerto_policy::ObsLayout::new(self.n_ref, self.m_hist)
     }
 }

@@ -6,8 +6,6 @@ pub enum RolloutError {
     Control(#[from] concerto_control::ControlError),
     #[error(transparent)]
     Plant(#[from] concerto_plant::PlantError),
-    #[error(transparent)]
-    Sac(#[from] concerto_sac::SacError),
     #[error("invalid rollout setting `{field}`: {reason}")]
     Invalid { field: &'static str, reason: String },
 }

@@ -8,11 +8,11 @@
 mod config;
 mod error;
 mod observation;
-mod transition;
 mod worker;
 
 pub use config::{RolloutConfig, TrainController};
 pub use error::RolloutError;
 pub use observation::ObservationBuilder;
-pub use transition::{Transition, TransitionBatch};
+// One transition is concerto-policy's (a bench host builds them too); re-exported.
+pub use concerto_policy::Transition;
 pub use worker::{SlotReport, Worker, evaluate};

@@ -1,11 +1,11 @@
 //! The state of eqs (95)–(97): the next n reference angles and the past m (angle, torque) pairs,
 //! normalised (angles ÷ amplitude, torques ÷ torque scale), in the flat order of
-//! [`concerto_sac::ObsLayout`].
+//! [`concerto_policy::ObsLayout`].
 
 use std::collections::VecDeque;
 
 use concerto_plant::{DT, PerWing, Reference};
-use concerto_sac::ObsLayout;
+use concerto_policy::ObsLayout;
 
 /// Keeps the history a policy observes; updated after every 0.5 ms step.
 #[derive(Debug, Clone)]

@@ -8,7 +8,7 @@ use concerto_plant::{
     BenchRealism, Condition, DEG, DT, PerWing, PlantParams, RealisticBench, Reference,
     TandemWingPlant,
 };
-use concerto_sac::Policy;
+use concerto_policy::Policy;
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 

@@ -7,8 +7,7 @@ use burn::nn::Linear;
 use burn::tensor::activation::{relu, sigmoid};
 use burn::tensor::{Device, Tensor, TensorData};
 
-use crate::config::ActorKind;
-use crate::spec::ActorSpec;
+use crate::{ActorKind, ActorSpec};
 
 /// `½·ln(2π)`.
 pub(crate) const HALF_LN_2PI: f32 = 0.918_938_5;
@@ -104,7 +103,7 @@ impl Actor {
                 let mix = layers.pop().expect("mix layer");
                 let gate_value = layers.pop().expect("gate/value layer");
                 let (d, f) = (spec.layout.obs_dim(), spec.layout.feature_dim());
-                let m = crate::spec::feature_matrix(&spec.layout);
+                let m = concerto_policy::feature_matrix(&spec.layout);
                 ActorNet::Concerto(ConcertoNet {
                     features: Tensor::from_data(TensorData::new(m, [d, f]), device),
                     gate_value,
@@ -176,7 +175,7 @@ impl Actor {
 }
 
 impl ConcertoNet {
-    /// Feature map (tensor subtraction, see [`crate::spec::concerto_features`], as one matmul
+    /// Feature map (tensor subtraction, see [`crate::concerto_features`], as one matmul
     /// by its constant matrix) → gated linear unit `σ(W_g f) ⊙ (W_v f)` (tensor
     /// multiplication) → ReLU mix → head.
     fn forward(&self, obs: Tensor<2>) -> Tensor<2> {

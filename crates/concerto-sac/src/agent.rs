@@ -12,12 +12,10 @@ use crate::config::SacConfig;
 use crate::critic::TwinCritic;
 use crate::error::check_slice;
 use crate::flat::{grads_flat, load_flat, to_flat};
-use crate::layout::ObsLayout;
 use crate::optim::FlatOptimizer;
 use crate::replay::{Batch, ReplayBuffer};
 use crate::rng::{STREAM_ACT, STREAM_ACTOR_INIT, STREAM_CRITIC_INIT, STREAM_UPDATE, stream_rng};
-use crate::spec::ActorSpec;
-use crate::{Policy, ReplayExport, SacError};
+use crate::{ActorSpec, ObsLayout, Policy, ReplayExport, SacError};
 
 /// Diagnostics of one [`Sac::update`].
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -400,7 +398,7 @@ impl Sac {
             .unwrap_or_else(|_| vec![0.0; self.act_dim])
     }
 
-    /// All actor parameters as one flat vector, in the order documented in [`crate::spec`]
+    /// All actor parameters as one flat vector, in the flat order documented on [`ActorSpec`] (concerto-policy)
     /// (per layer: weight `[in, out]` row-major, then bias).
     pub fn actor_weights(&self) -> Vec<f32> {
         self.actor_w.clone()

@@ -8,7 +8,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::SacError;
-use crate::layout::ObsLayout;
+use crate::{ActorKind, ObsLayout};
 
 /// Which optimiser updates actor and critics (and the scalar log α).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -18,29 +18,6 @@ pub enum OptimizerKind {
     Lion,
     /// Adam, what worked in the prototype.
     Adam,
-}
-
-/// Which actor network to build.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum ActorKind {
-    /// The §3.6 / Fig. 7 style network: differences + gated (multiplicative) features.
-    Concerto,
-    /// Plain ReLU MLP on the raw observation.
-    Mlp,
-}
-
-impl std::str::FromStr for ActorKind {
-    type Err = String;
-
-    /// `concerto` or `mlp`, as on the command line and in an experiment spec.
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "concerto" => Ok(Self::Concerto),
-            "mlp" => Ok(Self::Mlp),
-            other => Err(format!("actor must be concerto or mlp, got `{other}`")),
-        }
-    }
 }
 
 /// All hyper-parameters of the agent.

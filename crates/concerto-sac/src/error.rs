@@ -1,5 +1,6 @@
 //! Typed errors of the learning core. Nothing in this crate panics on caller-provided data.
 
+use concerto_policy::PolicyError;
 use thiserror::Error;
 
 /// Every failure the SAC core can report to its caller.
@@ -49,17 +50,27 @@ pub enum SacError {
     Backend(String),
 }
 
-/// Returns an error if `v.len() != expected` or any element is not finite.
-pub(crate) fn check_slice(what: &'static str, v: &[f32], expected: usize) -> Result<(), SacError> {
-    if v.len() != expected {
-        return Err(SacError::Length {
-            what,
-            expected,
-            got: v.len(),
-        });
-    }
-    match v.iter().position(|x| !x.is_finite()) {
-        Some(index) => Err(SacError::NonFinite { what, index }),
-        None => Ok(()),
+/// The length / finiteness check of every slice handed in (one implementation, concerto-policy's).
+pub(crate) use concerto_policy::check_slice;
+
+/// The policy crate's errors keep their meaning: a bad length is [`SacError::Length`], a NaN
+/// [`SacError::NonFinite`], a bad spec or layout [`SacError::Config`].
+impl From<PolicyError> for SacError {
+    fn from(e: PolicyError) -> Self {
+        match e {
+            PolicyError::Length {
+                what,
+                expected,
+                got,
+            } => SacError::Length {
+                what,
+                expected,
+                got,
+            },
+            PolicyError::NonFinite { what, index } => SacError::NonFinite { what, index },
+            PolicyError::Config(m) => SacError::Config(m),
+            // Not produced on any path of this crate (flat batches are the learner's).
+            e @ PolicyError::BadTransition { .. } => SacError::Config(e.to_string()),
+        }
     }
 }

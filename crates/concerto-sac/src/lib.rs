@@ -13,8 +13,9 @@
 //!   backward pass; the parameters' source of truth are flat host vectors stepped by a
 //!   host-side Adam / Lion (`optim.rs`, same formulas as `burn::optim`, ~14 % of an update
 //!   cheaper than burn's per-tensor `ModuleOptimizer`), with burn modules rebuilt from them;
-//! * [`Policy`] runs the trained actor with plain `f32` loops for the 0.5 ms rollout slots
-//!   (~2 µs at batch 1, versus several µs per burn op).
+//! * [`Policy`] (from `concerto-policy`, re-exported) runs the trained actor with plain `f32`
+//!   loops for the 0.5 ms rollout slots (~2 µs at batch 1, versus several µs per burn op); the
+//!   flat actor-weight order it reads is [`ActorSpec`]'s, defined there too.
 //!
 //! **Determinism.** Every random draw (weight init, minibatch indices, policy noise) comes from
 //! a rand 0.9 `StdRng` derived from `(cfg.seed, stream, counter)` (`rng.rs`). burn's own RNG
@@ -36,12 +37,9 @@ mod config;
 mod critic;
 mod error;
 mod flat;
-mod layout;
 mod optim;
-mod policy;
 mod replay;
 mod rng;
-mod spec;
 
 #[cfg(test)]
 mod tests;
@@ -49,12 +47,12 @@ mod tests;
 pub use agent::{Sac, UpdateStats};
 pub use bench::{BenchResult, bench_updates};
 pub use burn::tensor::Device;
-pub use config::{ActorKind, OptimizerKind, SacConfig, preset};
+pub use config::{OptimizerKind, SacConfig, preset};
+// The actor's description, flat weight order and plain-f32 inference live in concerto-policy
+// (no burn: what a bench host links); re-exported so that `concerto_sac::Policy` etc. still work.
+pub use concerto_policy::{ActorKind, ActorSpec, ObsLayout, Policy, PolicyError, concerto_features};
 pub use error::SacError;
-pub use layout::ObsLayout;
-pub use policy::Policy;
 pub use replay::{Batch, ReplayBuffer, ReplayExport};
-pub use spec::{ActorSpec, concerto_features};
 
 /// The CPU device this crate is tuned for (burn's `flex` backend).
 pub fn cpu_device() -> Device {

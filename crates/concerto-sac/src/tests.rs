@@ -1,4 +1,5 @@
-//! Crate-level unit tests (agent, actors, policy). Module-local tests live next to their code.
+//! Crate-level unit tests (agent, actors, and the plain-f32 `Policy` of concerto-policy against
+//! the burn actor). Module-local tests live next to their code.
 #![allow(clippy::needless_range_loop)]
 
 use burn::module::Module;
@@ -86,22 +87,6 @@ fn parameter_counts_match_docs() {
         SacConfig::default().actor_spec(l2, 4).num_params(),
         28 * 64 + 64 + 1056 + 264
     );
-}
-
-#[test]
-fn concerto_features_are_differences() {
-    let layout = ObsLayout {
-        n_ref: 2,
-        m_hist: 2,
-        wings: 1,
-    };
-    // ref0, ref1, meas0, meas1, tq0, tq1
-    let obs = [1.0, 3.0, 0.5, 0.25, 0.1, 0.2];
-    let mut f = vec![0.0; layout.feature_dim()];
-    concerto_features(&layout, &obs, &mut f).unwrap();
-    assert!(concerto_features(&layout, &obs[..5], &mut f).is_err());
-    // e0, e1, dphi0, dr0, meas0, tq0, tq1
-    assert_eq!(f, vec![0.5, 2.5, 0.25, 2.0, 0.5, 0.1, 0.2]);
 }
 
 #[test]

@@ -1,16 +1,15 @@
 //! Inference-only actor on flat weights, plain `f32` loops (no burn, no autodiff, no
 //! optimiser). This is the deployed path that rollout workers run between 0.5 ms slots: burn's
 //! per-op dispatch costs several µs per op at batch 1, this forward costs about one µs per
-//! thousand weights. It computes exactly the burn actor's forward (`actor.rs`; a unit test
-//! checks agreement to 1e-5).
+//! thousand weights. It computes exactly the burn actor's forward (concerto-sac's `actor.rs`; a
+//! unit test there checks agreement to 1e-5, deterministic and stochastic).
 
 use rand::Rng;
 use rand_distr::StandardNormal;
 
-use crate::SacError;
-use crate::config::ActorKind;
+use crate::PolicyError;
 use crate::error::check_slice;
-use crate::spec::{ActorSpec, features_unchecked};
+use crate::spec::{ActorKind, ActorSpec, features_unchecked};
 
 /// A frozen actor.
 #[derive(Debug, Clone)]
@@ -40,8 +39,9 @@ fn sigmoid(x: f32) -> f32 {
 }
 
 impl Policy {
-    /// Builds a policy from `spec` and flat weights (order of [`crate::spec`]).
-    pub fn from_weights(spec: &ActorSpec, weights: &[f32]) -> Result<Policy, SacError> {
+    /// Builds a policy from `spec` and flat weights (in the flat weight order documented on
+    /// [`ActorSpec`]'s module: per layer of [`ActorSpec::layers`], `W [in, out]` row-major, then the bias).
+    pub fn from_weights(spec: &ActorSpec, weights: &[f32]) -> Result<Policy, PolicyError> {
         spec.validate()?;
         check_slice("weights", weights, spec.num_params())?;
         let layers = spec.layers();
@@ -120,11 +120,11 @@ impl Policy {
         obs: &[f32],
         noise: Option<&mut R>,
         out: &mut [f32],
-    ) -> Result<(), SacError> {
+    ) -> Result<(), PolicyError> {
         check_slice("obs", obs, self.obs_dim)?;
         let ad = self.spec.act_dim;
         if out.len() != ad {
-            return Err(SacError::Length {
+            return Err(PolicyError::Length {
                 what: "action",
                 expected: ad,
                 got: out.len(),
@@ -162,5 +162,70 @@ impl Policy {
             return [0.0; 4];
         }
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use rand::SeedableRng;
+    use rand::rngs::StdRng;
+
+    use super::*;
+    use crate::ObsLayout;
+
+    fn spec(kind: ActorKind) -> ActorSpec {
+        ActorSpec {
+            layout: ObsLayout::new(2, 2),
+            act_dim: 4,
+            kind,
+            mlp_hidden: vec![16, 16],
+            concerto_hidden: 8,
+            log_std_min: -5.0,
+            log_std_max: 2.0,
+        }
+    }
+
+    #[test]
+    fn acts_in_range_and_deterministically() {
+        for kind in [ActorKind::Mlp, ActorKind::Concerto] {
+            let s = spec(kind);
+            let w = s.init_weights(&mut StdRng::seed_from_u64(1));
+            let p = Policy::from_weights(&s, &w).unwrap();
+            assert_eq!(p.weights(), &w[..]);
+            let obs: Vec<f32> = (0..s.layout.obs_dim()).map(|i| i as f32 * 0.05).collect();
+            let a = p.act(&obs, None::<&mut StdRng>);
+            assert!(a.iter().all(|v| v.abs() <= 1.0), "{a:?}");
+            assert_eq!(a, p.act(&obs, None::<&mut StdRng>));
+            let n1 = p.act(&obs, Some(&mut StdRng::seed_from_u64(5)));
+            let n2 = p.act(&obs, Some(&mut StdRng::seed_from_u64(5)));
+            assert_eq!(n1, n2, "same noise seed, same action");
+            assert_ne!(n1, a, "noise moves the action");
+        }
+    }
+
+    #[test]
+    fn bad_input_is_an_error_or_the_zero_action() {
+        let s = spec(ActorKind::Concerto);
+        let w = s.init_weights(&mut StdRng::seed_from_u64(2));
+        assert!(matches!(
+            Policy::from_weights(&s, &w[1..]),
+            Err(PolicyError::Length {
+                what: "weights",
+                ..
+            })
+        ));
+        let mut nan = w.clone();
+        nan[3] = f32::NAN;
+        assert!(matches!(
+            Policy::from_weights(&s, &nan),
+            Err(PolicyError::NonFinite { index: 3, .. })
+        ));
+        let p = Policy::from_weights(&s, &w).unwrap();
+        assert_eq!(p.act(&[0.0; 3], None::<&mut StdRng>), [0.0; 4]);
+        let mut out = [0.0; 4];
+        assert!(p.act_into(&[0.0; 3], None::<&mut StdRng>, &mut out).is_err());
+        let mut short = [0.0; 3];
+        let obs = vec![0.0; s.layout.obs_dim()];
+        assert!(p.act_into(&obs, None::<&mut StdRng>, &mut short).is_err());
     }
 }

@@ -14,7 +14,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::SacError;
+use crate::PolicyError;
 
 /// Shape of the flat observation vector (see the module doc for the order).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -52,16 +52,17 @@ impl ObsLayout {
         self.wings * (self.n_ref + self.m_hist)
     }
 
-    /// Length of the Concerto actor's feature vector (see `actor.rs` / docs/actor.md):
+    /// Length of the Concerto actor's feature vector (see [`crate::concerto_features`] /
+    /// docs/actor.md):
     /// `wings · (n + (m−1) + (n−1) + 1 + m) = wings · (2n + 2m − 1)`.
     pub fn feature_dim(&self) -> usize {
         self.wings * (2 * self.n_ref + 2 * self.m_hist - 1)
     }
 
     /// Rejects empty layouts.
-    pub fn validate(&self) -> Result<(), SacError> {
+    pub fn validate(&self) -> Result<(), PolicyError> {
         if self.n_ref == 0 || self.m_hist == 0 || self.wings == 0 {
-            return Err(SacError::Config(format!(
+            return Err(PolicyError::Config(format!(
                 "ObsLayout needs n_ref, m_hist, wings >= 1, got {self:?}"
             )));
         }

@@ -1,8 +1,9 @@
-//! Architecture description shared by the burn actor (training path, `actor.rs`) and the
-//! plain-f32 [`Policy`](crate::Policy) (deployed inference path): layer shapes, the flat weight
-//! order, weight initialisation and the Concerto feature map (ConcertoRL §3.6).
+//! Architecture description shared by the burn actor (training path, concerto-sac's `actor.rs`)
+//! and the plain-f32 [`Policy`](crate::Policy) (deployed inference path): layer shapes, the flat
+//! weight order, weight initialisation and the Concerto feature map (ConcertoRL §3.6).
 //!
-//! **Flat weight order** (what `Sac::actor_weights` returns and `Policy::from_weights` takes):
+//! **Flat weight order** (what `Sac::actor_weights` returns, `policy export` writes and
+//! `Policy::from_weights` takes — an API boundary):
 //! the layers of [`ActorSpec::layers`] in order; for each layer its weight matrix
 //! `[in, out]` row-major (`W[i·out + j]` maps input `i` to output `j`), then its bias `[out]`.
 //! The last layer (the head) has `2·act_dim` outputs: columns `0..act_dim` are the Gaussian
@@ -12,9 +13,31 @@ use rand::Rng;
 use rand::distr::{Distribution, Uniform};
 use serde::{Deserialize, Serialize};
 
-use crate::SacError;
-use crate::config::ActorKind;
+use crate::PolicyError;
 use crate::layout::ObsLayout;
+
+/// Which actor network to build.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ActorKind {
+    /// The §3.6 / Fig. 7 style network: differences + gated (multiplicative) features.
+    Concerto,
+    /// Plain ReLU MLP on the raw observation.
+    Mlp,
+}
+
+impl std::str::FromStr for ActorKind {
+    type Err = String;
+
+    /// `concerto` or `mlp`, as on the command line and in an experiment spec.
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "concerto" => Ok(Self::Concerto),
+            "mlp" => Ok(Self::Mlp),
+            other => Err(format!("actor must be concerto or mlp, got `{other}`")),
+        }
+    }
+}
 
 /// Everything needed to rebuild an actor from its flat weights.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -37,23 +60,23 @@ pub struct ActorSpec {
 
 impl ActorSpec {
     /// Checks the spec is buildable.
-    pub fn validate(&self) -> Result<(), SacError> {
+    pub fn validate(&self) -> Result<(), PolicyError> {
         self.layout.validate()?;
         if self.act_dim == 0 {
-            return Err(SacError::Config("act_dim must be >= 1".into()));
+            return Err(PolicyError::Config("act_dim must be >= 1".into()));
         }
         if self.kind == ActorKind::Mlp
             && (self.mlp_hidden.is_empty() || self.mlp_hidden.contains(&0))
         {
-            return Err(SacError::Config(
+            return Err(PolicyError::Config(
                 "mlp_hidden must be non-empty, widths >= 1".into(),
             ));
         }
         if self.kind == ActorKind::Concerto && self.concerto_hidden == 0 {
-            return Err(SacError::Config("concerto_hidden must be >= 1".into()));
+            return Err(PolicyError::Config("concerto_hidden must be >= 1".into()));
         }
         if self.log_std_min.partial_cmp(&self.log_std_max) != Some(std::cmp::Ordering::Less) {
-            return Err(SacError::Config("log_std_min must be < log_std_max".into()));
+            return Err(PolicyError::Config("log_std_min must be < log_std_max".into()));
         }
         Ok(())
     }
@@ -112,16 +135,20 @@ impl ActorSpec {
 /// 4. the current angle `meas_0` (the stiffness is position dependent),
 /// 5. the last `m` applied torques `tq_j`.
 ///
-/// The burn actor computes exactly the same blocks with `narrow` + `sub` on the batch.
+/// The burn actor computes exactly the same blocks (as one matmul by [`feature_matrix`]).
 /// Errors if `obs` is not `layout.obs_dim()` long or `out` not `layout.feature_dim()`.
-pub fn concerto_features(layout: &ObsLayout, obs: &[f32], out: &mut [f32]) -> Result<(), SacError> {
+pub fn concerto_features(
+    layout: &ObsLayout,
+    obs: &[f32],
+    out: &mut [f32],
+) -> Result<(), PolicyError> {
     layout.validate()?;
     for (what, len, expected) in [
         ("obs", obs.len(), layout.obs_dim()),
         ("features", out.len(), layout.feature_dim()),
     ] {
         if len != expected {
-            return Err(SacError::Length {
+            return Err(PolicyError::Length {
                 what,
                 expected,
                 got: len,
@@ -136,7 +163,7 @@ pub fn concerto_features(layout: &ObsLayout, obs: &[f32], out: &mut [f32]) -> Re
 /// map is linear (differences and copies), so row `i` is the features of the unit vector `e_i`.
 /// The burn actor multiplies by it: one matmul instead of a dozen narrow/sub/cat nodes in the
 /// autodiff graph per forward.
-pub(crate) fn feature_matrix(layout: &ObsLayout) -> Vec<f32> {
+pub fn feature_matrix(layout: &ObsLayout) -> Vec<f32> {
     let (d, f) = (layout.obs_dim(), layout.feature_dim());
     let mut m = vec![0.0; d * f];
     let mut e = vec![0.0; d];
@@ -176,4 +203,79 @@ pub(crate) fn features_unchecked(layout: &ObsLayout, obs: &[f32], out: &mut [f32
     out[k..k + w].copy_from_slice(&meas[..w]);
     k += w;
     out[k..k + m * w].copy_from_slice(tq);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn concerto_features_are_differences() {
+        let layout = ObsLayout {
+            n_ref: 2,
+            m_hist: 2,
+            wings: 1,
+        };
+        // ref0, ref1, meas0, meas1, tq0, tq1
+        let obs = [1.0, 3.0, 0.5, 0.25, 0.1, 0.2];
+        let mut f = vec![0.0; layout.feature_dim()];
+        concerto_features(&layout, &obs, &mut f).unwrap();
+        assert!(concerto_features(&layout, &obs[..5], &mut f).is_err());
+        // e0, e1, dphi0, dr0, meas0, tq0, tq1
+        assert_eq!(f, vec![0.5, 2.5, 0.25, 2.0, 0.5, 0.1, 0.2]);
+    }
+
+    #[test]
+    fn feature_matrix_is_the_feature_map() {
+        let layout = ObsLayout::new(2, 3);
+        let (d, f) = (layout.obs_dim(), layout.feature_dim());
+        let m = feature_matrix(&layout);
+        let obs: Vec<f32> = (0..d).map(|i| (i as f32 * 0.37).sin()).collect();
+        let mut want = vec![0.0; f];
+        concerto_features(&layout, &obs, &mut want).unwrap();
+        for j in 0..f {
+            let got: f32 = (0..d).map(|i| obs[i] * m[i * f + j]).sum();
+            assert!((got - want[j]).abs() < 1e-6, "feature {j}: {got} vs {}", want[j]);
+        }
+    }
+
+    #[test]
+    fn actor_kind_parses_and_specs_validate() {
+        assert_eq!("concerto".parse::<ActorKind>(), Ok(ActorKind::Concerto));
+        assert_eq!("mlp".parse::<ActorKind>(), Ok(ActorKind::Mlp));
+        assert!("lstm".parse::<ActorKind>().is_err());
+        let spec = ActorSpec {
+            layout: ObsLayout::new(2, 2),
+            act_dim: 4,
+            kind: ActorKind::Mlp,
+            mlp_hidden: vec![8],
+            concerto_hidden: 4,
+            log_std_min: -5.0,
+            log_std_max: 2.0,
+        };
+        spec.validate().unwrap();
+        // obs 24 → 8 → 8 (head), weights then biases per layer.
+        assert_eq!(spec.layers(), vec![(24, 8), (8, 8)]);
+        assert_eq!(spec.num_params(), 24 * 8 + 8 + 8 * 8 + 8);
+        for bad in [
+            ActorSpec {
+                act_dim: 0,
+                ..spec.clone()
+            },
+            ActorSpec {
+                mlp_hidden: vec![0],
+                ..spec.clone()
+            },
+            ActorSpec {
+                log_std_min: 3.0,
+                ..spec.clone()
+            },
+            ActorSpec {
+                layout: ObsLayout::new(0, 2),
+                ..spec.clone()
+            },
+        ] {
+            assert!(matches!(bad.validate(), Err(PolicyError::Config(_))), "{bad:?}");
+        }
+    }
 }

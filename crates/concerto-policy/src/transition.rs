@@ -6,22 +6,17 @@ use serde::{Deserialize, Serialize};
 /// (s, a, r, s', done) plus provenance.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Transition {
+    /// s: the observation of eqs (95)–(97) in [`crate::ObsLayout`] order.
     pub obs: Vec<f32>,
     /// The policy's action in [−1, 1] (torque = action × torque_scale).
     pub action: Vec<f32>,
     /// −(mean of r = ¼Σ|E_i| over the steps the transition spans): eq (98) with λ = ¼, negated so that
     /// SAC maximises it. Unscaled; the learner applies `reward_scale`.
     pub reward: f32,
+    /// s': the observation at the next policy slot.
     pub next_obs: Vec<f32>,
     /// True termination: some |E| passed 90° (§3.5).
     pub done: bool,
     /// The policy version that chose the action.
     pub policy_version: u64,
-}
-
-/// Transitions of one worker in order, with the per-step costs they cover (for reward windows).
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct TransitionBatch {
-    pub worker_id: u32,
-    pub transitions: Vec<Transition>,
 }
