@@ -2,9 +2,12 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use clap::Args;
-use concerto_plant::{BenchRealism, Condition, NamedCondition, PlantFile, PlantParams};
+use concerto_experiment::{ComposerChoice, Limits, ResolvedRun, RunSpec, SpecError};
+use concerto_plant::{BenchRealism, Condition, NamedCondition, PlantParams};
+use concerto_rollout::TrainController;
+use concerto_sac::ActorKind;
 
 /// Which condition to fly, and with which plant parameters.
 #[derive(Args, Debug, Clone)]
@@ -26,67 +29,110 @@ pub struct ConditionArgs {
     pub params: Option<PathBuf>,
 }
 
-fn four(name: &str, v: &[f64]) -> Result<[f64; 4]> {
-    v.try_into().map_err(|_| {
-        anyhow::anyhow!(
-            "--{name} needs exactly four comma-separated values, got {}",
-            v.len()
-        )
-    })
-}
-
 impl ConditionArgs {
-    pub fn condition(&self) -> Result<Condition> {
-        match self.condition.condition() {
-            Some(c) => {
-                if self.frequency.is_some() || self.amplitudes.is_some() || self.phases.is_some() {
-                    bail!(
-                        "--frequency/--amplitudes/--phases apply to `--condition custom` only (got `{}`)",
-                        self.condition
-                    );
-                }
-                Ok(c)
+    fn read(path: &Option<PathBuf>) -> Result<String> {
+        match path {
+            Some(p) => {
+                std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))
             }
-            None => {
-                let f = self
-                    .frequency
-                    .context("`--condition custom` needs --frequency HZ")?;
-                let a = self
-                    .amplitudes
-                    .as_deref()
-                    .context("`--condition custom` needs --amplitudes A1,A2,A3,A4")?;
-                let p = self
-                    .phases
-                    .as_deref()
-                    .map(|p| four("phases", p))
-                    .transpose()?;
-                Ok(Condition::custom(f, four("amplitudes", a)?, p)?)
-            }
+            None => Ok(String::new()),
         }
     }
 
-    pub fn plant_file(&self) -> Result<PlantFile> {
-        let Some(path) = &self.params else {
-            return Ok(PlantFile::default());
+    /// Fill the condition and plant fields of `spec` (the plant file is read as text).
+    pub fn fill(&self, spec: &mut RunSpec) -> Result<()> {
+        let four = |name: &str, v: &Option<Vec<f64>>| -> Result<Option<[f64; 4]>> {
+            v.as_deref()
+                .map(|v| {
+                    v.try_into().map_err(|_| {
+                        anyhow::anyhow!(
+                            "--{name} needs exactly four comma-separated values, got {}",
+                            v.len()
+                        )
+                    })
+                })
+                .transpose()
         };
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("cannot read {}", path.display()))?;
-        let file: PlantFile = toml::from_str(&text)
-            .map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.message()))?;
-        file.plant
-            .validate()
-            .with_context(|| format!("{}: [plant]", path.display()))?;
-        file.realism
-            .validate()
-            .with_context(|| format!("{}: [realism]", path.display()))?;
-        Ok(file)
+        spec.condition = self.condition;
+        spec.frequency_hz = self.frequency;
+        spec.amplitudes_deg = four("amplitudes", &self.amplitudes)?;
+        spec.phases_rad = four("phases", &self.phases)?;
+        spec.plant_toml = Self::read(&self.params)?;
+        Ok(())
     }
 
-    /// Condition, parameters and realism, all validated.
+    /// Condition, parameters and realism, all validated (the run spec's own resolution).
     pub fn resolve(&self) -> Result<(Condition, PlantParams, BenchRealism)> {
-        let c = self.condition()?;
-        let f = self.plant_file()?;
-        Ok((c, f.plant, f.realism))
+        let mut spec = RunSpec::new(self.condition);
+        self.fill(&mut spec)?;
+        let r = spec
+            .resolve(&Limits::default())
+            .map_err(|e| self.explain(e))?;
+        Ok((r.condition, r.params, r.realism))
+    }
+
+    /// A spec error in the words of the command line.
+    pub fn explain(&self, e: SpecError) -> anyhow::Error {
+        match (&self.params, e.field.starts_with("plant_toml")) {
+            (Some(p), true) => anyhow::anyhow!("{}: {}", p.display(), e),
+            _ => anyhow::anyhow!("{e}"),
+        }
+    }
+}
+
+/// Everything `concerto train` and `concerto experiment create` say about what to train: the
+/// flags of a [`RunSpec`].
+#[derive(Args, Debug, Clone)]
+pub struct SpecArgs {
+    #[command(flatten)]
+    pub condition: ConditionArgs,
+    /// Classical partner of the policy; `none` = pure SAC on every slot (§4.2).
+    #[arg(long, default_value = "pid")]
+    pub controller: TrainController,
+    /// Actor network (default: the preset's).
+    #[arg(long)]
+    pub actor: Option<ActorKind>,
+    /// Hyper-parameter preset: `default` (what works here) or `paper` (§4.1 exactly).
+    #[arg(long, default_value = "default")]
+    pub preset: String,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// TOML file with [sac], [rollout] and [learner] tables overriding the preset.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Publish SAC's actor as is: no rule-based policy composer (the §4.4 ablation).
+    #[arg(long)]
+    pub no_composer: bool,
+    /// Rule set of the composer: `faithful` (Algorithm 2 as printed) or `guarded` (plus the
+    /// drawdown guard of docs/composer.md). Default: the configuration's (faithful).
+    #[arg(long, conflicts_with = "no_composer")]
+    pub composer_mode: Option<ComposerChoice>,
+}
+
+impl SpecArgs {
+    pub fn to_spec(&self) -> Result<RunSpec> {
+        let mut spec = RunSpec::new(self.condition.condition);
+        self.condition.fill(&mut spec)?;
+        spec.controller = self.controller;
+        spec.actor = self.actor;
+        spec.preset = self.preset.clone();
+        spec.seed = self.seed;
+        spec.config_toml = ConditionArgs::read(&self.config)?;
+        spec.composer = match (self.no_composer, self.composer_mode) {
+            (true, _) => ComposerChoice::None,
+            (false, Some(c)) => c,
+            (false, None) => ComposerChoice::Config,
+        };
+        Ok(spec)
+    }
+
+    /// The spec, resolved; errors name the flag's file where there is one.
+    pub fn resolve(&self, limits: &Limits) -> Result<ResolvedRun> {
+        let spec = self.to_spec()?;
+        spec.resolve(limits).map_err(|e| match (&self.config, e.field.starts_with("config_toml")) {
+            (Some(p), true) => anyhow::anyhow!("{}: {}", p.display(), e),
+            _ => self.condition.explain(e),
+        })
     }
 }
 

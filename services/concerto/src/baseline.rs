@@ -3,11 +3,11 @@
 
 use anyhow::Result;
 use clap::Args;
-use concerto_control::{ClassicalRate, ControllerKind, EpisodeStats, classical_loop};
+use concerto_control::{ClassicalRate, ControllerKind};
 use concerto_plant::{BenchRealism, NamedCondition, PlantParams};
 use serde::Serialize;
 
-use crate::paper;
+use concerto_experiment::{classical_episode, paper};
 
 #[derive(Args, Debug)]
 pub struct BaselineArgs {
@@ -47,16 +47,7 @@ pub fn rows(params: &PlantParams, steps: u64) -> Result<Vec<Row>> {
         .into_iter()
         .map(|(c, kind, rate)| {
             let condition = c.condition().expect("Table 1 condition");
-            let mut cl = classical_loop(params, &realism, &condition, kind, None, rate, None)?;
-            let mut stats = EpisodeStats::table3(steps);
-            for _ in 0..steps {
-                let out = cl.step([0.0; 4])?;
-                stats.record(&out);
-                if out.terminated {
-                    break;
-                }
-            }
-            let s = stats.summary();
+            let s = classical_episode(&condition, params, &realism, kind, rate, steps)?;
             Ok(Row {
                 condition: c.to_string(),
                 controller: kind,

@@ -3,7 +3,6 @@
 mod args;
 mod baseline;
 mod bench;
-mod paper;
 mod policy;
 mod report;
 mod service;
@@ -47,7 +46,7 @@ enum Command {
     #[command(subcommand)]
     Bench(bench::BenchCommand),
     /// Run the gRPC learner: experiments, replay, SAC, composer, policy store, checkpoints.
-    Learner(service::learner::LearnerArgs),
+    Learner(service::server::LearnerArgs),
     /// Run a simulated bench as a gRPC rollout worker of a learner's experiment.
     Worker(service::worker::WorkerArgs),
     /// Create an experiment on a learner or read its status.
@@ -71,7 +70,7 @@ fn main() -> ExitCode {
         Command::Policy(c) => policy::run(c),
         Command::Report(a) => report::run(a),
         Command::Bench(b) => bench::run(b),
-        Command::Learner(a) => service::learner::run(a),
+        Command::Learner(a) => service::server::run(a),
         Command::Worker(a) => service::worker::run(a),
         Command::Experiment(c) => service::experiment::run(c),
     };

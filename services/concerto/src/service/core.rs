@@ -1,251 +1,253 @@
-//! One experiment on the learner: a dedicated thread owns the `Learner` (replay, SAC, composer), the
-//! policy store, the ledger and the write-ahead log; gRPC handlers talk to it through a bounded
-//! command channel. Because the thread runs the updates owed after each batch before it takes the
-//! next one, the update-to-data ratio holds whatever the workers do: a full channel is backpressure on
-//! their streams.
+//! One experiment on the learner: a thread owns its [`Session`] (the experiment core that
+//! `concerto train` drives too), the policy store, the write-ahead log and the checkpoints; gRPC
+//! handlers talk to it through a bounded command channel. This file is only that adapter: the
+//! order of a step, its error policy and the run's figures are the session's.
+//!
+//! Because the thread runs the updates owed after a batch before it answers and takes the next
+//! one, the update-to-data ratio holds whatever the workers do: a full channel is backpressure on
+//! their streams. A panic inside the thread fails this experiment only: it is caught, the reason is
+//! kept for every later call (FAILED_PRECONDITION), and the `concerto_experiments{state="failed"}`
+//! gauge counts it.
 
-use std::collections::BTreeMap;
+use std::panic::AssertUnwindSafe;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use concerto_learner::{Admission, Learner, Ledger, Publication};
+use concerto_experiment::{
+    Ack, BatchIn, Effects, ResolvedRun, Session, SessionBook, SessionError, SessionStatus,
+    WorkerReport,
+};
+use concerto_learner::{Learner, Publication};
 use concerto_proto::v1;
 use concerto_store::PolicyStore;
 use prost::Message;
-use tokio::sync::{mpsc, oneshot, watch};
-use tonic::Status;
+use tokio::sync::{OwnedSemaphorePermit, mpsc, oneshot, watch};
 
 use super::checkpoint::{self, Header};
 use super::metrics::{ExperimentMetrics, Metrics};
-use super::run_config::{RunConfig, resolve};
 use super::wal::{self, Wal};
 
-/// What the learner keeps of a worker besides its ledger entry.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct WorkerReport {
-    pub avg_reward: Option<f64>,
-    pub policy_version: u64,
-}
-
-/// Read-mostly view of an experiment, refreshed by its thread after every command.
-#[derive(Debug, Clone, Default)]
-pub struct Snapshot {
-    pub learner_step: u64,
-    pub policy_version: u64,
-    pub replay_size: u64,
-    pub accepted: u64,
-    pub best_avg_reward: Option<f64>,
-    pub current_avg_reward: Option<f64>,
-    pub ledger: Ledger,
-    pub reports: BTreeMap<u32, WorkerReport>,
-}
+pub type IngestReply = Result<v1::PushAck, SessionError>;
 
 pub enum Cmd {
+    /// A batch, with the decode-budget permit that covers its bytes until it is stored.
     Ingest(
         Box<v1::TransitionBatch>,
-        oneshot::Sender<Result<v1::PushAck, Status>>,
+        Option<OwnedSemaphorePermit>,
+        oneshot::Sender<IngestReply>,
     ),
-    Checkpoint(Option<oneshot::Sender<Result<()>>>),
+    /// Wake the thread for a due checkpoint (the flag, not the message, is what makes it happen).
+    Checkpoint,
     Shutdown(oneshot::Sender<Result<()>>),
 }
 
 /// The handle gRPC handlers hold.
 pub struct Experiment {
     pub id: String,
-    pub spec: v1::ExperimentSpec,
+    pub run: ResolvedRun,
     pub run_config_json: String,
     pub actor_spec_json: String,
     pub obs_dim: usize,
     pub tx: mpsc::Sender<Cmd>,
-    pub snapshot: Arc<Mutex<Snapshot>>,
+    /// Refreshed by the thread before it answers a batch, so an acknowledged batch is visible.
+    pub snapshot: Arc<Mutex<SessionStatus>>,
     pub version: watch::Receiver<u64>,
     pub store: PolicyStore,
+    /// Set by the periodic ticker; the thread checkpoints after its current command.
+    pub checkpoint_due: Arc<AtomicBool>,
+    failure: Arc<Mutex<Option<String>>>,
 }
 
-/// Learner-wide options.
-#[derive(Debug, Clone)]
+impl Experiment {
+    /// Why the experiment stopped, if it did.
+    pub fn failure(&self) -> Option<String> {
+        self.failure.lock().unwrap_or_else(|e| e.into_inner()).clone()
+    }
+
+    pub fn status(&self) -> SessionStatus {
+        self.snapshot
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone()
+    }
+}
+
+/// Learner-wide options of every experiment thread.
+#[derive(Debug, Clone, Default)]
 pub struct Options {
     pub wal: bool,
+    /// Fault injection for the tests (`CONCERTO_FAULT_PANIC_EXPERIMENT`): the thread of this
+    /// experiment panics on its first batch.
+    pub panic_experiment: Option<String>,
 }
 
 pub fn experiment_dir(data: &Path, id: &str) -> PathBuf {
     data.join("experiments").join(id)
 }
 
-/// Resolve an experiment spec to a run configuration (as `concerto train` does with its flags).
-pub fn run_config(spec: &v1::ExperimentSpec, dir: &Path) -> Result<RunConfig> {
-    let preset = if spec.preset.is_empty() {
-        "default"
-    } else {
-        spec.preset.as_str()
-    };
-    let file = if spec.config_toml.is_empty() {
-        None
-    } else {
-        let p = dir.join("config.toml");
-        std::fs::write(&p, &spec.config_toml)?;
-        Some(p)
-    };
-    let mut cfg = resolve(preset, file.as_deref())?;
-    cfg.sac.seed = spec.seed;
-    if !spec.controller.is_empty() {
-        cfg.rollout.controller = spec
-            .controller
-            .parse()
-            .map_err(|e: String| anyhow::anyhow!("controller: {e}"))?;
+/// What a batch says of its bench.
+pub fn worker_report(b: &v1::TransitionBatch) -> WorkerReport {
+    let p = b.progress.unwrap_or_default();
+    WorkerReport {
+        avg_reward: b.avg_reward.filter(|v| v.is_finite()),
+        env_steps: b.env_steps,
+        progress: concerto_policy::BenchProgress {
+            best_avg_reward: p.best_avg_reward.filter(|v| v.is_finite()),
+            steps_to_target: p.steps_to_target,
+            first500_mean_abs_error_deg: p.first500_mean_abs_error_deg.filter(|v| v.is_finite()),
+            last500_mean_abs_error_deg: p.last500_mean_abs_error_deg.filter(|v| v.is_finite()),
+            damage_events: p.damage_events,
+            terminations: p.terminations,
+        },
+        policy_version: b.policy_version,
     }
-    if !spec.actor.is_empty() {
-        cfg.sac.actor = spec.actor.parse().map_err(|e: String| anyhow::anyhow!(e))?;
+}
+
+fn push_ack(a: &Ack) -> v1::PushAck {
+    v1::PushAck {
+        worker_id: a.worker,
+        sequence: a.sequence,
+        accepted: a.accepted as u32,
+        duplicate: a.duplicate,
+        worker_accepted_transitions: a.worker_accepted,
+        latest_version: a.latest_version,
     }
-    if spec.no_composer {
-        cfg.learner.composer = None;
+}
+
+/// The service's side of a step: the write-ahead log before storing, the policy store and the
+/// version watch on publication.
+struct ServiceEffects<'a> {
+    batch: &'a v1::TransitionBatch,
+    wal: Option<(&'a mut Wal, &'a mut Vec<u8>)>,
+    store: &'a PolicyStore,
+    version_tx: &'a watch::Sender<u64>,
+    metrics: &'a ExperimentMetrics,
+    id: &'a str,
+}
+
+impl Effects for ServiceEffects<'_> {
+    fn persist(&mut self, _b: &BatchIn<'_>) -> Result<(), String> {
+        let Some((wal, buf)) = self.wal.as_mut() else {
+            return Ok(());
+        };
+        // One reused buffer: a fresh ~300 B-per-transition Vec per batch costs page faults.
+        buf.clear();
+        self.batch
+            .encode(*buf)
+            .map_err(|e| format!("encoding the batch for the write-ahead log: {e}"))?;
+        wal.append(buf)
+            .map_err(|e| format!("write-ahead log: {e:#}; resend"))
     }
-    Ok(cfg)
+
+    fn publish(&mut self, p: &Publication) -> Result<(), String> {
+        publish(self.store, self.version_tx, self.metrics, self.id, p).map_err(|e| format!("{e:#}"))
+    }
+}
+
+fn publish(
+    store: &PolicyStore,
+    version_tx: &watch::Sender<u64>,
+    metrics: &ExperimentMetrics,
+    id: &str,
+    p: &Publication,
+) -> Result<()> {
+    let latest = store.latest()?.unwrap_or(0);
+    if p.lineage.version > latest {
+        store.put(p.lineage.version, &p.lineage, &p.weights)?;
+        tracing::info!(experiment = %id, version = p.lineage.version, branch = %p.lineage.branch, "published");
+    }
+    metrics.policy_version.set(p.lineage.version as i64);
+    version_tx.send_replace(p.lineage.version);
+    Ok(())
 }
 
 struct Core {
     id: String,
     dir: PathBuf,
-    learner: Learner,
+    session: Session,
     store: PolicyStore,
-    ledger: Ledger,
     wal: Wal,
-    /// Reused encoding buffer of the write-ahead log.
     wal_buf: Vec<u8>,
-    reports: BTreeMap<u32, WorkerReport>,
-    best_avg: Option<f64>,
     metrics: ExperimentMetrics,
-    snapshot: Arc<Mutex<Snapshot>>,
+    snapshot: Arc<Mutex<SessionStatus>>,
     version_tx: watch::Sender<u64>,
-    replaying: bool,
-}
-
-fn invalid(b: &v1::TransitionBatch, what: impl std::fmt::Display) -> Status {
-    Status::invalid_argument(format!(
-        "batch {} of worker {}: {what}; nothing of it was stored",
-        b.sequence, b.worker_id
-    ))
+    checkpoint_due: Arc<AtomicBool>,
+    panic_on_batch: bool,
+    /// Updates and accepted transitions at the last checkpoint: nothing new, nothing written.
+    checkpointed: Option<(u64, u64, usize)>,
 }
 
 impl Core {
-    fn ingest(&mut self, b: &v1::TransitionBatch) -> Result<v1::PushAck, Status> {
-        let _span = tracing::debug_span!(
-            "ingest",
-            worker = b.worker_id,
-            seq = b.sequence,
-            n = b.count
-        )
-        .entered();
-        if b.sequence == 0 {
-            return Err(invalid(b, "sequence numbers start at 1"));
+    /// One batch through the session; `replaying` = re-ingesting the write-ahead log at restore.
+    fn ingest(&mut self, b: &v1::TransitionBatch, replaying: bool) -> IngestReply {
+        if self.panic_on_batch && !replaying {
+            panic!("fault injection: CONCERTO_FAULT_PANIC_EXPERIMENT={}", self.id);
         }
-        if self.ledger.admit(b.worker_id, b.sequence) == Admission::Duplicate {
-            let e = self.ledger.entry(b.worker_id);
-            return Ok(v1::PushAck {
-                worker_id: b.worker_id,
-                sequence: b.sequence,
-                accepted: 0,
-                duplicate: true,
-                worker_accepted_transitions: e.accepted,
-                latest_version: self.learner.version(),
-            });
-        }
+        let report = worker_report(b);
         let flat = concerto_proto::as_flat(b);
-        flat.validate(self.learner.obs_dim(), 4)
-            .map_err(|e| invalid(b, e))?;
-        if !self.replaying {
-            // One reused buffer: a fresh ~300 B-per-transition Vec per batch costs page faults.
-            self.wal_buf.clear();
-            b.encode(&mut self.wal_buf)
-                .map_err(|e| Status::internal(format!("encoding the batch: {e}")))?;
-            self.wal
-                .append(&self.wal_buf)
-                .map_err(|e| Status::unavailable(format!("write-ahead log: {e:#}")))?;
-        }
-        let n = self.learner.ingest_flat(&flat).map_err(|e| invalid(b, e))?;
-        self.ledger.record(b.worker_id, b.sequence, n);
-        let r = self.reports.entry(b.worker_id).or_default();
-        r.policy_version = b.policy_version;
-        if b.avg_reward.is_finite() {
-            r.avg_reward = Some(b.avg_reward);
-        }
-        self.metrics
-            .worker_batch(b.worker_id, n as u64, b.avg_reward, b.env_steps);
-        let ack = v1::PushAck {
-            worker_id: b.worker_id,
+        let batch = BatchIn {
+            worker: b.worker_id,
             sequence: b.sequence,
-            accepted: n as u32,
-            duplicate: false,
-            worker_accepted_transitions: self.ledger.entry(b.worker_id).accepted,
-            latest_version: self.learner.version(),
+            policy_version: b.policy_version,
+            flat,
+            report: &report,
         };
-        Ok(ack)
-    }
-
-    /// The updates owed by the update-to-data ratio, then the publish step.
-    fn train(&mut self) -> Result<()> {
-        let before = self.learner.sac().num_updates();
-        {
-            let _span = tracing::debug_span!("train", experiment = %self.id).entered();
-            self.learner.train()?;
+        let before = self.session.learner().sac().num_updates();
+        let mut fx = ServiceEffects {
+            batch: b,
+            wal: (!replaying).then_some((&mut self.wal, &mut self.wal_buf)),
+            store: &self.store,
+            version_tx: &self.version_tx,
+            metrics: &self.metrics,
+            id: &self.id,
+        };
+        let r = self.session.step(&batch, &mut fx);
+        let m = &mut self.metrics;
+        m.sac_updates
+            .inc_by(self.session.learner().sac().num_updates() - before);
+        match &r {
+            Ok(a) if a.duplicate => m.batches_duplicate.inc(),
+            Ok(a) => m.worker_batch(b.worker_id, a.accepted as u64, report.avg_reward, b.env_steps),
+            Err(SessionError::Rejected { .. }) => m.batches_rejected.inc(),
+            Err(_) => {}
         }
-        self.metrics
-            .sac_updates
-            .inc_by(self.learner.sac().num_updates() - before);
-        while let Some(p) = self.learner.maybe_publish()? {
-            self.publish(&p)?;
-        }
-        Ok(())
-    }
-
-    fn publish(&mut self, p: &Publication) -> Result<()> {
-        let latest = self.store.latest()?.unwrap_or(0);
-        if p.lineage.version > latest {
-            self.store.put(p.lineage.version, &p.lineage, &p.weights)?;
-            tracing::info!(experiment = %self.id, version = p.lineage.version, branch = %p.lineage.branch, "published");
-        }
-        self.metrics.policy_version.set(p.lineage.version as i64);
-        self.version_tx.send_replace(p.lineage.version);
-        Ok(())
+        r.map(|a| push_ack(&a))
     }
 
     fn refresh(&mut self) {
-        let avgs: Vec<f64> = self.reports.values().filter_map(|r| r.avg_reward).collect();
-        let current = (!avgs.is_empty()).then(|| avgs.iter().sum::<f64>() / avgs.len() as f64);
-        if let Some(c) = current
-            && self.best_avg.is_none_or(|b| c < b)
-            && self.reports.values().all(|r| r.avg_reward.is_some())
-        {
-            self.best_avg = Some(c);
-        }
-        if let Some(b) = self.best_avg {
+        let s = self.session.status();
+        if let Some(b) = s.aggregate.best_avg_reward {
             self.metrics.set_best_avg_reward(b);
         }
-        let replay = self.learner.sac().replay().len() as u64;
-        self.metrics.replay_size.set(replay as i64);
-        let mut s = self.snapshot.lock().unwrap_or_else(|e| e.into_inner());
-        s.learner_step = self.learner.sac().num_updates();
-        s.policy_version = self.learner.version();
-        s.replay_size = replay;
-        s.accepted = self.learner.accepted();
-        s.best_avg_reward = self.best_avg;
-        s.current_avg_reward = current;
-        s.ledger = self.ledger.clone();
-        s.reports = self.reports.clone();
+        self.metrics.replay_size.set(s.replay_size as i64);
+        *self.snapshot.lock().unwrap_or_else(|e| e.into_inner()) = s;
     }
 
+    /// Write a checkpoint if anything changed since the last one.
     fn checkpoint(&mut self) -> Result<()> {
+        let l = self.session.learner();
+        let mark = (
+            l.sac().num_updates(),
+            l.accepted(),
+            self.session.ledger().workers.len(),
+        );
+        if self.checkpointed == Some(mark) {
+            return Ok(());
+        }
         let _span = tracing::info_span!("checkpoint", experiment = %self.id).entered();
         let t = Instant::now();
         let wal_from = self.wal.rotate()?;
-        let ck = self.learner.checkpoint();
+        let ck = l.checkpoint();
+        let book = self.session.book();
         let header = Header {
             counters: ck.counters.clone(),
-            ledger: self.ledger.clone(),
+            ledger: book.ledger,
+            reports: book.reports,
             wal_from,
-            best_avg_reward: self.best_avg,
+            best_avg_reward: None,
             obs_dim: 0,
             act_dim: 0,
             replay_len: 0,
@@ -253,105 +255,126 @@ impl Core {
         checkpoint::write(&self.dir.join("checkpoint.bin"), &ck, header)?;
         self.store.flush()?;
         self.wal.prune(wal_from)?;
+        self.checkpointed = Some(mark);
         self.metrics
             .checkpoint_duration
             .observe(t.elapsed().as_secs_f64());
-        tracing::info!(experiment = %self.id, updates = self.learner.sac().num_updates(), replay = ck.replay.rew.len(), secs = t.elapsed().as_secs_f64(), "checkpoint written");
+        tracing::info!(experiment = %self.id, updates = mark.0, secs = t.elapsed().as_secs_f64(), "checkpoint written");
         Ok(())
     }
 
-    fn run(mut self, mut rx: mpsc::Receiver<Cmd>) {
+    fn checkpoint_logged(&mut self) {
+        if let Err(e) = self.checkpoint() {
+            self.metrics.checkpoint_failures.inc();
+            tracing::error!(experiment = %self.id, "checkpoint failed: {e:#}");
+        }
+    }
+
+    /// Handle one command; `false` ends the thread.
+    fn handle(&mut self, cmd: Cmd) -> bool {
+        match cmd {
+            Cmd::Ingest(b, permit, reply) => {
+                let r = self.ingest(&b, false);
+                drop(permit);
+                self.refresh();
+                let _ = reply.send(r);
+            }
+            Cmd::Checkpoint => {}
+            Cmd::Shutdown(reply) => {
+                let r = self.checkpoint();
+                let _ = reply.send(r);
+                return false;
+            }
+        }
+        if self.checkpoint_due.swap(false, Ordering::AcqRel) {
+            self.checkpoint_logged();
+        }
+        true
+    }
+
+    fn run(mut self, mut rx: mpsc::Receiver<Cmd>, failure: Arc<Mutex<Option<String>>>) {
         while let Some(cmd) = rx.blocking_recv() {
-            match cmd {
-                Cmd::Ingest(b, reply) => {
-                    let r = self.ingest(&b);
-                    let ok = r.as_ref().is_ok_and(|a| !a.duplicate);
-                    match &r {
-                        Err(_) => self.metrics.batches_rejected.inc(),
-                        Ok(a) if a.duplicate => self.metrics.batches_duplicate.inc(),
-                        Ok(_) => {}
-                    }
-                    let _ = reply.send(r);
-                    if ok && let Err(e) = self.train() {
-                        tracing::error!(experiment = %self.id, "training failed: {e:#}");
-                    }
-                    self.refresh();
-                }
-                Cmd::Checkpoint(reply) => {
-                    let r = self.checkpoint();
-                    if let Err(e) = &r {
-                        self.metrics.checkpoint_failures.inc();
-                        tracing::error!(experiment = %self.id, "checkpoint failed: {e:#}");
-                    }
-                    if let Some(reply) = reply {
-                        let _ = reply.send(r);
-                    }
-                }
-                Cmd::Shutdown(reply) => {
-                    let r = self.checkpoint();
-                    let _ = reply.send(r);
+            match std::panic::catch_unwind(AssertUnwindSafe(|| self.handle(cmd))) {
+                Ok(true) => {}
+                Ok(false) => return,
+                Err(p) => {
+                    let what = p
+                        .downcast_ref::<String>()
+                        .cloned()
+                        .or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string()))
+                        .unwrap_or_else(|| "unknown payload".into());
+                    let reason = format!("the experiment thread panicked: {what}");
+                    tracing::error!(experiment = %self.id, "{reason}");
+                    *failure.lock().unwrap_or_else(|e| e.into_inner()) = Some(reason);
+                    self.metrics.set_failed();
                     return;
                 }
+            }
+            if let Some(f) = self.session.failure() {
+                // Every later call is answered from `failure`; the thread has nothing left to do.
+                *failure.lock().unwrap_or_else(|e| e.into_inner()) = Some(f.to_string());
+                self.metrics.set_failed();
+                return;
             }
         }
     }
 }
 
-/// Open (create or restore) an experiment in `dir` and start its thread.
+/// Open (create or restore) an experiment in `dir` and start its thread. Every error is this
+/// experiment's: the caller marks it failed and serves the others.
 pub fn start(
     id: &str,
-    spec: v1::ExperimentSpec,
+    run: ResolvedRun,
     dir: &Path,
     opts: &Options,
     metrics: Arc<Metrics>,
 ) -> Result<Arc<Experiment>> {
     let _span = tracing::info_span!("open_experiment", experiment = %id).entered();
     std::fs::create_dir_all(dir)?;
-    let cfg = run_config(&spec, dir)?;
+    let cfg = &run.config;
     let device = concerto_sac::cpu_device();
     let layout = cfg.rollout.layout();
     let store = PolicyStore::open(&dir.join("policies"))?;
-    store.set_info("experiment_spec", &spec_json(&spec))?;
-    store.set_info("run_config", &cfg)?;
+    store.set_info("run_spec", &run.spec)?;
+    store.set_info("run_config", cfg)?;
     let ck_path = dir.join("checkpoint.bin");
-    let (learner, ledger, wal_from, best) = if ck_path.exists() {
+    let (session, wal_from) = if ck_path.exists() {
         let (ck, h) = checkpoint::read(&ck_path)?;
         let l = Learner::restore(cfg.learner.clone(), &cfg.sac, layout, &device, &ck)
             .context("restoring the checkpoint")?;
-        tracing::info!(experiment = %id, updates = l.sac().num_updates(), version = l.version(), replay = ck.replay.rew.len(), "checkpoint loaded");
-        (l, h.ledger, h.wal_from, h.best_avg_reward)
+        tracing::info!(experiment = %id, updates = l.sac().num_updates(), version = l.version(), "checkpoint loaded");
+        let book = SessionBook {
+            ledger: h.ledger,
+            reports: h.reports,
+        };
+        (Session::from_parts(run.clone(), l, book), h.wal_from)
     } else {
-        (
-            Learner::new(cfg.learner.clone(), &cfg.sac, layout, &device)?,
-            Ledger::default(),
-            1,
-            None,
-        )
+        (Session::new(run.clone(), &device)?, 1)
     };
-    let spec_actor = learner.sac().actor_spec().clone();
-    store.set_info("actor_spec", &spec_actor)?;
+    let actor_spec = session.learner().sac().actor_spec().clone();
+    store.set_info("actor_spec", &actor_spec)?;
     let wal_dir = dir.join("wal");
     let old: Vec<u64> = wal::segments(&wal_dir)?
         .into_iter()
         .filter(|&n| n >= wal_from)
         .collect();
     let next_segment = old.last().map_or(wal_from, |n| n + 1);
-    let (version_tx, version_rx) = watch::channel(learner.version());
-    let snapshot = Arc::new(Mutex::new(Snapshot::default()));
+    let (version_tx, version_rx) = watch::channel(session.learner().version());
+    let snapshot = Arc::new(Mutex::new(SessionStatus::default()));
+    let failure = Arc::new(Mutex::new(None));
     let mut core = Core {
         id: id.to_string(),
         dir: dir.to_path_buf(),
-        learner,
+        session,
         store: store.clone(),
-        ledger,
         wal: Wal::open(&wal_dir, next_segment, opts.wal)?,
         wal_buf: Vec::new(),
-        reports: BTreeMap::new(),
-        best_avg: best,
         metrics: metrics.experiment(id),
         snapshot: snapshot.clone(),
         version_tx,
-        replaying: true,
+        checkpoint_due: Arc::new(AtomicBool::new(false)),
+        panic_on_batch: opts.panic_experiment.as_deref() == Some(id),
+        checkpointed: None,
     };
     // Re-ingest what was acknowledged after the checkpoint, in the order it was acknowledged: the
     // learner is deterministic, so it reaches the same counters (and weights) as before the crash.
@@ -360,72 +383,66 @@ pub fn start(
         for rec in wal::read_segment(&wal::segment_path(&wal_dir, *n))? {
             let b =
                 v1::TransitionBatch::decode(rec.as_slice()).context("write-ahead log record")?;
-            if core.ingest(&b).is_ok_and(|a| !a.duplicate) {
-                core.train()?;
+            match core.ingest(&b, true) {
+                Ok(_) | Err(SessionError::Rejected { .. }) => {}
+                Err(e) => anyhow::bail!("replaying the write-ahead log: {e}"),
             }
             replayed += 1;
         }
     }
-    core.replaying = false;
     if replayed > 0 {
         tracing::info!(experiment = %id, batches = replayed, "write-ahead log replayed");
     }
     // Versions only grow: versions published after the checkpoint are already in the store.
     let latest = store.latest()?.unwrap_or(0);
-    core.learner.raise_version_floor(latest);
-    if let Some(p) = core.learner.maybe_publish()? {
-        core.publish(&p)?;
+    {
+        let Core {
+            session,
+            store,
+            version_tx,
+            metrics,
+            ..
+        } = &mut core;
+        struct Pub<'a>(&'a PolicyStore, &'a watch::Sender<u64>, &'a ExperimentMetrics, &'a str);
+        impl Effects for Pub<'_> {
+            fn publish(&mut self, p: &Publication) -> Result<(), String> {
+                publish(self.0, self.1, self.2, self.3, p).map_err(|e| format!("{e:#}"))
+            }
+        }
+        session.publish_pending(latest, &mut Pub(store, version_tx, metrics, id))?;
     }
-    core.version_tx.send_replace(core.learner.version());
-    core.metrics
-        .policy_version
-        .set(core.learner.version() as i64);
+    let version = core.session.learner().version();
+    core.version_tx.send_replace(version);
+    core.metrics.policy_version.set(version as i64);
     core.refresh();
     if replayed > 0 || !ck_path.exists() {
         core.checkpoint()?;
+    } else {
+        let l = core.session.learner();
+        core.checkpointed = Some((
+            l.sac().num_updates(),
+            l.accepted(),
+            core.session.ledger().workers.len(),
+        ));
     }
     let (tx, rx) = mpsc::channel(16);
+    let checkpoint_due = core.checkpoint_due.clone();
     let exp = Arc::new(Experiment {
         id: id.to_string(),
-        spec,
-        run_config_json: serde_json::to_string(&cfg)?,
-        actor_spec_json: serde_json::to_string(&spec_actor)?,
+        run_config_json: serde_json::to_string(&run.config)?,
+        actor_spec_json: serde_json::to_string(&actor_spec)?,
         obs_dim: layout.obs_dim(),
+        run,
         tx,
         snapshot,
         version: version_rx,
         store,
+        checkpoint_due,
+        failure: failure.clone(),
     });
+    core.metrics.set_running();
     std::thread::Builder::new()
         .name(format!("learner-{id}"))
-        .spawn(move || core.run(rx))?;
+        .spawn(move || core.run(rx, failure))?;
     Ok(exp)
-}
-
-pub fn spec_json(s: &v1::ExperimentSpec) -> serde_json::Value {
-    serde_json::json!({
-        "condition": s.condition, "controller": s.controller, "preset": s.preset, "config_toml": s.config_toml,
-        "seed": s.seed, "actor": s.actor, "no_composer": s.no_composer,
-    })
-}
-
-pub fn spec_from_json(v: &serde_json::Value) -> v1::ExperimentSpec {
-    let s = |k: &str| {
-        v.get(k)
-            .and_then(|x| x.as_str())
-            .unwrap_or_default()
-            .to_string()
-    };
-    v1::ExperimentSpec {
-        condition: s("condition"),
-        controller: s("controller"),
-        preset: s("preset"),
-        config_toml: s("config_toml"),
-        seed: v.get("seed").and_then(|x| x.as_u64()).unwrap_or(0),
-        actor: s("actor"),
-        no_composer: v
-            .get("no_composer")
-            .and_then(|x| x.as_bool())
-            .unwrap_or(false),
-    }
 }

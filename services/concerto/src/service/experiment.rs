@@ -1,13 +1,10 @@
 //! `concerto experiment create|status`: a thin client of the experiment service.
 
-use std::path::PathBuf;
-
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::{Args, Subcommand};
 use concerto_proto::v1;
-use concerto_rollout::TrainController;
 
-use crate::args::ConnectArgs;
+use crate::args::{ConnectArgs, SpecArgs};
 
 #[derive(Subcommand, Debug)]
 pub enum ExperimentCommand {
@@ -21,22 +18,9 @@ pub enum ExperimentCommand {
 pub struct CreateArgs {
     #[command(flatten)]
     pub connect: ConnectArgs,
-    /// Table 1 condition.
-    #[arg(long, default_value = "40hz-standard")]
-    pub condition: concerto_plant::NamedCondition,
-    #[arg(long, default_value = "pid")]
-    pub controller: TrainController,
-    #[arg(long, default_value = "default")]
-    pub preset: String,
-    /// TOML with [sac], [rollout], [learner] tables (sent to the learner as text).
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    #[arg(long)]
-    pub actor: Option<String>,
-    #[arg(long)]
-    pub no_composer: bool,
+    /// What to train: the flags of `concerto train` (files are sent to the learner as text).
+    #[command(flatten)]
+    pub spec: SpecArgs,
     /// Experiment id (default: the learner picks one).
     #[arg(long)]
     pub id: Option<String>,
@@ -82,20 +66,13 @@ pub fn run(c: ExperimentCommand) -> Result<()> {
     rt.block_on(async {
         match c {
             ExperimentCommand::Create(a) => {
-                let config_toml = match &a.config {
-                    Some(p) => std::fs::read_to_string(p)
-                        .with_context(|| format!("cannot read {}", p.display()))?,
-                    None => String::new(),
+                // Checked here first, so that a mistake is named in the words of the command line.
+                let limits = concerto_experiment::Limits {
+                    max_replay_bytes: u64::MAX, // the learner's own budget decides
+                    ..Default::default()
                 };
-                let spec = v1::ExperimentSpec {
-                    condition: a.condition.to_string(),
-                    controller: a.controller.as_str().to_string(),
-                    preset: a.preset.clone(),
-                    config_toml,
-                    seed: a.seed,
-                    actor: a.actor.clone().unwrap_or_default(),
-                    no_composer: a.no_composer,
-                };
+                let run = a.spec.resolve(&limits)?;
+                let spec = super::spec_proto::to_proto(&run.spec);
                 let r = client(&a.connect)
                     .await?
                     .experiment_service()

@@ -13,7 +13,7 @@ use concerto_proto::v1::learner_service_client::LearnerServiceClient;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::transport::Endpoint;
 
-use super::learner::{LearnerArgs, serve};
+use super::server::{LearnerArgs, serve};
 
 #[derive(Args, Debug)]
 pub struct IngestBench {
@@ -55,6 +55,11 @@ async fn bench(a: IngestBench) -> Result<()> {
         tls_cert: None,
         tls_key: None,
         token_file: None,
+        idle_timeout_secs: 300,
+        keepalive_secs: 30,
+        max_streams_per_connection: 64,
+        decode_budget_mib: 256,
+        max_replay_mib: 2048,
     };
     let server = tokio::spawn(serve(largs, listener, async move {
         let _ = stop_rx.await;
@@ -75,8 +80,7 @@ async fn bench(a: IngestBench) -> Result<()> {
         preset: "default".into(),
         config_toml: "[sac]\nlearning_starts = 1000000000000\n".into(),
         seed: 0,
-        actor: String::new(),
-        no_composer: false,
+        ..Default::default()
     };
     let id = loop {
         let r = ExperimentServiceClient::new(ch.clone())

@@ -33,6 +33,7 @@ pub struct Metrics {
     avg_reward: GaugeVec,
     worker_env_steps: IntGaugeVec,
     worker_transitions_accepted: IntCounterVec,
+    experiments: IntGaugeVec,
 }
 
 fn counter(r: &Registry, name: &str, help: &str, labels: &[&str]) -> Result<IntCounterVec> {
@@ -136,6 +137,12 @@ impl Metrics {
                 "Transitions of one worker accepted into replay.",
                 EW,
             )?,
+            experiments: int_gauge(
+                &r,
+                "concerto_experiments",
+                "Experiments on this learner by state: running, or failed (could not be restored, or stopped by an error; its calls answer FAILED_PRECONDITION).",
+                &["state"],
+            )?,
             registry: r,
         })
     }
@@ -157,6 +164,11 @@ impl Metrics {
             best_avg_reward: None,
             workers: BTreeMap::new(),
         }
+    }
+
+    /// An experiment that failed before its thread started (e.g. it could not be restored).
+    pub fn experiment_failed_to_open(&self) {
+        self.experiments.with_label_values(&["failed"]).inc();
     }
 
     pub fn render(&self) -> Vec<u8> {
@@ -193,7 +205,17 @@ pub struct ExperimentMetrics {
 
 impl ExperimentMetrics {
     /// An accepted batch of `n` transitions from worker `w`, with what the worker reported.
-    pub fn worker_batch(&mut self, w: u32, n: u64, avg_reward: f64, env_steps: u64) {
+    pub fn set_running(&self) {
+        self.all.experiments.with_label_values(&["running"]).inc();
+    }
+
+    /// A running experiment stopped by an error or a panic.
+    pub fn set_failed(&self) {
+        self.all.experiments.with_label_values(&["running"]).dec();
+        self.all.experiments.with_label_values(&["failed"]).inc();
+    }
+
+    pub fn worker_batch(&mut self, w: u32, n: u64, avg_reward: Option<f64>, env_steps: u64) {
         let (id, all) = (&self.id, &self.all);
         let l = || [id.clone(), w.to_string()];
         let m = self.workers.entry(w).or_insert_with(|| WorkerMetrics {
@@ -204,7 +226,7 @@ impl ExperimentMetrics {
         m.transitions_accepted.inc_by(n);
         m.env_steps
             .set(i64::try_from(env_steps).unwrap_or(i64::MAX));
-        if avg_reward.is_finite() {
+        if let Some(avg_reward) = avg_reward.filter(|v| v.is_finite()) {
             m.avg_reward
                 .get_or_insert_with(|| all.avg_reward.with_label_values(&l()))
                 .set(avg_reward);

@@ -1,17 +1,28 @@
 //! The distributed roles over gRPC (`concerto.v1`): `concerto learner`, `concerto worker`,
-//! `concerto experiment`, and `concerto bench ingest`. Thin: the learning is `concerto-learner`'s and
-//! the bench loop `concerto-rollout`'s, exactly as in the embedded `concerto train`.
+//! `concerto experiment`, and `concerto bench ingest`. Thin: the experiment is
+//! `concerto-experiment`'s `Session` and the bench loop `concerto-rollout`'s, exactly as in the
+//! embedded `concerto train`.
+//!
+//! The learner: `server.rs` (setup and bounds) → one file per gRPC service
+//! (`experiment_service.rs`, `learner_service.rs`, `policy_service.rs`) → `registry.rs` (experiments
+//! by id, creation, restoration) → `core.rs` (one thread per experiment around its `Session`) →
+//! `wal.rs`, `checkpoint.rs` on disk.
 
 mod auth;
 mod checkpoint;
 mod core;
 pub mod experiment;
+mod experiment_service;
 pub mod ingest_bench;
-pub mod learner;
+mod learner_service;
+mod limits;
 mod metrics;
+mod policy_service;
+mod registry;
+pub mod server;
+mod spec_proto;
 mod wal;
 pub mod worker;
 
-// The embedded run's configuration resolution and run metrics, shared so that both runs resolve a
-// config and score a run identically.
-use crate::train::{config as run_config, metrics as run_metrics};
+type BoxStream<T> =
+    std::pin::Pin<Box<dyn tokio_stream::Stream<Item = Result<T, tonic::Status>> + Send + 'static>>;

@@ -20,10 +20,10 @@ use concerto_rollout::{Worker, evaluate};
 use serde::Serialize;
 use tokio::sync::mpsc;
 
-use super::run_config::RunConfig;
+use concerto_experiment::RunConfig;
 use super::run_metrics::RunMetrics;
 use crate::args::{ConditionArgs, ConnectArgs};
-use crate::paper;
+use concerto_experiment::paper;
 
 #[derive(Args, Debug)]
 pub struct WorkerArgs {
@@ -271,7 +271,7 @@ async fn run_async(a: WorkerArgs) -> Result<()> {
     let on_term = {
         let stop = stop.clone();
         async move {
-            super::learner::terminated().await;
+            super::server::terminated().await;
             stop.store(true, Ordering::Relaxed);
         }
     };

@@ -1,0 +1,28 @@
+//! `concerto-experiment`: the experiment core that `concerto train` (embedded, one process) and the
+//! learner service (one thread per experiment) share.
+//!
+//! * [`RunSpec`]: the one description of an experiment (condition, controller, preset, actor,
+//!   composer, seed, TOML overrides); serde, so flags, the protocol and `experiment.json` convert to
+//!   and from it.
+//! * [`RunSpec::resolve`]: every `validate()` of the core plus the size bounds of [`Limits`]; pure.
+//! * [`Session`]: the learner, the ledger, the benches' reports and the one order of a step.
+//! * [`Summary`]: summary.json, the same keys for both runs.
+//!
+//! No I/O, no async, no clock: the shells own files, sockets and time.
+
+mod baseline;
+mod error;
+pub mod paper;
+mod resolve;
+mod session;
+mod spec;
+mod summary;
+
+pub use baseline::classical_episode;
+pub use error::SpecError;
+pub use resolve::{Limits, ResolvedRun, RunConfig, replay_bytes, truncate};
+pub use session::{
+    Ack, BatchIn, Effects, Session, SessionBook, SessionError, SessionStatus, WorkerReport,
+};
+pub use spec::{ComposerChoice, RunSpec};
+pub use summary::{Aggregate, Summary};

@@ -1,0 +1,353 @@
+//! [`RunSpec::resolve`]: preset → TOML overrides → the spec's own fields, then every `validate()`
+//! of the core and the size bounds of [`Limits`]. Pure: reads no file, writes nothing, so a learner
+//! can refuse a spec before anything of it exists on disk.
+
+use concerto_learner::LearnerConfig;
+use concerto_plant::{BenchRealism, Condition, PlantFile, PlantParams};
+use concerto_rollout::RolloutConfig;
+use concerto_sac::SacConfig;
+use serde::{Deserialize, Serialize};
+
+use crate::{RunSpec, SpecError};
+
+/// The resolved hyper-parameters of a run (written to DIR/config.json, sent to workers).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunConfig {
+    pub preset: String,
+    pub sac: SacConfig,
+    pub rollout: RolloutConfig,
+    pub learner: LearnerConfig,
+}
+
+/// A spec with everything it implies, checked.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ResolvedRun {
+    pub spec: RunSpec,
+    pub config: RunConfig,
+    pub condition: Condition,
+    pub params: PlantParams,
+    pub realism: BenchRealism,
+}
+
+/// Bounds on what one spec may ask of the machine. A learner serves many clients: a spec must not
+/// be able to allocate the host away, or tie its experiment thread up for hours per batch.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Limits {
+    /// Bytes of the replay ring: capacity × (2 · obs_dim + act_dim + 2) × 4.
+    pub max_replay_bytes: u64,
+    /// Length of `config_toml` and of `plant_toml`, bytes.
+    pub max_toml_bytes: usize,
+    /// n and m of eq (95).
+    pub max_history: usize,
+    /// Width of any hidden layer, and number of hidden layers of a network.
+    pub max_width: usize,
+    pub max_layers: usize,
+    pub max_batch_size: usize,
+    /// Gradient updates owed per transition.
+    pub max_updates_per_transition: f64,
+    /// Reward samples of the composer's window and period.
+    pub max_composer_window: usize,
+    /// Whole 0.5 ms steps of simulated actuation delay.
+    pub max_delay_steps: u32,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Limits {
+            max_replay_bytes: 2 << 30,
+            max_toml_bytes: 64 << 10,
+            max_history: 64,
+            max_width: 4096,
+            max_layers: 8,
+            max_batch_size: 1 << 16,
+            max_updates_per_transition: 64.0,
+            max_composer_window: 1_000_000,
+            max_delay_steps: 1000,
+        }
+    }
+}
+
+/// Overlay the keys of `patch` on `base` (tables merge recursively, other values replace).
+fn overlay(base: &mut toml::Value, patch: &toml::Value) {
+    match (base, patch) {
+        (toml::Value::Table(b), toml::Value::Table(p)) => {
+            for (k, v) in p {
+                match b.get_mut(k) {
+                    Some(slot) => overlay(slot, v),
+                    None => {
+                        b.insert(k.clone(), v.clone());
+                    }
+                }
+            }
+        }
+        (b, p) => *b = p.clone(),
+    }
+}
+
+/// `base` with the keys of `patch` laid over it, read back as `T` (unknown keys are refused).
+fn merged<T: Serialize + for<'de> Deserialize<'de>>(
+    base: &T,
+    patch: Option<&toml::Value>,
+    field: &str,
+) -> Result<T, SpecError> {
+    let mut v = toml::Value::try_from(base).map_err(|e| SpecError::new(field, e))?;
+    if let Some(p) = patch {
+        overlay(&mut v, p);
+    }
+    v.try_into()
+        .map_err(|e: toml::de::Error| SpecError::new(field, e.message()))
+}
+
+/// Parse a TOML document of at most `max` bytes whose top-level keys are all in `tables`.
+fn parse_tables(
+    text: &str,
+    field: &str,
+    tables: &[&str],
+    max: usize,
+) -> Result<toml::Table, SpecError> {
+    if text.len() > max {
+        return Err(SpecError::new(
+            field,
+            format!("is {} bytes; at most {max} are accepted", text.len()),
+        ));
+    }
+    let doc: toml::Table = text.parse().map_err(|e: toml::de::Error| {
+        // The message only: toml's Display quotes the offending line, which may be huge.
+        let line = e
+            .span()
+            .map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1);
+        match line {
+            Some(l) => SpecError::new(field, format!("line {l}: {}", e.message())),
+            None => SpecError::new(field, e.message()),
+        }
+    })?;
+    if let Some(k) = doc.keys().find(|k| !tables.contains(&k.as_str())) {
+        let expected: Vec<String> = tables.iter().map(|t| format!("[{t}]")).collect();
+        return Err(SpecError::new(
+            field,
+            format!(
+                "unknown table [{}] (expected {})",
+                truncate(k, 64),
+                expected.join(", ")
+            ),
+        ));
+    }
+    Ok(doc)
+}
+
+/// At most `n` characters of `s` (names from a peer are quoted, never echoed whole).
+pub fn truncate(s: &str, n: usize) -> String {
+    match s.char_indices().nth(n) {
+        Some((i, _)) => format!("{}…", &s[..i]),
+        None => s.to_string(),
+    }
+}
+
+fn check(ok: bool, field: &str, reason: impl std::fmt::Display) -> Result<(), SpecError> {
+    if ok {
+        Ok(())
+    } else {
+        Err(SpecError::new(field, reason))
+    }
+}
+
+impl RunSpec {
+    /// Everything the spec implies, checked against the core's `validate()`s and `limits`.
+    pub fn resolve(&self, limits: &Limits) -> Result<ResolvedRun, SpecError> {
+        let condition = self.condition()?;
+        let sac = concerto_sac::preset(&self.preset)
+            .map_err(|_| SpecError::new("preset", format!("must be default or paper, got `{}`", truncate(&self.preset, 64))))?;
+        let doc = parse_tables(
+            &self.config_toml,
+            "config_toml",
+            &["sac", "rollout", "learner"],
+            limits.max_toml_bytes,
+        )?;
+        let mut config = RunConfig {
+            preset: self.preset.clone(),
+            sac: merged(&sac, doc.get("sac"), "config_toml [sac]")?,
+            rollout: merged(&RolloutConfig::default(), doc.get("rollout"), "config_toml [rollout]")?,
+            learner: merged(&LearnerConfig::default(), doc.get("learner"), "config_toml [learner]")?,
+        };
+        config.sac.seed = self.seed;
+        config.rollout.controller = self.controller;
+        if let Some(actor) = self.actor {
+            config.sac.actor = actor;
+        }
+        match (self.composer, config.learner.composer.as_mut()) {
+            (crate::ComposerChoice::None, _) => config.learner.composer = None,
+            (c, Some(composer)) => {
+                if let Some(m) = c.mode() {
+                    composer.mode = m;
+                }
+            }
+            (c, None) if c.mode().is_some() => {
+                return Err(SpecError::new(
+                    "composer",
+                    format!(
+                        "`{}` needs the composer, which config_toml [learner] turned off",
+                        c.as_str()
+                    ),
+                ));
+            }
+            (_, None) => {}
+        }
+        let plant = parse_tables(
+            &self.plant_toml,
+            "plant_toml",
+            &["plant", "realism"],
+            limits.max_toml_bytes,
+        )?;
+        let file = PlantFile {
+            plant: merged(&PlantParams::default(), plant.get("plant"), "plant_toml [plant]")?,
+            realism: merged(&BenchRealism::default(), plant.get("realism"), "plant_toml [realism]")?,
+        };
+        file.plant
+            .validate()
+            .map_err(|e| SpecError::new("plant_toml [plant]", e))?;
+        file.realism
+            .validate()
+            .map_err(|e| SpecError::new("plant_toml [realism]", e))?;
+        check(
+            file.realism.actuation_delay_steps <= limits.max_delay_steps,
+            "plant_toml [realism]",
+            format!("actuation_delay_steps must be <= {}", limits.max_delay_steps),
+        )?;
+        check_config(&config, limits)?;
+        Ok(ResolvedRun {
+            spec: self.clone(),
+            config,
+            condition,
+            params: file.plant,
+            realism: file.realism,
+        })
+    }
+
+    /// The condition: a Table 1 name alone, or `custom` with frequency and amplitudes.
+    pub fn condition(&self) -> Result<Condition, SpecError> {
+        match self.condition.condition() {
+            Some(c) => {
+                if self.frequency_hz.is_some()
+                    || self.amplitudes_deg.is_some()
+                    || self.phases_rad.is_some()
+                {
+                    return Err(SpecError::new(
+                        "condition",
+                        format!(
+                            "frequency/amplitudes/phases apply to `custom` only (got `{}`)",
+                            self.condition
+                        ),
+                    ));
+                }
+                Ok(c)
+            }
+            None => {
+                let f = self.frequency_hz.ok_or_else(|| {
+                    SpecError::new("frequency_hz", "a custom condition needs a frequency")
+                })?;
+                let a = self.amplitudes_deg.ok_or_else(|| {
+                    SpecError::new("amplitudes_deg", "a custom condition needs four amplitudes")
+                })?;
+                Condition::custom(f, a, self.phases_rad).map_err(|e| SpecError::new("condition", e))
+            }
+        }
+    }
+}
+
+/// The core's own checks, then the size bounds (checked arithmetic: a bound is never computed
+/// with an overflow).
+fn check_config(c: &RunConfig, l: &Limits) -> Result<(), SpecError> {
+    let sac = "config_toml [sac]";
+    c.sac.validate().map_err(|e| SpecError::new(sac, e))?;
+    if let Some(comp) = &c.learner.composer {
+        comp.validate()
+            .map_err(|e| SpecError::new("config_toml [learner.composer]", e))?;
+        check(
+            comp.window <= l.max_composer_window && comp.period <= l.max_composer_window,
+            "config_toml [learner.composer]",
+            format!("window and period must be <= {}", l.max_composer_window),
+        )?;
+    }
+    check(
+        c.learner.publish_every_updates >= 1,
+        "config_toml [learner]",
+        "publish_every_updates must be >= 1",
+    )?;
+    let r = &c.rollout;
+    let ro = "config_toml [rollout]";
+    check(
+        r.n_ref <= l.max_history && r.m_hist <= l.max_history,
+        ro,
+        format!("n_ref and m_hist must be <= {}", l.max_history),
+    )?;
+    c.rollout.layout().validate().map_err(|e| SpecError::new(ro, e))?;
+    check(
+        r.torque_scale.is_finite() && r.torque_scale > 0.0,
+        ro,
+        "torque_scale must be a positive number of N·m",
+    )?;
+    check(
+        r.supervisor_deg.is_none_or(|d| d.is_finite() && d > 0.0 && d < 90.0),
+        ro,
+        "supervisor_deg must be in (0, 90)",
+    )?;
+    check(
+        r.supervisor_horizon_ms.is_finite() && r.supervisor_horizon_ms >= 0.0,
+        ro,
+        "supervisor_horizon_ms must be >= 0",
+    )?;
+    check(
+        r.classical_clamp.is_none_or(|t| t.is_finite() && t > 0.0),
+        ro,
+        "classical_clamp must be positive",
+    )?;
+    let s = &c.sac;
+    for (name, widths) in [("actor_hidden", &s.actor_hidden), ("critic_hidden", &s.critic_hidden)] {
+        check(
+            widths.len() <= l.max_layers && widths.iter().all(|&w| w <= l.max_width),
+            sac,
+            format!("{name} must have at most {} layers of at most {} units", l.max_layers, l.max_width),
+        )?;
+    }
+    check(
+        s.concerto_hidden <= l.max_width,
+        sac,
+        format!("concerto_hidden must be <= {}", l.max_width),
+    )?;
+    check(
+        s.batch_size <= l.max_batch_size,
+        sac,
+        format!("batch_size must be <= {}", l.max_batch_size),
+    )?;
+    check(
+        s.updates_per_transition <= l.max_updates_per_transition,
+        sac,
+        format!("updates_per_transition must be <= {}", l.max_updates_per_transition),
+    )?;
+    let bytes = replay_bytes(s.replay_capacity, r.layout().obs_dim());
+    check(
+        bytes.is_some_and(|b| b <= l.max_replay_bytes),
+        sac,
+        format!(
+            "replay_capacity {} needs {} of memory; at most {} MiB are allowed",
+            s.replay_capacity,
+            bytes.map_or("more than 2^64 bytes".into(), |b| format!("{} MiB", b >> 20)),
+            l.max_replay_bytes >> 20
+        ),
+    )?;
+    Ok(())
+}
+
+/// Bytes of a replay ring of `capacity` transitions: obs, next_obs, 4 actions, reward, done as f32.
+pub fn replay_bytes(capacity: usize, obs_dim: usize) -> Option<u64> {
+    let per = obs_dim.checked_mul(2)?.checked_add(4 + 2)?.checked_mul(4)?;
+    u64::try_from(capacity).ok()?.checked_mul(per as u64)
+}
+
+impl ResolvedRun {
+    /// Replay memory this run will hold when its ring is full.
+    pub fn replay_bytes(&self) -> u64 {
+        replay_bytes(self.config.sac.replay_capacity, self.config.rollout.layout().obs_dim())
+            .unwrap_or(u64::MAX)
+    }
+}

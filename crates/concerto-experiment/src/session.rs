@@ -1,0 +1,290 @@
+//! [`Session`]: one experiment's learning state and the one order in which a batch is handled —
+//! admission (the per-worker ledger), validation, durability, ingestion, the updates owed by the
+//! update-to-data ratio, the publish loop — with one error policy. `concerto train` drives it in a
+//! plain loop; the learner service from one thread per experiment. I/O is the caller's, through
+//! [`Effects`].
+
+use std::collections::BTreeMap;
+
+use concerto_learner::{Admission, FlatBatch, Learner, Ledger, Publication};
+use concerto_policy::BenchProgress;
+use concerto_sac::{Device, Policy};
+use serde::{Deserialize, Serialize};
+
+use crate::{Aggregate, ResolvedRun, Summary};
+
+/// What a bench says of itself with each batch (eq 99's running average and its progress figures).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct WorkerReport {
+    /// Running average cost over the bench's last 2000 steps; `None` before its first step.
+    pub avg_reward: Option<f64>,
+    pub env_steps: u64,
+    #[serde(default)]
+    pub progress: BenchProgress,
+    /// Policy version of the bench's latest batch.
+    pub policy_version: u64,
+}
+
+/// One batch as the session takes it.
+#[derive(Debug, Clone, Copy)]
+pub struct BatchIn<'a> {
+    pub worker: u32,
+    pub sequence: u64,
+    pub policy_version: u64,
+    pub flat: FlatBatch<'a>,
+    pub report: &'a WorkerReport,
+}
+
+/// The answer to a batch.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Ack {
+    pub worker: u32,
+    pub sequence: u64,
+    /// Transitions of this batch newly stored (0 for a duplicate).
+    pub accepted: usize,
+    /// (worker, sequence) had been acknowledged before: nothing was stored again.
+    pub duplicate: bool,
+    /// Transitions of this worker in replay after this batch.
+    pub worker_accepted: u64,
+    pub latest_version: u64,
+}
+
+/// The one error policy.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SessionError {
+    /// The batch is malformed: nothing of it was stored, the session goes on, a resend of the same
+    /// bytes would be refused again.
+    #[error("batch {sequence} of worker {worker}: {reason}; nothing of it was stored")]
+    Rejected {
+        worker: u32,
+        sequence: u64,
+        reason: String,
+    },
+    /// The batch could not be made durable ([`Effects::persist`]): nothing stored; retry later.
+    #[error("{0}")]
+    Unavailable(String),
+    /// Training or publication failed: the experiment stops, and every later call says so.
+    #[error("experiment failed: {0}")]
+    Failed(String),
+}
+
+/// The caller's side effects, called in this order for a new batch: `persist` (before anything is
+/// stored; the service's write-ahead log), then `publish` for every version the publish loop makes.
+pub trait Effects {
+    fn persist(&mut self, _batch: &BatchIn<'_>) -> Result<(), String> {
+        Ok(())
+    }
+    fn publish(&mut self, p: &Publication) -> Result<(), String>;
+}
+
+/// A read-only view for status answers and metrics.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct SessionStatus {
+    pub updates: u64,
+    pub skipped_updates: u64,
+    pub policy_version: u64,
+    pub replay_size: u64,
+    pub accepted: u64,
+    pub aggregate: Aggregate,
+    pub ledger: Ledger,
+    pub reports: BTreeMap<u32, WorkerReport>,
+}
+
+pub struct Session {
+    run: ResolvedRun,
+    learner: Learner,
+    ledger: Ledger,
+    reports: BTreeMap<u32, WorkerReport>,
+    failed: Option<String>,
+}
+
+/// What a checkpoint saves of a session besides its learner.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct SessionBook {
+    pub ledger: Ledger,
+    #[serde(default)]
+    pub reports: BTreeMap<u32, WorkerReport>,
+}
+
+impl Session {
+    /// A fresh session: a new learner for the resolved run.
+    pub fn new(run: ResolvedRun, device: &Device) -> Result<Session, SessionError> {
+        let c = &run.config;
+        let learner = Learner::new(c.learner.clone(), &c.sac, c.rollout.layout(), device)
+            .map_err(|e| SessionError::Failed(e.to_string()))?;
+        Ok(Session::from_parts(run, learner, SessionBook::default()))
+    }
+
+    /// A session around a restored learner and its bookkeeping.
+    pub fn from_parts(run: ResolvedRun, learner: Learner, book: SessionBook) -> Session {
+        Session {
+            run,
+            learner,
+            ledger: book.ledger,
+            reports: book.reports,
+            failed: None,
+        }
+    }
+
+    pub fn run(&self) -> &ResolvedRun {
+        &self.run
+    }
+
+    pub fn learner(&self) -> &Learner {
+        &self.learner
+    }
+
+    pub fn ledger(&self) -> &Ledger {
+        &self.ledger
+    }
+
+    pub fn book(&self) -> SessionBook {
+        SessionBook {
+            ledger: self.ledger.clone(),
+            reports: self.reports.clone(),
+        }
+    }
+
+    pub fn failure(&self) -> Option<&str> {
+        self.failed.as_deref()
+    }
+
+    fn fail(&mut self, reason: String) -> SessionError {
+        tracing::error!(reason = %reason, "experiment failed");
+        self.failed = Some(reason.clone());
+        SessionError::Failed(reason)
+    }
+
+    fn ensure_running(&self) -> Result<(), SessionError> {
+        match &self.failed {
+            Some(f) => Err(SessionError::Failed(f.clone())),
+            None => Ok(()),
+        }
+    }
+
+    /// Publish what is owed without a batch: the initial policy of a new session, or after a
+    /// restore (with `floor`, the newest version already in the store: versions only grow).
+    pub fn publish_pending(
+        &mut self,
+        floor: u64,
+        fx: &mut impl Effects,
+    ) -> Result<(), SessionError> {
+        self.ensure_running()?;
+        self.learner.raise_version_floor(floor);
+        self.publish_loop(fx)
+    }
+
+    fn publish_loop(&mut self, fx: &mut impl Effects) -> Result<(), SessionError> {
+        loop {
+            let p = match self.learner.maybe_publish() {
+                Ok(Some(p)) => p,
+                Ok(None) => return Ok(()),
+                Err(e) => return Err(self.fail(format!("publish step: {e}"))),
+            };
+            if let Err(e) = fx.publish(&p) {
+                return Err(self.fail(format!("storing version {}: {e}", p.lineage.version)));
+            }
+        }
+    }
+
+    fn ack(&self, worker: u32, sequence: u64, accepted: usize, duplicate: bool) -> Ack {
+        Ack {
+            worker,
+            sequence,
+            accepted,
+            duplicate,
+            worker_accepted: self.ledger.entry(worker).accepted,
+            latest_version: self.learner.version(),
+        }
+    }
+
+    /// Take one batch: the whole of a worker's contribution, in the one order every run uses.
+    pub fn step(&mut self, b: &BatchIn<'_>, fx: &mut impl Effects) -> Result<Ack, SessionError> {
+        let _span = tracing::debug_span!("step", worker = b.worker, seq = b.sequence, n = b.flat.count)
+            .entered();
+        self.ensure_running()?;
+        let reject = |reason: &str| SessionError::Rejected {
+            worker: b.worker,
+            sequence: b.sequence,
+            reason: reason.to_string(),
+        };
+        if b.sequence == 0 {
+            return Err(reject("sequence numbers start at 1"));
+        }
+        if self.ledger.admit(b.worker, b.sequence) == Admission::Duplicate {
+            return Ok(self.ack(b.worker, b.sequence, 0, true));
+        }
+        if b.flat.count == 0 {
+            return Err(reject("count is 0; a batch carries at least one transition"));
+        }
+        b.flat
+            .validate(self.learner.obs_dim(), 4)
+            .map_err(|e| reject(&e.to_string()))?;
+        fx.persist(b).map_err(SessionError::Unavailable)?;
+        let n = match self.learner.ingest_flat(&b.flat) {
+            Ok(n) => n,
+            Err(e) => return Err(self.fail(format!("ingesting a validated batch: {e}"))),
+        };
+        self.ledger.record(b.worker, b.sequence, n);
+        self.reports.insert(b.worker, b.report.clone());
+        {
+            let _span = tracing::debug_span!("train").entered();
+            if let Err(e) = self.learner.train() {
+                return Err(self.fail(format!("training: {e}")));
+            }
+        }
+        self.publish_loop(fx)?;
+        Ok(self.ack(b.worker, b.sequence, n, false))
+    }
+
+    /// A bench's latest report without a batch (its steps after its last transition).
+    pub fn report(&mut self, worker: u32, r: WorkerReport) {
+        self.reports.insert(worker, r);
+    }
+
+    pub fn status(&self) -> SessionStatus {
+        let sac = self.learner.sac();
+        SessionStatus {
+            updates: sac.num_updates(),
+            skipped_updates: sac.num_skipped(),
+            policy_version: self.learner.version(),
+            replay_size: sac.replay().len() as u64,
+            accepted: self.learner.accepted(),
+            aggregate: Aggregate::of(self.reports.values()),
+            ledger: self.ledger.clone(),
+            reports: self.reports.clone(),
+        }
+    }
+
+    /// SAC's current actor, scored from rest as the baselines are (`steps` steps; 4000 in
+    /// summary.json).
+    pub fn evaluate(&self, steps: u64) -> Result<Option<f64>, SessionError> {
+        let spec = self.learner.sac().actor_spec();
+        let policy = Policy::from_weights(spec, &self.learner.sac().actor_weights())
+            .map_err(|e| SessionError::Failed(e.to_string()))?;
+        let r = &self.run;
+        concerto_rollout::evaluate(
+            &policy,
+            &r.config.rollout,
+            &r.condition,
+            &r.params,
+            &r.realism,
+            steps,
+        )
+        .map(|e| e.avg_reward)
+        .map_err(|e| SessionError::Failed(format!("evaluation: {e}")))
+    }
+
+    /// summary.json of the run so far.
+    pub fn summary(&self, wall_seconds: f64) -> Result<Summary, SessionError> {
+        let eval = self.evaluate(4000)?;
+        Ok(Summary::new(
+            &Aggregate::of(self.reports.values()),
+            eval,
+            self.learner.sac().num_updates(),
+            wall_seconds,
+            self.run.spec.seed,
+            self.run.condition.name.as_str(),
+        ))
+    }
+}

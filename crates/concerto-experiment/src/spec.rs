@@ -1,0 +1,123 @@
+//! `RunSpec`: the one description of an experiment. `concerto train`'s flags, the protocol's
+//! `ExperimentSpec` and a learner's `experiment.json` all convert to and from it; nothing else
+//! describes what to train.
+
+use concerto_composer::ComposerMode;
+use concerto_plant::NamedCondition;
+use concerto_rollout::TrainController;
+use concerto_sac::ActorKind;
+use serde::{Deserialize, Serialize};
+
+/// Which rule set publishes policies: the configuration's (`[learner.composer]`, faithful by
+/// default), one named mode, or none (SAC's actor as is, the §4.4 ablation).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ComposerChoice {
+    #[default]
+    Config,
+    Faithful,
+    Guarded,
+    None,
+}
+
+impl ComposerChoice {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ComposerChoice::Config => "config",
+            ComposerChoice::Faithful => "faithful",
+            ComposerChoice::Guarded => "guarded",
+            ComposerChoice::None => "none",
+        }
+    }
+
+    /// The mode it forces on the composer, if any.
+    pub fn mode(self) -> Option<ComposerMode> {
+        match self {
+            ComposerChoice::Faithful => Some(ComposerMode::Faithful),
+            ComposerChoice::Guarded => Some(ComposerMode::Guarded),
+            ComposerChoice::Config | ComposerChoice::None => None,
+        }
+    }
+}
+
+impl std::str::FromStr for ComposerChoice {
+    type Err = String;
+
+    /// `config` (or empty), `faithful`, `guarded` or `none`.
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "" | "config" => Ok(Self::Config),
+            "faithful" => Ok(Self::Faithful),
+            "guarded" => Ok(Self::Guarded),
+            "none" => Ok(Self::None),
+            other => Err(format!(
+                "must be config, faithful, guarded or none, got `{other}`"
+            )),
+        }
+    }
+}
+
+fn default_preset() -> String {
+    "default".into()
+}
+
+fn default_controller() -> TrainController {
+    TrainController::Pid
+}
+
+/// What to train. Every field but `condition` has a default, so `{"condition": "40hz-standard"}`
+/// is a whole spec. Plain data: [`RunSpec::resolve`](crate::RunSpec::resolve) checks it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunSpec {
+    /// One of Table 1's conditions, or `custom` with the three fields below.
+    pub condition: NamedCondition,
+    /// Flapping frequency, Hz (custom only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frequency_hz: Option<f64>,
+    /// A1..A4, degrees (custom only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub amplitudes_deg: Option<[f64; 4]>,
+    /// ϕ1..ϕ4, radians (custom only; default 0, 0, π, π).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub phases_rad: Option<[f64; 4]>,
+    /// Classical partner of the policy; `none` = pure SAC on every slot (§4.2).
+    #[serde(default = "default_controller")]
+    pub controller: TrainController,
+    /// Hyper-parameter preset: `default` (what works here) or `paper` (§4.1 exactly).
+    #[serde(default = "default_preset")]
+    pub preset: String,
+    /// Actor network; `None` = the preset's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub actor: Option<ActorKind>,
+    #[serde(default)]
+    pub composer: ComposerChoice,
+    /// Seed of every random stream of the run.
+    #[serde(default)]
+    pub seed: u64,
+    /// TOML text with `[sac]`, `[rollout]` and `[learner]` tables overriding the preset.
+    #[serde(default, skip_serializing_if = "String::is_empty")]
+    pub config_toml: String,
+    /// TOML text with a `[plant]` table of parameters and a `[realism]` table.
+    #[serde(default, skip_serializing_if = "String::is_empty")]
+    pub plant_toml: String,
+}
+
+impl RunSpec {
+    /// A spec of a Table 1 condition with every other field at its default.
+    pub fn new(condition: NamedCondition) -> Self {
+        RunSpec {
+            condition,
+            frequency_hz: None,
+            amplitudes_deg: None,
+            phases_rad: None,
+            controller: default_controller(),
+            preset: default_preset(),
+            actor: None,
+            composer: ComposerChoice::Config,
+            seed: 0,
+            config_toml: String::new(),
+            plant_toml: String::new(),
+        }
+    }
+}

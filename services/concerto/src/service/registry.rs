@@ -1,0 +1,308 @@
+//! The learner's experiments by id: creation (the spec resolved before anything is written),
+//! restoration at start (an experiment that cannot come back is kept as failed, with its reason,
+//! and every other one serves), lookup. [`RegistryError`] is turned into a gRPC status in one
+//! place, [`From<RegistryError> for Status`].
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, RwLock};
+
+use concerto_experiment::{Limits, RunSpec, SessionError, SpecError, truncate};
+use thiserror::Error;
+use tonic::Status;
+
+use super::core::{self, Experiment, Options};
+use super::metrics::Metrics;
+
+/// Longest experiment id (bytes of `[A-Za-z0-9_-]`).
+pub const MAX_ID: usize = 128;
+
+#[derive(Debug, Error)]
+pub enum RegistryError {
+    #[error("the learner is restoring its checkpoints; retry shortly")]
+    NotReady,
+    #[error("experiment_id is empty")]
+    EmptyId,
+    #[error("experiment_id is {0} bytes; at most {MAX_ID} of [A-Za-z0-9_-] are accepted")]
+    IdTooLong(usize),
+    #[error("experiment_id has a character outside [A-Za-z0-9_-] at byte {0}")]
+    IdCharacter(usize),
+    #[error("no experiment `{0}` on this learner")]
+    NotFound(String),
+    #[error("experiment `{id}` has failed: {reason}")]
+    Failed { id: String, reason: String },
+    #[error("invalid spec: {0}")]
+    Invalid(#[from] SpecError),
+    #[error("experiment `{0}` exists with another spec")]
+    Exists(String),
+    #[error("{0}")]
+    Unavailable(String),
+    #[error("{0}")]
+    Internal(String),
+}
+
+impl From<RegistryError> for Status {
+    fn from(e: RegistryError) -> Status {
+        let m = e.to_string();
+        match e {
+            RegistryError::NotReady | RegistryError::Unavailable(_) => Status::unavailable(m),
+            RegistryError::EmptyId
+            | RegistryError::IdTooLong(_)
+            | RegistryError::IdCharacter(_)
+            | RegistryError::Invalid(_) => Status::invalid_argument(m),
+            RegistryError::NotFound(_) => Status::not_found(m),
+            RegistryError::Failed { .. } => Status::failed_precondition(m),
+            RegistryError::Exists(_) => Status::already_exists(m),
+            RegistryError::Internal(_) => Status::internal(m),
+        }
+    }
+}
+
+/// The status of a batch the session refused or could not take.
+pub fn session_status(e: &SessionError) -> Status {
+    match e {
+        SessionError::Rejected { .. } => Status::invalid_argument(e.to_string()),
+        SessionError::Unavailable(_) => Status::unavailable(e.to_string()),
+        SessionError::Failed(_) => Status::failed_precondition(e.to_string()),
+    }
+}
+
+/// Check an id from a peer without echoing it.
+pub fn check_id(id: &str) -> Result<(), RegistryError> {
+    if id.is_empty() {
+        return Err(RegistryError::EmptyId);
+    }
+    if id.len() > MAX_ID {
+        return Err(RegistryError::IdTooLong(id.len()));
+    }
+    match id
+        .bytes()
+        .position(|c| !(c.is_ascii_alphanumeric() || c == b'-' || c == b'_'))
+    {
+        Some(i) => Err(RegistryError::IdCharacter(i)),
+        None => Ok(()),
+    }
+}
+
+#[derive(Clone)]
+enum Entry {
+    Running(Arc<Experiment>),
+    Failed { spec: Option<RunSpec>, reason: String },
+}
+
+pub struct Registry {
+    pub data: PathBuf,
+    pub opts: Options,
+    pub limits: Limits,
+    pub metrics: Arc<Metrics>,
+    entries: RwLock<HashMap<String, Entry>>,
+    ready: AtomicBool,
+    /// Creations one at a time: two identical creates must not both start a thread.
+    creating: tokio::sync::Mutex<()>,
+    next_id: AtomicU64,
+}
+
+fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, bytes)?;
+    std::fs::File::open(&tmp)?.sync_all()?;
+    std::fs::rename(&tmp, path)
+}
+
+impl Registry {
+    pub fn new(data: PathBuf, opts: Options, limits: Limits, metrics: Arc<Metrics>) -> Self {
+        Registry {
+            data,
+            opts,
+            limits,
+            metrics,
+            entries: RwLock::new(HashMap::new()),
+            ready: AtomicBool::new(false),
+            creating: tokio::sync::Mutex::new(()),
+            next_id: AtomicU64::new(1),
+        }
+    }
+
+    fn ensure_ready(&self) -> Result<(), RegistryError> {
+        if self.ready.load(Ordering::Acquire) {
+            Ok(())
+        } else {
+            Err(RegistryError::NotReady)
+        }
+    }
+
+    pub fn set_ready(&self) {
+        self.ready.store(true, Ordering::Release);
+    }
+
+    fn entry(&self, id: &str) -> Option<Entry> {
+        self.entries
+            .read()
+            .unwrap_or_else(|e| e.into_inner())
+            .get(id)
+            .cloned()
+    }
+
+    fn insert(&self, id: String, e: Entry) {
+        self.entries
+            .write()
+            .unwrap_or_else(|e| e.into_inner())
+            .insert(id, e);
+    }
+
+    /// A running experiment, or why not.
+    pub fn get(&self, id: &str) -> Result<Arc<Experiment>, RegistryError> {
+        self.ensure_ready()?;
+        check_id(id)?;
+        match self.entry(id) {
+            None => Err(RegistryError::NotFound(id.to_string())),
+            Some(Entry::Failed { reason, .. }) => Err(RegistryError::Failed {
+                id: id.to_string(),
+                reason,
+            }),
+            Some(Entry::Running(e)) => match e.failure() {
+                Some(reason) => Err(RegistryError::Failed {
+                    id: id.to_string(),
+                    reason,
+                }),
+                None => Ok(e),
+            },
+        }
+    }
+
+    /// Every running experiment (for checkpoints and shutdown).
+    pub fn running(&self) -> Vec<Arc<Experiment>> {
+        self.entries
+            .read()
+            .unwrap_or_else(|e| e.into_inner())
+            .values()
+            .filter_map(|e| match e {
+                Entry::Running(e) if e.failure().is_none() => Some(e.clone()),
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// Create an experiment (or find the same one). The spec is resolved, and so refused, before
+    /// anything is written; a start that fails leaves nothing behind.
+    pub async fn create(
+        self: &Arc<Self>,
+        spec: RunSpec,
+        id: Option<String>,
+    ) -> Result<String, RegistryError> {
+        self.ensure_ready()?;
+        let id = match id {
+            Some(id) => {
+                check_id(&id)?;
+                id
+            }
+            None => format!(
+                "{}-seed{}-{}",
+                spec.condition,
+                spec.seed,
+                self.next_id.fetch_add(1, Ordering::Relaxed)
+            ),
+        };
+        let run = spec.resolve(&self.limits)?;
+        let _one = self.creating.lock().await;
+        match self.entry(&id) {
+            Some(Entry::Running(e)) if e.run.spec == spec => return Ok(id),
+            Some(Entry::Failed { spec: Some(s), .. }) if s == spec => {
+                return Err(self.get(&id).err().unwrap_or(RegistryError::Exists(id)));
+            }
+            Some(_) => return Err(RegistryError::Exists(id)),
+            None => {}
+        }
+        let dir = core::experiment_dir(&self.data, &id);
+        if dir.exists() {
+            // A directory the registry does not know (e.g. without experiment.json): not ours to reuse.
+            return Err(RegistryError::Exists(id));
+        }
+        let me = self.clone();
+        let id2 = id.clone();
+        let exp = tokio::task::spawn_blocking(move || {
+            let r = (|| -> anyhow::Result<Arc<Experiment>> {
+                std::fs::create_dir_all(&dir)?;
+                write_atomically(
+                    &dir.join("experiment.json"),
+                    &serde_json::to_vec_pretty(&run.spec)?,
+                )?;
+                core::start(&id2, run, &dir, &me.opts, me.metrics.clone())
+            })();
+            if r.is_err() {
+                let _ = std::fs::remove_dir_all(&dir);
+            }
+            r
+        })
+        .await
+        .map_err(|e| RegistryError::Internal(format!("creating the experiment: {e}")))?
+        .map_err(|e| {
+            tracing::error!(experiment = %id, "cannot create experiment: {e:#}");
+            RegistryError::Internal("the learner could not start the experiment (see its log)".into())
+        })?;
+        self.insert(id.clone(), Entry::Running(exp));
+        tracing::info!(experiment = %id, "experiment created");
+        Ok(id)
+    }
+
+    /// Open every experiment under DATA/experiments. One that cannot be restored is kept as failed
+    /// (logged, counted, answered FAILED_PRECONDITION); it never stops the others.
+    pub fn restore_all(&self) -> anyhow::Result<()> {
+        let root = self.data.join("experiments");
+        if !root.exists() {
+            return Ok(());
+        }
+        for e in std::fs::read_dir(&root)? {
+            let dir = e?.path();
+            let Some(id) = dir.file_name().and_then(|n| n.to_str()).map(str::to_string) else {
+                continue;
+            };
+            if check_id(&id).is_err() || !dir.is_dir() {
+                tracing::warn!(dir = %dir.display(), "not an experiment directory; skipped");
+                continue;
+            }
+            let (spec, r) = self.restore_one(&id, &dir);
+            match r {
+                Ok(exp) => self.insert(id, Entry::Running(exp)),
+                Err(reason) => {
+                    // Reasons go to clients: paths are shown relative to the data directory.
+                    let reason = reason.replace(&*self.data.to_string_lossy(), "DATA");
+                    tracing::error!(experiment = %id, "cannot restore: {reason}");
+                    eprintln!("learner: experiment `{id}` cannot be restored: {reason}");
+                    self.metrics.experiment_failed_to_open();
+                    self.insert(id, Entry::Failed { spec, reason });
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn restore_one(
+        &self,
+        id: &str,
+        dir: &Path,
+    ) -> (Option<RunSpec>, Result<Arc<Experiment>, String>) {
+        let path = dir.join("experiment.json");
+        let spec: RunSpec = match std::fs::read(&path)
+            .map_err(|e| format!("experiment.json: {e}"))
+            .and_then(|b| {
+                serde_json::from_slice(&b).map_err(|e| format!("experiment.json: {e}"))
+            }) {
+            Ok(s) => s,
+            Err(e) => return (None, Err(truncate(&e, 512))),
+        };
+        let run = match spec.resolve(&self.limits) {
+            Ok(r) => r,
+            Err(e) => {
+                return (
+                    Some(spec),
+                    Err(format!("its spec no longer validates: {e}")),
+                );
+            }
+        };
+        let r = core::start(id, run, dir, &self.opts, self.metrics.clone())
+            .map_err(|e| truncate(&format!("{e:#}"), 512));
+        (Some(spec), r)
+    }
+}

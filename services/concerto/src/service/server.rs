@@ -1,0 +1,279 @@
+//! `concerto learner --listen ADDR --data DIR [--metrics ADDR]`: the server setup of the gRPC
+//! learner. The experiment, learner and policy services (one file each) over the registry of
+//! experiment threads, `grpc.health.v1` (NOT_SERVING while restoring), server reflection (v1 and
+//! v1alpha), and the bounds that keep one client from exhausting the learner for the others:
+//! message size, a learner-wide decode budget, streams per connection, idle timeout, keep-alive.
+//! Checkpoints every `--checkpoint-secs` and on SIGTERM.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use clap::Args;
+use concerto_experiment::Limits;
+use concerto_proto::v1::experiment_service_server::ExperimentServiceServer;
+use concerto_proto::v1::learner_service_server::LearnerServiceServer;
+use concerto_proto::v1::policy_service_server::PolicyServiceServer;
+use tokio::sync::oneshot;
+use tonic::service::interceptor::InterceptedService;
+
+use super::auth::RequireToken;
+use super::core::{Cmd, Options};
+use super::experiment_service::Experiments;
+use super::learner_service::Learners;
+use super::limits::{Budget, BudgetLayer, IdleIo};
+use super::metrics::{self, Metrics};
+use super::policy_service::Policies;
+use super::registry::Registry;
+
+#[derive(Args, Debug, Clone)]
+pub struct LearnerArgs {
+    /// gRPC listen address.
+    #[arg(long, default_value = "127.0.0.1:50051")]
+    pub listen: SocketAddr,
+    /// Data directory: experiments, their policy stores, checkpoints and write-ahead logs.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Prometheus text endpoint address (off if not given).
+    #[arg(long)]
+    pub metrics: Option<SocketAddr>,
+    /// Seconds between checkpoints (also written on SIGTERM / Ctrl-C).
+    #[arg(long, default_value_t = 60.0)]
+    pub checkpoint_secs: f64,
+    /// Do not write the write-ahead log (a kill -9 then loses what was acknowledged since the last checkpoint).
+    #[arg(long)]
+    pub no_wal: bool,
+    /// PEM certificate (chain) to serve TLS with; clients then use https:// and --tls-ca.
+    #[arg(long, requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// PEM private key of --tls-cert.
+    #[arg(long, requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
+    /// File whose first line is the bearer token every call must carry (health and reflection
+    /// excepted); a call without it is answered UNAUTHENTICATED.
+    #[arg(long)]
+    pub token_file: Option<PathBuf>,
+    /// A connection from which no byte arrives for this long is closed, and a push stream with no
+    /// batch for this long is ended.
+    #[arg(long, default_value_t = 300)]
+    pub idle_timeout_secs: u64,
+    /// HTTP/2 keep-alive: ping every this many seconds, drop a peer that does not answer within it.
+    #[arg(long, default_value_t = 30)]
+    pub keepalive_secs: u64,
+    /// HTTP/2 MAX_CONCURRENT_STREAMS of every connection.
+    #[arg(long, default_value_t = 64)]
+    pub max_streams_per_connection: u32,
+    /// Learner-wide MiB of request messages being received and decoded at once.
+    #[arg(long, default_value_t = 256)]
+    pub decode_budget_mib: usize,
+    /// Largest replay ring one experiment may ask for, MiB.
+    #[arg(long, default_value_t = 2048)]
+    pub max_replay_mib: u64,
+}
+
+/// Largest request message accepted (bytes); a larger one is RESOURCE_EXHAUSTED.
+pub const MAX_MESSAGE: usize = 64 << 20;
+
+
+/// Accept connections, each wrapped in the idle timeout.
+fn incoming(
+    listener: tokio::net::TcpListener,
+    idle: Duration,
+) -> impl tokio_stream::Stream<Item = std::io::Result<IdleIo>> {
+    let (tx, rx) = tokio::sync::mpsc::channel(16);
+    tokio::spawn(async move {
+        loop {
+            let r = listener.accept().await.map(|(s, _)| {
+                let _ = s.set_nodelay(true);
+                IdleIo::new(s, idle)
+            });
+            if let Err(e) = &r {
+                // EMFILE and the like: keep serving the connections we have.
+                tracing::warn!("accept: {e}");
+                tokio::time::sleep(Duration::from_millis(50)).await;
+                continue;
+            }
+            if tx.send(r).await.is_err() {
+                return;
+            }
+        }
+    });
+    tokio_stream::wrappers::ReceiverStream::new(rx)
+}
+
+/// Build the registry, the services and the server on an already bound listener.
+pub async fn serve(
+    a: LearnerArgs,
+    listener: tokio::net::TcpListener,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> Result<()> {
+    std::fs::create_dir_all(&a.data)
+        .with_context(|| format!("cannot create {}", a.data.display()))?;
+    let metrics = Arc::new(Metrics::new()?);
+    if let Some(addr) = a.metrics {
+        let l = tokio::net::TcpListener::bind(addr)
+            .await
+            .with_context(|| format!("cannot bind metrics address {addr}"))?;
+        tokio::spawn(metrics::serve(l, metrics.clone()));
+    }
+    let opts = Options {
+        wal: !a.no_wal,
+        panic_experiment: std::env::var("CONCERTO_FAULT_PANIC_EXPERIMENT").ok(),
+    };
+    let limits = Limits {
+        max_replay_bytes: a.max_replay_mib.saturating_mul(1 << 20),
+        ..Limits::default()
+    };
+    let registry = Arc::new(Registry::new(a.data.clone(), opts, limits, metrics));
+    let budget = Budget::new(a.decode_budget_mib.saturating_mul(1 << 20), MAX_MESSAGE);
+    let idle = Duration::from_secs(a.idle_timeout_secs.max(1));
+    let (health, health_svc) = tonic_health::server::health_reporter();
+    health
+        .set_service_status("", tonic_health::ServingStatus::NotServing)
+        .await;
+    let reflection = || {
+        tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(concerto_proto::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+    };
+    let token = a
+        .token_file
+        .as_deref()
+        .map(concerto_client::read_token)
+        .transpose()?;
+    let auth = RequireToken::new(token);
+    let keepalive = Duration::from_secs(a.keepalive_secs.max(1));
+    let mut builder = tonic::transport::Server::builder()
+        .tcp_nodelay(true)
+        .max_concurrent_streams(a.max_streams_per_connection.max(1))
+        .http2_keepalive_interval(Some(keepalive))
+        .http2_keepalive_timeout(Some(keepalive));
+    if let (Some(cert), Some(key)) = (&a.tls_cert, &a.tls_key) {
+        let read =
+            |p: &PathBuf| std::fs::read(p).with_context(|| format!("cannot read {}", p.display()));
+        let identity = tonic::transport::Identity::from_pem(read(cert)?, read(key)?);
+        builder = builder
+            .tls_config(tonic::transport::ServerTlsConfig::new().identity(identity))
+            .context("TLS certificate or key")?;
+    }
+    let learners = Learners {
+        registry: registry.clone(),
+        budget: budget.clone(),
+        stream_idle: idle,
+    };
+    let server = builder
+        .layer(BudgetLayer(budget))
+        .add_service(health_svc)
+        .add_service(reflection().build_v1()?)
+        .add_service(reflection().build_v1alpha()?)
+        .add_service(InterceptedService::new(
+            ExperimentServiceServer::new(Experiments(registry.clone()))
+                .max_decoding_message_size(MAX_MESSAGE),
+            auth.clone(),
+        ))
+        .add_service(InterceptedService::new(
+            LearnerServiceServer::new(learners).max_decoding_message_size(MAX_MESSAGE),
+            auth.clone(),
+        ))
+        .add_service(InterceptedService::new(
+            PolicyServiceServer::new(Policies(registry.clone()))
+                .max_decoding_message_size(MAX_MESSAGE),
+            auth,
+        ));
+    let (stop_tx, stop_rx) = oneshot::channel::<()>();
+    let server_task = tokio::spawn(server.serve_with_incoming_shutdown(
+        incoming(listener, idle),
+        async move {
+            let _ = stop_rx.await;
+        },
+    ));
+
+    // Restore while answering NOT_SERVING.
+    let r2 = registry.clone();
+    tokio::task::spawn_blocking(move || r2.restore_all()).await??;
+    registry.set_ready();
+    for name in [
+        "",
+        "concerto.v1.ExperimentService",
+        "concerto.v1.LearnerService",
+        "concerto.v1.PolicyService",
+    ] {
+        health
+            .set_service_status(name, tonic_health::ServingStatus::Serving)
+            .await;
+    }
+    tracing::info!(listen = %a.listen, "learner serving");
+    eprintln!("learner serving on {}", a.listen);
+
+    // Periodic checkpoints: a due flag per experiment (never lost), and a wake-up if the channel
+    // has room (a busy thread sees the flag after its current batch).
+    let r3 = registry.clone();
+    let period = Duration::from_secs_f64(a.checkpoint_secs.max(0.5));
+    let ticker = tokio::spawn(async move {
+        let mut t = tokio::time::interval(period);
+        t.tick().await;
+        loop {
+            t.tick().await;
+            for e in r3.running() {
+                e.checkpoint_due
+                    .store(true, std::sync::atomic::Ordering::Release);
+                let _ = e.tx.try_send(Cmd::Checkpoint);
+            }
+        }
+    });
+
+    shutdown.await;
+    eprintln!("learner: shutting down, writing checkpoints");
+    ticker.abort();
+    health
+        .set_service_status("", tonic_health::ServingStatus::NotServing)
+        .await;
+    let _ = stop_tx.send(());
+    for e in registry.running() {
+        let (tx, rx) = oneshot::channel();
+        if e.tx.send(Cmd::Shutdown(tx)).await.is_ok() {
+            match tokio::time::timeout(Duration::from_secs(120), rx).await {
+                Ok(Ok(Ok(()))) => {}
+                Ok(Ok(Err(err))) => {
+                    tracing::error!(experiment = %e.id, "final checkpoint failed: {err:#}")
+                }
+                _ => tracing::error!(experiment = %e.id, "final checkpoint did not finish"),
+            }
+        }
+    }
+    let _ = tokio::time::timeout(Duration::from_secs(5), server_task).await;
+    Ok(())
+}
+
+pub async fn terminated() {
+    #[cfg(unix)]
+    {
+        let mut term =
+            match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+                Ok(s) => s,
+                Err(_) => return std::future::pending().await,
+            };
+        tokio::select! {
+            _ = term.recv() => {},
+            _ = tokio::signal::ctrl_c() => {},
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = tokio::signal::ctrl_c().await;
+    }
+}
+
+pub fn run(a: LearnerArgs) -> Result<()> {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
+    rt.block_on(async {
+        let listener = tokio::net::TcpListener::bind(a.listen)
+            .await
+            .with_context(|| format!("cannot listen on {}", a.listen))?;
+        serve(a, listener, terminated()).await
+    })
+}

@@ -1,0 +1,134 @@
+//! `concerto.v1.ExperimentSpec` ⇄ [`RunSpec`]: the protocol's form of the one experiment
+//! description. Only the shape is checked here; [`RunSpec::resolve`] checks the values.
+
+use concerto_experiment::{ComposerChoice, RunSpec, SpecError, truncate};
+use concerto_proto::v1;
+
+fn four(field: &str, v: &[f64]) -> Result<Option<[f64; 4]>, SpecError> {
+    match v.len() {
+        0 => Ok(None),
+        4 => Ok(Some([v[0], v[1], v[2], v[3]])),
+        n => Err(SpecError::new(field, format!("needs exactly four values, got {n}"))),
+    }
+}
+
+pub fn from_proto(p: &v1::ExperimentSpec) -> Result<RunSpec, SpecError> {
+    let parse = |field: &str, s: &str| -> SpecError {
+        SpecError::new(field, format!("`{}` is not one I know", truncate(s, 64)))
+    };
+    let condition = p.condition.parse().map_err(|_| {
+        SpecError::new(
+            "condition",
+            format!(
+                "`{}` is not 20hz-standard, 40hz-standard, 40hz-maneuvering, 60hz-standard or custom",
+                truncate(&p.condition, 64)
+            ),
+        )
+    })?;
+    let controller = if p.controller.is_empty() {
+        concerto_rollout::TrainController::Pid
+    } else {
+        p.controller
+            .parse()
+            .map_err(|e: String| SpecError::new("controller", truncate(&e, 128)))?
+    };
+    let actor = if p.actor.is_empty() {
+        None
+    } else {
+        Some(p.actor.parse().map_err(|_| parse("actor", &p.actor))?)
+    };
+    let mut composer: ComposerChoice = p
+        .composer_mode
+        .parse()
+        .map_err(|e: String| SpecError::new("composer_mode", truncate(&e, 128)))?;
+    if p.no_composer {
+        if !matches!(composer, ComposerChoice::Config | ComposerChoice::None) {
+            return Err(SpecError::new(
+                "no_composer",
+                format!("contradicts composer_mode `{}`", composer.as_str()),
+            ));
+        }
+        composer = ComposerChoice::None;
+    }
+    Ok(RunSpec {
+        condition,
+        frequency_hz: p.frequency_hz,
+        amplitudes_deg: four("amplitudes_deg", &p.amplitudes_deg)?,
+        phases_rad: four("phases_rad", &p.phases_rad)?,
+        controller,
+        preset: if p.preset.is_empty() {
+            "default".into()
+        } else {
+            p.preset.clone()
+        },
+        actor,
+        composer,
+        seed: p.seed,
+        config_toml: p.config_toml.clone(),
+        plant_toml: p.plant_toml.clone(),
+    })
+}
+
+pub fn to_proto(s: &RunSpec) -> v1::ExperimentSpec {
+    v1::ExperimentSpec {
+        condition: s.condition.to_string(),
+        controller: s.controller.as_str().to_string(),
+        preset: s.preset.clone(),
+        config_toml: s.config_toml.clone(),
+        seed: s.seed,
+        actor: match s.actor {
+            Some(concerto_sac::ActorKind::Concerto) => "concerto".into(),
+            Some(concerto_sac::ActorKind::Mlp) => "mlp".into(),
+            None => String::new(),
+        },
+        no_composer: s.composer == ComposerChoice::None,
+        composer_mode: s.composer.as_str().to_string(),
+        frequency_hz: s.frequency_hz,
+        amplitudes_deg: s.amplitudes_deg.map(Vec::from).unwrap_or_default(),
+        phases_rad: s.phases_rad.map(Vec::from).unwrap_or_default(),
+        plant_toml: s.plant_toml.clone(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn round_trips() {
+        let mut s = RunSpec::new(concerto_plant::NamedCondition::Custom);
+        s.frequency_hz = Some(30.0);
+        s.amplitudes_deg = Some([50.0; 4]);
+        s.composer = ComposerChoice::Guarded;
+        s.actor = Some(concerto_sac::ActorKind::Mlp);
+        s.seed = 7;
+        s.config_toml = "[sac]\nbatch_size = 64\n".into();
+        assert_eq!(from_proto(&to_proto(&s)).unwrap(), s);
+        let d = RunSpec::new(concerto_plant::NamedCondition::Hz40Standard);
+        assert_eq!(from_proto(&to_proto(&d)).unwrap(), d);
+    }
+
+    #[test]
+    fn empty_fields_are_defaults_and_bad_ones_are_named() {
+        let p = v1::ExperimentSpec {
+            condition: "20hz-standard".into(),
+            ..Default::default()
+        };
+        assert_eq!(
+            from_proto(&p).unwrap(),
+            RunSpec::new(concerto_plant::NamedCondition::Hz20Standard)
+        );
+        let bad = v1::ExperimentSpec {
+            condition: "20hz-standard".into(),
+            amplitudes_deg: vec![1.0],
+            ..Default::default()
+        };
+        assert_eq!(from_proto(&bad).unwrap_err().field, "amplitudes_deg");
+        let bad = v1::ExperimentSpec {
+            condition: "x".repeat(10_000),
+            ..Default::default()
+        };
+        let e = from_proto(&bad).unwrap_err().to_string();
+        assert!(e.starts_with("condition:") && e.len() < 300, "{e}");
+    }
+}
