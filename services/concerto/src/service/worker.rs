@@ -15,15 +15,14 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use concerto_client::{Batch, PolicySlot, UploadConfig, UploadStatus, Uploader, watch_policies};
+use concerto_experiment::{Aggregate, RunConfig, Summary, WorkerReport, paper};
+use concerto_policy::{Batch, Batcher, RunMetrics};
+use concerto_client::{PolicySlot, UploadConfig, UploadStatus, Uploader, watch_policies};
 use concerto_rollout::{Worker, evaluate};
 use serde::Serialize;
 use tokio::sync::mpsc;
 
-use concerto_experiment::RunConfig;
-use super::run_metrics::RunMetrics;
 use crate::args::{ConditionArgs, ConnectArgs};
-use concerto_experiment::paper;
 
 #[derive(Args, Debug)]
 pub struct WorkerArgs {
@@ -100,22 +99,10 @@ fn bench_thread(
     env_steps: Arc<AtomicU64>,
 ) -> Result<BenchEnd> {
     let mut m = RunMetrics::new(target);
+    let mut batcher = Batcher::new(batch)?;
     let mut buf = Vec::new();
-    let mut pending: Vec<concerto_rollout::Transition> = Vec::with_capacity(batch);
     let mut have = 0u64;
     let mut step = 0u64;
-    let flush = |pending: &mut Vec<concerto_rollout::Transition>, m: &RunMetrics| -> bool {
-        if pending.is_empty() {
-            return true;
-        }
-        let o = Batch {
-            policy_version: pending[0].policy_version,
-            transitions: std::mem::take(pending),
-            avg_reward: m.avg().unwrap_or(f64::NAN),
-            env_steps: m.env_steps,
-        };
-        tx.blocking_send(o).is_ok()
-    };
     while (steps == 0 || step < steps) && !stop.load(Ordering::Relaxed) {
         // Between slots: swap in a newer policy if one arrived.
         if let Some((p, v)) = slot.take_newer(have) {
@@ -123,47 +110,24 @@ fn bench_thread(
             have = v;
         }
         let report = w.step(&mut buf)?;
-        m.record(&report);
+        m.record(report.cost, &report.errors, report.terminated);
         step += 1;
         for t in buf.drain(..) {
-            if pending
-                .first()
-                .is_some_and(|p| p.policy_version != t.policy_version)
-                && !flush(&mut pending, &m)
+            if let Some(b) = batcher.push(t, &m)
+                && tx.blocking_send(b).is_err()
             {
                 return Ok(BenchEnd { metrics: m });
             }
-            pending.push(t);
-        }
-        if pending.len() >= batch && !flush(&mut pending, &m) {
-            return Ok(BenchEnd { metrics: m });
         }
         if step.is_multiple_of(1024) {
             env_steps.store(step, Ordering::Relaxed);
         }
     }
     env_steps.store(step, Ordering::Relaxed);
-    flush(&mut pending, &m);
+    if let Some(b) = batcher.flush(&m) {
+        let _ = tx.blocking_send(b);
+    }
     Ok(BenchEnd { metrics: m })
-}
-
-/// The summary.json of a bounded run (same 14 keys as `concerto train`).
-#[derive(Debug, Serialize)]
-struct Summary {
-    best_avg_reward: Option<f64>,
-    final_avg_reward: Option<f64>,
-    eval_avg_reward: Option<f64>,
-    steps_to_paper_target: Option<u64>,
-    first500_mean_abs_error_deg: Option<f64>,
-    last500_mean_abs_error_deg: Option<f64>,
-    damage_events: u64,
-    terminations: u64,
-    env_steps: u64,
-    updates: u64,
-    wall_seconds: f64,
-    updates_per_second: f64,
-    seed: u64,
-    condition: String,
 }
 
 pub fn run(a: WorkerArgs) -> Result<()> {
@@ -311,22 +275,20 @@ async fn run_async(a: WorkerArgs) -> Result<()> {
         };
         let wall = start.elapsed().as_secs_f64();
         let m = &end.metrics;
-        let s = Summary {
-            best_avg_reward: m.best_avg,
-            final_avg_reward: m.avg(),
-            eval_avg_reward: eval,
-            steps_to_paper_target: m.steps_to_target,
-            first500_mean_abs_error_deg: m.first500(),
-            last500_mean_abs_error_deg: m.last500(),
-            damage_events: m.damage_events,
-            terminations: m.terminations,
+        let own = WorkerReport {
+            avg_reward: m.avg(),
             env_steps: m.env_steps,
-            updates,
-            wall_seconds: wall,
-            updates_per_second: updates as f64 / wall,
-            seed: cfg.sac.seed,
-            condition: condition.name.to_string(),
+            progress: m.progress(),
+            policy_version: 0,
         };
+        let s = Summary::new(
+            &Aggregate::of([&own]),
+            eval,
+            updates,
+            wall,
+            cfg.sac.seed,
+            condition.name.as_str(),
+        );
         std::fs::write(out.join("summary.json"), serde_json::to_vec_pretty(&s)?)?;
     }
     Ok(())
