@@ -1,11 +1,18 @@
 //! What a service needs around the learner to be restartable and idempotent: flat batches (ingest
 //! without one allocation per transition), the per-worker ledger that makes a resent batch count
 //! once, and checkpoints of the whole learning state. All plain values: no I/O here.
+//!
+//! A checkpoint is split so that it never copies the replay ring: [`Learner::checkpoint`] returns
+//! the small part (counters, SAC state bytes, and where the ring stands as a [`ReplayMark`]), and the
+//! caller reads the ring's rows in place through [`Learner::replay`] and
+//! [`ReplayBuffer::rows_since`], writing only the rows pushed since its previous checkpoint.
+//! [`Learner::restore`] takes the small part back and lets the caller feed the rows into the ring
+//! (each into the slot it had) through a [`ReplayRestore`].
 
 use std::collections::BTreeMap;
 
 use concerto_composer::{Composer, RewardWindow};
-use concerto_sac::{Device, ObsLayout, ReplayExport, SacConfig};
+use concerto_sac::{Device, ObsLayout, ReplayBuffer, ReplayMark, ReplayRestore, SacConfig};
 use serde::{Deserialize, Serialize};
 
 use crate::{Learner, LearnerConfig, LearnerError};
@@ -116,13 +123,18 @@ pub struct LearnerCounters {
     pub composer: Option<(Composer, RewardWindow)>,
 }
 
-/// Everything needed to continue a learner where it stopped.
-#[derive(Debug, Clone)]
+/// Everything needed to continue a learner where it stopped, except the replay rows themselves
+/// (those stay in the ring and are read in place: [`Learner::replay`]). Small: no allocation
+/// proportional to the replay.
+#[derive(Debug, Clone, PartialEq)]
 pub struct LearnerCheckpoint {
     pub counters: LearnerCounters,
-    /// [`concerto_sac::Sac::state_bytes`]: actor, critics, targets, optimiser states, α, counters.
+    /// [`concerto_sac::Sac::state_bytes`]: actor, critics, targets, optimiser states, α, counters
+    /// (the random streams are derived from those counters, so this is the RNG state too).
     pub sac_state: Vec<u8>,
-    pub replay: ReplayExport,
+    /// Where the replay ring stands (capacity, rows ever pushed, length, write head, shapes); with
+    /// the live rows it rebuilds the ring slot for slot.
+    pub replay: ReplayMark,
 }
 
 impl Learner {
@@ -153,7 +165,10 @@ impl Learner {
         self.sac.actor_spec().layout.obs_dim()
     }
 
-    /// The learner's whole state as a value (replay included).
+    /// The learner's state as a value, replay rows excepted: the ring is only marked
+    /// ([`LearnerCheckpoint::replay`]); its rows are read in place with
+    /// [`ReplayBuffer::rows_since`] on [`Learner::replay`]. Cost: the SAC state bytes (networks
+    /// and optimiser moments), independent of the replay size.
     pub fn checkpoint(&self) -> LearnerCheckpoint {
         LearnerCheckpoint {
             counters: LearnerCounters {
@@ -164,28 +179,50 @@ impl Learner {
                 composer: self.composer.clone(),
             },
             sac_state: self.sac.state_bytes(),
-            replay: self.sac.export_replay(),
+            replay: self.sac.replay().mark(),
         }
     }
 
-    /// A learner built with the same configuration as the one checkpointed, in its checkpointed state.
-    pub fn restore(
+    /// The replay ring (read only), for writing its rows since a mark.
+    pub fn replay(&self) -> &ReplayBuffer {
+        self.sac.replay()
+    }
+
+    /// A learner built with the same configuration as the one checkpointed, in its checkpointed
+    /// state. `fill` gets the ring, emptied and expecting the rows
+    /// `ck.replay.oldest() .. ck.replay.total` in order ([`ReplayRestore::put_row`]); it returns
+    /// the caller's own error type (e.g. one naming the file a row came from), and the rows count
+    /// only if it returns `Ok` having put all of them.
+    pub fn restore<E, F>(
         cfg: LearnerConfig,
         sac_cfg: &SacConfig,
         layout: ObsLayout,
         device: &Device,
         ck: &LearnerCheckpoint,
-    ) -> Result<Self, LearnerError> {
+        fill: F,
+    ) -> Result<Self, E>
+    where
+        E: From<LearnerError>,
+        F: FnOnce(&mut ReplayRestore<'_>) -> Result<(), E>,
+    {
         let mut l = Learner::new(cfg, sac_cfg, layout, device)?;
-        l.sac.load_state_bytes(&ck.sac_state)?;
-        l.sac.import_replay(&ck.replay)?;
+        l.sac
+            .load_state_bytes(&ck.sac_state)
+            .map_err(LearnerError::from)?;
         let c = &ck.counters;
         if l.composer.is_some() != c.composer.is_some() {
             return Err(LearnerError::BadTransition {
                 index: 0,
                 reason: "checkpoint composer setting differs from the configuration".into(),
-            });
+            }
+            .into());
         }
+        let mut r = l
+            .sac
+            .restore_replay(&ck.replay)
+            .map_err(LearnerError::from)?;
+        fill(&mut r)?;
+        r.finish().map_err(LearnerError::from)?;
         l.composer = c.composer.clone();
         l.version = c.version;
         l.updates_at_publish = c.updates_at_publish;

@@ -17,7 +17,7 @@ use crate::optim::FlatOptimizer;
 use crate::replay::{Batch, ReplayBuffer};
 use crate::rng::{STREAM_ACT, STREAM_ACTOR_INIT, STREAM_CRITIC_INIT, STREAM_UPDATE, stream_rng};
 use crate::spec::ActorSpec;
-use crate::{Policy, ReplayExport, SacError};
+use crate::{Policy, ReplayExport, ReplayMark, ReplayRestore, SacError};
 
 /// Diagnostics of one [`Sac::update`].
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -260,9 +260,18 @@ impl Sac {
         &self.replay
     }
 
-    /// Replay contents as plain vectors (for checkpoints).
+    /// Replay contents as plain vectors, oldest first: a full copy of the ring. Incremental
+    /// checkpoints use [`ReplayBuffer::rows_since`] on [`Sac::replay`] instead, which copies
+    /// nothing.
     pub fn export_replay(&self) -> ReplayExport {
         self.replay.export()
+    }
+
+    /// Starts rebuilding the replay ring slot for slot from a checkpoint (see
+    /// [`ReplayBuffer::restore`]); the rest of the agent is restored by
+    /// [`Sac::load_state_bytes`].
+    pub fn restore_replay(&mut self, mark: &ReplayMark) -> Result<ReplayRestore<'_>, SacError> {
+        self.replay.restore(mark)
     }
 
     /// Replaces the replay contents.

@@ -53,7 +53,9 @@ pub use config::{ActorKind, OptimizerKind, SacConfig, preset};
 pub use error::SacError;
 pub use layout::ObsLayout;
 pub use policy::Policy;
-pub use replay::{Batch, ReplayBuffer, ReplayExport};
+pub use replay::{
+    Batch, ReplayBuffer, ReplayExport, ReplayMark, ReplayRestore, Rows, RowsSince,
+};
 pub use spec::{ActorSpec, concerto_features};
 
 /// The CPU device this crate is tuned for (burn's `flex` backend).

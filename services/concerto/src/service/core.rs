@@ -120,6 +120,7 @@ struct Core {
     snapshot: Arc<Mutex<Snapshot>>,
     version_tx: watch::Sender<u64>,
     replaying: bool,
+    ckpt: checkpoint::Checkpointer,
 }
 
 fn invalid(b: &v1::TransitionBatch, what: impl std::fmt::Display) -> Status {
@@ -239,24 +240,21 @@ impl Core {
     fn checkpoint(&mut self) -> Result<()> {
         let _span = tracing::info_span!("checkpoint", experiment = %self.id).entered();
         let t = Instant::now();
-        let wal_from = self.wal.rotate()?;
         let ck = self.learner.checkpoint();
-        let header = Header {
-            counters: ck.counters.clone(),
-            ledger: self.ledger.clone(),
-            wal_from,
-            best_avg_reward: self.best_avg,
-            obs_dim: 0,
-            act_dim: 0,
-            replay_len: 0,
-        };
-        checkpoint::write(&self.dir.join("checkpoint.bin"), &ck, header)?;
+        let mut header = Header::new(ck.counters.clone(), self.ledger.clone(), 0, self.best_avg);
+        if self.ckpt.is_current(&ck, &header) {
+            self.store.flush()?;
+            return Ok(());
+        }
+        header.wal_from = self.wal.rotate()?;
+        let wal_from = header.wal_from;
+        let w = self.ckpt.write(&ck, self.learner.replay(), header)?;
         self.store.flush()?;
         self.wal.prune(wal_from)?;
         self.metrics
             .checkpoint_duration
             .observe(t.elapsed().as_secs_f64());
-        tracing::info!(experiment = %self.id, updates = self.learner.sac().num_updates(), replay = ck.replay.rew.len(), secs = t.elapsed().as_secs_f64(), "checkpoint written");
+        tracing::info!(experiment = %self.id, dir = %self.dir.display(), updates = self.learner.sac().num_updates(), replay = ck.replay.len, rows = w.rows, bytes = w.bytes, secs = t.elapsed().as_secs_f64(), "checkpoint written");
         Ok(())
     }
 
@@ -313,19 +311,25 @@ pub fn start(
     let store = PolicyStore::open(&dir.join("policies"))?;
     store.set_info("experiment_spec", &spec_json(&spec))?;
     store.set_info("run_config", &cfg)?;
-    let ck_path = dir.join("checkpoint.bin");
-    let (learner, ledger, wal_from, best) = if ck_path.exists() {
-        let (ck, h) = checkpoint::read(&ck_path)?;
-        let l = Learner::restore(cfg.learner.clone(), &cfg.sac, layout, &device, &ck)
-            .context("restoring the checkpoint")?;
-        tracing::info!(experiment = %id, updates = l.sac().num_updates(), version = l.version(), replay = ck.replay.rew.len(), "checkpoint loaded");
-        (l, h.ledger, h.wal_from, h.best_avg_reward)
+    let restoring = checkpoint::Checkpointer::exists(dir)?;
+    let (learner, ledger, wal_from, best, ckpt) = if restoring {
+        let (l, h, ckpt) = checkpoint::Checkpointer::restore(
+            dir,
+            cfg.learner.clone(),
+            &cfg.sac,
+            layout,
+            &device,
+        )
+        .context("restoring the checkpoint")?;
+        tracing::info!(experiment = %id, updates = l.sac().num_updates(), version = l.version(), replay = l.replay().len(), "checkpoint loaded");
+        (l, h.ledger, h.wal_from, h.best_avg_reward, ckpt)
     } else {
         (
             Learner::new(cfg.learner.clone(), &cfg.sac, layout, &device)?,
             Ledger::default(),
             1,
             None,
+            checkpoint::Checkpointer::new(dir),
         )
     };
     let spec_actor = learner.sac().actor_spec().clone();
@@ -352,6 +356,7 @@ pub fn start(
         snapshot: snapshot.clone(),
         version_tx,
         replaying: true,
+        ckpt,
     };
     // Re-ingest what was acknowledged after the checkpoint, in the order it was acknowledged: the
     // learner is deterministic, so it reaches the same counters (and weights) as before the crash.
@@ -381,7 +386,7 @@ pub fn start(
         .policy_version
         .set(core.learner.version() as i64);
     core.refresh();
-    if replayed > 0 || !ck_path.exists() {
+    if replayed > 0 || !restoring {
         core.checkpoint()?;
     }
     let (tx, rx) = mpsc::channel(16);
