@@ -52,7 +52,9 @@ pub use config::{OptimizerKind, SacConfig, preset};
 // (no burn: what a bench host links); re-exported so that `concerto_sac::Policy` etc. still work.
 pub use concerto_policy::{ActorKind, ActorSpec, ObsLayout, Policy, PolicyError, concerto_features};
 pub use error::SacError;
-pub use replay::{Batch, ReplayBuffer, ReplayExport};
+pub use replay::{
+    Batch, ReplayBuffer, ReplayExport, ReplayMark, ReplayRestore, Rows, RowsSince,
+};
 
 /// The CPU device this crate is tuned for (burn's `flex` backend).
 pub fn cpu_device() -> Device {

@@ -20,13 +20,13 @@ use concerto_experiment::{
     Ack, BatchIn, Effects, ResolvedRun, Session, SessionBook, SessionError, SessionStatus,
     WorkerReport,
 };
-use concerto_learner::{Learner, Publication};
+use concerto_learner::Publication;
 use concerto_proto::v1;
 use concerto_store::PolicyStore;
 use prost::Message;
 use tokio::sync::{OwnedSemaphorePermit, mpsc, oneshot, watch};
 
-use super::checkpoint::{self, Header};
+use super::checkpoint::{Checkpointer, Header};
 use super::metrics::{ExperimentMetrics, Metrics};
 use super::wal::{self, Wal};
 
@@ -176,8 +176,7 @@ struct Core {
     version_tx: watch::Sender<u64>,
     checkpoint_due: Arc<AtomicBool>,
     panic_on_batch: bool,
-    /// Updates and accepted transitions at the last checkpoint: nothing new, nothing written.
-    checkpointed: Option<(u64, u64, usize)>,
+    ckpt: Checkpointer,
 }
 
 impl Core {
@@ -226,40 +225,27 @@ impl Core {
         *self.snapshot.lock().unwrap_or_else(|e| e.into_inner()) = s;
     }
 
-    /// Write a checkpoint if anything changed since the last one.
+    /// Write a checkpoint if anything changed since the last one (the checkpointer compares).
     fn checkpoint(&mut self) -> Result<()> {
-        let l = self.session.learner();
-        let mark = (
-            l.sac().num_updates(),
-            l.accepted(),
-            self.session.ledger().workers.len(),
-        );
-        if self.checkpointed == Some(mark) {
-            return Ok(());
-        }
         let _span = tracing::info_span!("checkpoint", experiment = %self.id).entered();
         let t = Instant::now();
-        let wal_from = self.wal.rotate()?;
+        let l = self.session.learner();
         let ck = l.checkpoint();
         let book = self.session.book();
-        let header = Header {
-            counters: ck.counters.clone(),
-            ledger: book.ledger,
-            reports: book.reports,
-            wal_from,
-            best_avg_reward: None,
-            obs_dim: 0,
-            act_dim: 0,
-            replay_len: 0,
-        };
-        checkpoint::write(&self.dir.join("checkpoint.bin"), &ck, header)?;
+        let mut header = Header::new(ck.counters.clone(), book.ledger, 0, book.reports);
+        if self.ckpt.is_current(&ck, &header) {
+            self.store.flush()?;
+            return Ok(());
+        }
+        header.wal_from = self.wal.rotate()?;
+        let wal_from = header.wal_from;
+        let w = self.ckpt.write(&ck, l.replay(), header)?;
         self.store.flush()?;
         self.wal.prune(wal_from)?;
-        self.checkpointed = Some(mark);
         self.metrics
             .checkpoint_duration
             .observe(t.elapsed().as_secs_f64());
-        tracing::info!(experiment = %self.id, updates = mark.0, secs = t.elapsed().as_secs_f64(), "checkpoint written");
+        tracing::info!(experiment = %self.id, updates = l.sac().num_updates(), rows = w.rows, bytes = w.bytes, secs = t.elapsed().as_secs_f64(), "checkpoint written");
         Ok(())
     }
 
@@ -320,12 +306,14 @@ impl Core {
     }
 }
 
-/// Open (create or restore) an experiment in `dir` and start its thread. Every error is this
-/// experiment's: the caller marks it failed and serves the others.
+/// Open an experiment in `dir` — a new one, or (`restore`) one this learner ran before, whose
+/// checkpoint must then exist — and start its thread. Every error is this experiment's: the
+/// caller marks it failed and serves the others.
 pub fn start(
     id: &str,
     run: ResolvedRun,
     dir: &Path,
+    restore: bool,
     opts: &Options,
     metrics: Arc<Metrics>,
 ) -> Result<Arc<Experiment>> {
@@ -337,19 +325,24 @@ pub fn start(
     let store = PolicyStore::open(&dir.join("policies"))?;
     store.set_info("run_spec", &run.spec)?;
     store.set_info("run_config", cfg)?;
-    let ck_path = dir.join("checkpoint.bin");
-    let (session, wal_from) = if ck_path.exists() {
-        let (ck, h) = checkpoint::read(&ck_path)?;
-        let l = Learner::restore(cfg.learner.clone(), &cfg.sac, layout, &device, &ck)
-            .context("restoring the checkpoint")?;
-        tracing::info!(experiment = %id, updates = l.sac().num_updates(), version = l.version(), "checkpoint loaded");
+    let restoring = Checkpointer::exists(dir)?;
+    // Every experiment is checkpointed when it is created: one without a checkpoint lost files.
+    anyhow::ensure!(
+        restoring || !restore,
+        "its checkpoint (checkpoint/state.bin) is missing"
+    );
+    let (session, wal_from, ckpt) = if restoring {
+        let (l, h, ckpt) =
+            Checkpointer::restore(dir, cfg.learner.clone(), &cfg.sac, layout, &device)
+                .context("restoring the checkpoint")?;
+        tracing::info!(experiment = %id, updates = l.sac().num_updates(), version = l.version(), replay = l.replay().len(), "checkpoint loaded");
         let book = SessionBook {
             ledger: h.ledger,
             reports: h.reports,
         };
-        (Session::from_parts(run.clone(), l, book), h.wal_from)
+        (Session::from_parts(run.clone(), l, book), h.wal_from, ckpt)
     } else {
-        (Session::new(run.clone(), &device)?, 1)
+        (Session::new(run.clone(), &device)?, 1, Checkpointer::new(dir))
     };
     let actor_spec = session.learner().sac().actor_spec().clone();
     store.set_info("actor_spec", &actor_spec)?;
@@ -374,7 +367,7 @@ pub fn start(
         version_tx,
         checkpoint_due: Arc::new(AtomicBool::new(false)),
         panic_on_batch: opts.panic_experiment.as_deref() == Some(id),
-        checkpointed: None,
+        ckpt,
     };
     // Re-ingest what was acknowledged after the checkpoint, in the order it was acknowledged: the
     // learner is deterministic, so it reaches the same counters (and weights) as before the crash.
@@ -415,15 +408,8 @@ pub fn start(
     core.version_tx.send_replace(version);
     core.metrics.policy_version.set(version as i64);
     core.refresh();
-    if replayed > 0 || !ck_path.exists() {
+    if replayed > 0 || !restoring {
         core.checkpoint()?;
-    } else {
-        let l = core.session.learner();
-        core.checkpointed = Some((
-            l.sac().num_updates(),
-            l.accepted(),
-            core.session.ledger().workers.len(),
-        ));
     }
     let (tx, rx) = mpsc::channel(16);
     let checkpoint_due = core.checkpoint_due.clone();

@@ -228,7 +228,7 @@ impl Registry {
                     &dir.join("experiment.json"),
                     &serde_json::to_vec_pretty(&run.spec)?,
                 )?;
-                core::start(&id2, run, &dir, &me.opts, me.metrics.clone())
+                core::start(&id2, run, &dir, false, &me.opts, me.metrics.clone())
             })();
             if r.is_err() {
                 let _ = std::fs::remove_dir_all(&dir);
@@ -301,7 +301,7 @@ impl Registry {
                 );
             }
         };
-        let r = core::start(id, run, dir, &self.opts, self.metrics.clone())
+        let r = core::start(id, run, dir, true, &self.opts, self.metrics.clone())
             .map_err(|e| truncate(&format!("{e:#}"), 512));
         (Some(spec), r)
     }
