@@ -10,6 +10,8 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use serde_json::Value;
 
+pub mod raw;
+
 /// The tests share two cores: run them one at a time.
 pub fn serial() -> MutexGuard<'static, ()> {
     static M: Mutex<()> = Mutex::new(());
@@ -96,10 +98,21 @@ impl Drop for Proc {
 }
 
 pub fn spawn(name: &str, args: &[String], log: &Path) -> Result<Proc> {
+    spawn_with_env(name, args, &[], log)
+}
+
+/// [`spawn`] with extra environment variables.
+pub fn spawn_with_env(
+    name: &str,
+    args: &[String],
+    env: &[(&str, &str)],
+    log: &Path,
+) -> Result<Proc> {
     let f = std::fs::File::create(log)?;
     let child = Command::new(binary())
         .args(args)
         .env("CONCERTO_LOG", "info")
+        .envs(env.iter().copied())
         .stdout(Stdio::from(f.try_clone()?))
         .stderr(Stdio::from(f))
         .spawn()
@@ -124,7 +137,21 @@ pub fn start_learner(
     checkpoint_secs: f64,
     log: &Path,
 ) -> Result<Learner> {
-    let args = vec![
+    start_learner_with(data, port, metrics_port, checkpoint_secs, log, &[], &[])
+}
+
+/// [`start_learner`] with extra learner flags (`--idle-timeout-secs 3`, ...) and environment
+/// variables (fault-injection hooks).
+pub fn start_learner_with(
+    data: &Path,
+    port: u16,
+    metrics_port: u16,
+    checkpoint_secs: f64,
+    log: &Path,
+    extra_args: &[&str],
+    env: &[(&str, &str)],
+) -> Result<Learner> {
+    let mut args: Vec<String> = vec![
         "learner".into(),
         "--listen".into(),
         format!("127.0.0.1:{port}"),
@@ -135,7 +162,8 @@ pub fn start_learner(
         "--checkpoint-secs".into(),
         checkpoint_secs.to_string(),
     ];
-    let proc = spawn("learner", &args, log)?;
+    args.extend(extra_args.iter().map(|a| a.to_string()));
+    let proc = spawn_with_env("learner", &args, env, log)?;
     Ok(Learner {
         proc,
         url: format!("http://127.0.0.1:{port}"),
