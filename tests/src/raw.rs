@@ -277,6 +277,8 @@ impl Raw {
         let channel = Endpoint::from_shared(url.to_string())?
             .connect_timeout(Duration::from_secs(3))
             .timeout(timeout)
+            // Read whatever status the server sends, however long its message: the tests judge it.
+            .http2_max_header_list_size(16 << 20)
             .connect()
             .await
             .with_context(|| format!("connecting to {url}"))?;
@@ -296,7 +298,11 @@ impl Raw {
     }
 
     /// One unary call with raw request bytes; the response's bytes.
-    pub async fn unary_bytes(&self, p: &'static str, body: impl Into<Frame>) -> Result<Bytes, Status> {
+    pub async fn unary_bytes(
+        &self,
+        p: &'static str,
+        body: impl Into<Frame>,
+    ) -> Result<Bytes, Status> {
         let mut g = self.grpc.clone();
         g.ready()
             .await
@@ -327,7 +333,11 @@ impl Raw {
             .await
             .map_err(|e| Status::unavailable(format!("test client: channel not ready: {e}")))?;
         let r = g
-            .streaming(tonic::Request::new(ReceiverStream::new(rx)), path(p), RawCodec)
+            .streaming(
+                tonic::Request::new(ReceiverStream::new(rx)),
+                path(p),
+                RawCodec,
+            )
             .await?;
         Ok((tx, r.into_inner()))
     }
@@ -394,8 +404,7 @@ pub fn spec(config_toml: &str) -> msg::ExperimentSpec {
 }
 
 /// The text of `small_config`.
-pub const SMALL_TOML: &str =
-    "[sac]\nlearning_starts = 256\nreplay_capacity = 100000\n\n[learner]\npublish_every_updates = 250\n";
+pub const SMALL_TOML: &str = "[sac]\nlearning_starts = 256\nreplay_capacity = 100000\n\n[learner]\npublish_every_updates = 250\n";
 
 /// A valid batch of `count` transitions (zero observations and actions, reward -0.1).
 pub fn batch(
@@ -604,9 +613,13 @@ pub fn files(root: &Path) -> Vec<std::path::PathBuf> {
 
 /// The value of the sample `name{labels}` (labels exactly as written) in a Prometheus text page.
 pub fn sample(page: &str, series: &str) -> Option<f64> {
-    page.lines()
-        .filter(|l| !l.starts_with('#'))
-        .find_map(|l| l.strip_prefix(series)?.strip_prefix(' ')?.trim().parse().ok())
+    page.lines().filter(|l| !l.starts_with('#')).find_map(|l| {
+        l.strip_prefix(series)?
+            .strip_prefix(' ')?
+            .trim()
+            .parse()
+            .ok()
+    })
 }
 
 /// `VmHWM` (peak resident set) of a process, in bytes.

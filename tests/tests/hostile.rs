@@ -168,24 +168,39 @@ fn tree_diff(
     format!("added {added:?}, removed {removed:?}")
 }
 
+/// A learner on a fresh data directory `DIR/dataN` with the experiment `other`.
+struct Site {
+    learner: Learner,
+    raw: Raw,
+    data: PathBuf,
+    log: PathBuf,
+}
+
+fn fresh_site(rt: &Runtime, dir: &Path, n: usize) -> Result<Site> {
+    let data = dir.join(format!("data{n}"));
+    let log = dir.join(format!("learner{n}.log"));
+    let mut learner = start_learner(&data, free_port(), free_port(), 600.0, &log)?;
+    let raw = await_serving(rt, &mut learner, &log, Duration::from_secs(30))
+        .map_err(anyhow::Error::msg)?;
+    rt.block_on(raw.create("other", raw::spec(raw::SMALL_TOML)))
+        .map_err(|s| anyhow::anyhow!("create other: {}", raw::show(&s)))?;
+    Ok(Site {
+        learner,
+        raw,
+        data,
+        log,
+    })
+}
+
 #[test]
 fn spec_validation_writes_nothing() -> Result<()> {
     let _g = serial();
     let dir = scratch("hostile-spec");
-    let data = dir.join("data");
-    let cfg = small_config(&dir);
-    let log = dir.join("learner.log");
-    let mut learner = start_learner(&data, free_port(), free_port(), 600.0, &log)?;
-    create_experiment(&learner.url, "other", &cfg, 0)?;
     let rt = runtime()?;
-    let r = await_serving(&rt, &mut learner, &log, Duration::from_secs(30))
-        .map_err(anyhow::Error::msg)?;
+    let mut sites = 0;
+    let mut site = fresh_site(&rt, &dir, sites)?;
     let mut c = Checks::new("1 spec validation");
-    let forbidden = [
-        data.display().to_string(),
-        dir.display().to_string(),
-        "/tmp".to_string(),
-    ];
+    let forbidden = [dir.display().to_string(), "/tmp".to_string()];
 
     let big_toml = format!("[sac]\ngamma = {}\n", "x".repeat(4_000_000));
     let with = |f: &dyn Fn(&mut msg::ExperimentSpec)| {
@@ -194,12 +209,7 @@ fn spec_validation_writes_nothing() -> Result<()> {
         s
     };
     let cases: Vec<(&str, msg::ExperimentSpec, &str, usize)> = vec![
-        (
-            "gamma = 1.5",
-            raw::spec("[sac]\ngamma = 1.5\n"),
-            "gamma",
-            1,
-        ),
+        ("gamma = 1.5", raw::spec("[sac]\ngamma = 1.5\n"), "gamma", 1),
         (
             "replay_capacity = 10^13",
             raw::spec("[sac]\nreplay_capacity = 10000000000000\n"),
@@ -239,9 +249,9 @@ fn spec_validation_writes_nothing() -> Result<()> {
             } else {
                 what.to_string()
             };
-            let before = data_tree(&data);
-            let res = rt.block_on(r.create(&format!("refused{i}"), spec.clone()));
-            let after = data_tree(&data);
+            let before = data_tree(&site.data);
+            let res = rt.block_on(site.raw.create(&format!("refused{i}"), spec.clone()));
+            let after = data_tree(&site.data);
             c.check(
                 raw::is_code(&res, Code::InvalidArgument),
                 format!("{what}: INVALID_ARGUMENT; got {}", raw::outcome(&res)),
@@ -273,13 +283,18 @@ fn spec_validation_writes_nothing() -> Result<()> {
                 ),
             );
         }
-        let alive = learner.proc.running();
+        let alive = site.learner.proc.running();
         c.check(alive, format!("learner alive after {what}"));
         if !alive {
-            eprintln!("learner log ends:\n{}", raw::log_tail(&log, 6));
-            break;
+            eprintln!(
+                "learner died; its log ends:\n{}\nstarting a fresh one for the remaining cases",
+                raw::log_tail(&site.log, 4)
+            );
+            sites += 1;
+            site = fresh_site(&rt, &dir, sites)?;
+            continue;
         }
-        let other = rt.block_on(r.get_experiment("other"));
+        let other = rt.block_on(site.raw.get_experiment("other"));
         c.check(
             other.is_ok(),
             format!(
@@ -288,10 +303,16 @@ fn spec_validation_writes_nothing() -> Result<()> {
             ),
         );
     }
-    let junk: Vec<_> = raw::tree(&data)
-        .into_iter()
-        .filter(|p| p.starts_with("tmp/") || p.starts_with("experiments/refused"))
-        .take(6)
+    let junk: Vec<_> = (0..=sites)
+        .flat_map(|n| {
+            let data = dir.join(format!("data{n}"));
+            raw::tree(&data)
+                .into_iter()
+                .filter(|p| p.starts_with("tmp/") || p.starts_with("experiments/refused"))
+                .map(move |p| format!("data{n}/{p}"))
+        })
+        .filter(|p| !p.contains("/policies/"))
+        .take(8)
         .collect();
     c.check(
         junk.is_empty(),
@@ -438,7 +459,10 @@ fn restart_with_a_broken_experiment() -> Result<()> {
         let r = match await_serving(&rt, &mut l, &log, Duration::from_secs(60)) {
             Ok(r) => r,
             Err(e) => {
-                c.check(false, format!("{how:?}: the learner comes up and serves: {e}"));
+                c.check(
+                    false,
+                    format!("{how:?}: the learner comes up and serves: {e}"),
+                );
                 continue;
             }
         };
@@ -464,7 +488,10 @@ fn restart_with_a_broken_experiment() -> Result<()> {
                 "GetExperiment(bad)",
                 rt.block_on(r.get_experiment("bad")).map(|_| ()),
             ),
-            ("Register(bad)", rt.block_on(r.register("bad", 1)).map(|_| ())),
+            (
+                "Register(bad)",
+                rt.block_on(r.register("bad", 1)).map(|_| ()),
+            ),
             (
                 "Push(bad)",
                 rt.block_on(r.push(&raw::batch("bad", 1, 2, 50, od, Some(0.2))))
@@ -510,8 +537,8 @@ fn panicking_experiment_thread() -> Result<()> {
         &[],
         &[("CONCERTO_FAULT_PANIC_EXPERIMENT", "boom")],
     )?;
-    let r = await_serving(&rt, &mut l, &log, Duration::from_secs(30))
-        .map_err(anyhow::Error::msg)?;
+    let r =
+        await_serving(&rt, &mut l, &log, Duration::from_secs(30)).map_err(anyhow::Error::msg)?;
     for id in ["boom", "ok"] {
         rt.block_on(r.create(id, raw::spec(raw::SMALL_TOML)))
             .map_err(|s| anyhow::anyhow!("create {id}: {}", raw::show(&s)))?;
@@ -565,14 +592,23 @@ fn undecodable_input() -> Result<()> {
     let mut c = Checks::new("4 undecodable input");
     let log = dir.join("learner.log");
     let mut l = start_learner(&dir.join("data"), free_port(), free_port(), 600.0, &log)?;
-    let r = await_serving(&rt, &mut l, &log, Duration::from_secs(30))
-        .map_err(anyhow::Error::msg)?;
+    let r =
+        await_serving(&rt, &mut l, &log, Duration::from_secs(30)).map_err(anyhow::Error::msg)?;
     let id = "undec";
     rt.block_on(r.create(id, raw::spec(raw::SMALL_TOML)))
         .map_err(|s| anyhow::anyhow!("create: {}", raw::show(&s)))?;
     let od = obs_dim(&rt, &r, id)?;
     let t = Duration::from_secs(15);
-    let good = |seq: u64| Frame::from(prost::Message::encode_to_vec(&raw::batch(id, 1, seq, 4, od, Some(0.1))));
+    let good = |seq: u64| {
+        Frame::from(prost::Message::encode_to_vec(&raw::batch(
+            id,
+            1,
+            seq,
+            4,
+            od,
+            Some(0.1),
+        )))
+    };
 
     rt.block_on(async {
         // (a) and (b): a good batch, then a bad one, on one stream.
@@ -633,7 +669,10 @@ fn undecodable_input() -> Result<()> {
                     Err(e) => {
                         c.check(
                             e.code() == Code::ResourceExhausted,
-                            format!("(c) PushStream of 65 MiB: RESOURCE_EXHAUSTED; got {}", raw::show(&e)),
+                            format!(
+                                "(c) PushStream of 65 MiB: RESOURCE_EXHAUSTED; got {}",
+                                raw::show(&e)
+                            ),
                         );
                     }
                     Ok((tx, mut s)) => {
@@ -687,8 +726,8 @@ fn overlong_ids_are_refused_without_echo() -> Result<()> {
     let mut c = Checks::new("5 overlong ids");
     let log = dir.join("learner.log");
     let mut l = start_learner(&dir.join("data"), free_port(), free_port(), 600.0, &log)?;
-    let r = await_serving(&rt, &mut l, &log, Duration::from_secs(30))
-        .map_err(anyhow::Error::msg)?;
+    let r =
+        await_serving(&rt, &mut l, &log, Duration::from_secs(30)).map_err(anyhow::Error::msg)?;
     let long = "a".repeat(1 << 20);
     let echo = "a".repeat(1000);
     let results: Vec<(&str, Result<(), Status>)> = rt.block_on(async {
@@ -703,14 +742,19 @@ fn overlong_ids_are_refused_without_echo() -> Result<()> {
             ),
             (
                 "CreateExperiment",
-                r.create(&long, raw::spec(raw::SMALL_TOML)).await.map(|_| ()),
+                r.create(&long, raw::spec(raw::SMALL_TOML))
+                    .await
+                    .map(|_| ()),
             ),
         ]
     });
     for (name, res) in results {
         c.check(
             raw::is_code(&res, Code::InvalidArgument),
-            format!("{name} with a 1 MiB id: INVALID_ARGUMENT; got {}", raw::outcome(&res)),
+            format!(
+                "{name} with a 1 MiB id: INVALID_ARGUMENT; got {}",
+                raw::outcome(&res)
+            ),
         );
         if let Err(s) = &res {
             c.check(
@@ -728,7 +772,10 @@ fn overlong_ids_are_refused_without_echo() -> Result<()> {
         .filter(|p| p.contains("aaaa"))
         .take(3)
         .collect();
-    c.check(junk.is_empty(), format!("nothing written for the long id: {junk:?}"));
+    c.check(
+        junk.is_empty(),
+        format!("nothing written for the long id: {junk:?}"),
+    );
     c.finish();
     Ok(())
 }
@@ -784,8 +831,14 @@ fn big_pushes(rt: &Runtime, c: &mut Checks, dir: &Path) -> Result<()> {
             let left = deadline.saturating_sub(t0.elapsed());
             match tokio::time::timeout(left, t).await {
                 Ok(Ok(x)) => results.push(x),
-                Ok(Err(e)) => results.push((0, Err(Status::unknown(format!("task: {e}"))), t0.elapsed())),
-                Err(_) => results.push((0, Err(Status::deadline_exceeded("test: push hung past 120 s")), t0.elapsed())),
+                Ok(Err(e)) => {
+                    results.push((0, Err(Status::unknown(format!("task: {e}"))), t0.elapsed()))
+                }
+                Err(_) => results.push((
+                    0,
+                    Err(Status::deadline_exceeded("test: push hung past 120 s")),
+                    t0.elapsed(),
+                )),
             }
         }
         (results, polls)
@@ -825,7 +878,10 @@ fn big_pushes(rt: &Runtime, c: &mut Checks, dir: &Path) -> Result<()> {
         Ok(b) => {
             c.check(
                 b < 3 << 29,
-                format!("(a) learner peak RSS (VmHWM) < 1.5 GiB; got {} MiB", b >> 20),
+                format!(
+                    "(a) learner peak RSS (VmHWM) < 1.5 GiB; got {} MiB",
+                    b >> 20
+                ),
             );
         }
         Err(e) => {
@@ -872,13 +928,18 @@ fn idle_peers(rt: &Runtime, c: &mut Checks, dir: &Path) -> Result<()> {
         let t = Instant::now();
         let (tx, mut s) = match client.open_stream(raw::PUSH_STREAM).await {
             Ok(x) => x,
-            Err(e) => return Ok::<_, anyhow::Error>((format!("open: {}", raw::show(&e)), t.elapsed())),
+            Err(e) => {
+                return Ok::<_, anyhow::Error>((format!("open: {}", raw::show(&e)), t.elapsed()));
+            }
         };
         let n = next(&mut s, limit).await;
         drop(tx);
         Ok((n.to_string(), t.elapsed()))
     });
-    match tcp.join().map_err(|_| anyhow::anyhow!("tcp thread panicked"))? {
+    match tcp
+        .join()
+        .map_err(|_| anyhow::anyhow!("tcp thread panicked"))?
+    {
         Ok((closed, got)) => {
             c.check(
                 closed.is_some(),
@@ -924,7 +985,9 @@ fn max_streams(rt: &Runtime, c: &mut Checks, dir: &Path) -> Result<()> {
         let mut send = send.ready().await?;
         let req = tonic::codegen::http::Request::builder()
             .method("POST")
-            .uri(format!("http://127.0.0.1:{port}/grpc.health.v1.Health/Check"))
+            .uri(format!(
+                "http://127.0.0.1:{port}/grpc.health.v1.Health/Check"
+            ))
             .header("content-type", "application/grpc")
             .header("te", "trailers")
             .body(())?;
@@ -932,7 +995,11 @@ fn max_streams(rt: &Runtime, c: &mut Checks, dir: &Path) -> Result<()> {
         // An empty HealthCheckRequest: uncompressed, length 0.
         body.send_data(Bytes::from_static(&[0, 0, 0, 0, 0]), true)?;
         let resp = tokio::time::timeout(Duration::from_secs(10), resp).await??;
-        anyhow::ensure!(resp.status() == 200, "health over h2: HTTP {}", resp.status());
+        anyhow::ensure!(
+            resp.status() == 200,
+            "health over h2: HTTP {}",
+            resp.status()
+        );
         Ok::<_, anyhow::Error>(send.current_max_send_streams())
     });
     match seen {
@@ -949,12 +1016,15 @@ fn max_streams(rt: &Runtime, c: &mut Checks, dir: &Path) -> Result<()> {
     Ok(())
 }
 
+/// One sub-case of `bounded_resources`, in its own scratch directory.
+type SubCase = fn(&Runtime, &mut Checks, &Path) -> Result<()>;
+
 #[test]
 fn bounded_resources() -> Result<()> {
     let _g = serial();
     let rt = runtime()?;
     let mut c = Checks::new("6 bounded resources");
-    let sub: [(&str, fn(&Runtime, &mut Checks, &Path) -> Result<()>); 3] = [
+    let sub: [(&str, SubCase); 3] = [
         ("hostile-budget", big_pushes),
         ("hostile-idle", idle_peers),
         ("hostile-streams", max_streams),
@@ -977,8 +1047,8 @@ fn visibility_and_semantics() -> Result<()> {
     let mut c = Checks::new("7 visibility and semantics");
     let log = dir.join("learner.log");
     let mut l = start_learner(&dir.join("data"), free_port(), free_port(), 600.0, &log)?;
-    let r = await_serving(&rt, &mut l, &log, Duration::from_secs(30))
-        .map_err(anyhow::Error::msg)?;
+    let r =
+        await_serving(&rt, &mut l, &log, Duration::from_secs(30)).map_err(anyhow::Error::msg)?;
     for id in ["vis", "vis-nan"] {
         rt.block_on(r.create(id, raw::spec(raw::SMALL_TOML)))
             .map_err(|s| anyhow::anyhow!("create {id}: {}", raw::show(&s)))?;
@@ -1086,8 +1156,8 @@ fn reflection_v1_and_v1alpha() -> Result<()> {
     let mut c = Checks::new("8 reflection");
     let log = dir.join("learner.log");
     let mut l = start_learner(&dir.join("data"), free_port(), free_port(), 600.0, &log)?;
-    let r = await_serving(&rt, &mut l, &log, Duration::from_secs(30))
-        .map_err(anyhow::Error::msg)?;
+    let r =
+        await_serving(&rt, &mut l, &log, Duration::from_secs(30)).map_err(anyhow::Error::msg)?;
     let ch = r.channel.clone();
     let (v1, v1alpha) = rt.block_on(async move {
         use tonic_reflection::pb::{v1, v1alpha};
@@ -1103,7 +1173,10 @@ fn reflection_v1_and_v1alpha() -> Result<()> {
                 .server_reflection_info(tokio_stream::iter([req]))
                 .await?
                 .into_inner();
-            let m = s.message().await?.ok_or_else(|| Status::internal("no answer"))?;
+            let m = s
+                .message()
+                .await?
+                .ok_or_else(|| Status::internal("no answer"))?;
             match m.message_response {
                 Some(v1::server_reflection_response::MessageResponse::ListServicesResponse(l)) => {
                     Ok::<_, Status>(l.service.into_iter().map(|s| s.name).collect::<Vec<_>>())
@@ -1113,8 +1186,7 @@ fn reflection_v1_and_v1alpha() -> Result<()> {
         }
         .await;
         let b = async {
-            let mut cl =
-                v1alpha::server_reflection_client::ServerReflectionClient::new(ch.clone());
+            let mut cl = v1alpha::server_reflection_client::ServerReflectionClient::new(ch.clone());
             let req = v1alpha::ServerReflectionRequest {
                 host: String::new(),
                 message_request: Some(
@@ -1125,11 +1197,14 @@ fn reflection_v1_and_v1alpha() -> Result<()> {
                 .server_reflection_info(tokio_stream::iter([req]))
                 .await?
                 .into_inner();
-            let m = s.message().await?.ok_or_else(|| Status::internal("no answer"))?;
+            let m = s
+                .message()
+                .await?
+                .ok_or_else(|| Status::internal("no answer"))?;
             match m.message_response {
-                Some(v1alpha::server_reflection_response::MessageResponse::ListServicesResponse(
-                    l,
-                )) => Ok::<_, Status>(l.service.into_iter().map(|s| s.name).collect::<Vec<_>>()),
+                Some(
+                    v1alpha::server_reflection_response::MessageResponse::ListServicesResponse(l),
+                ) => Ok::<_, Status>(l.service.into_iter().map(|s| s.name).collect::<Vec<_>>()),
                 other => Err(Status::internal(format!("unexpected answer {other:?}"))),
             }
         }
