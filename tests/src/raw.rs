@@ -636,6 +636,24 @@ pub fn peak_rss(pid: u32) -> Result<u64> {
     Ok(kb * 1024)
 }
 
+/// Why a process ended, from its log: the lines that say `panicked`, `memory allocation` or
+/// `error` (at most 3), else the last 6 lines.
+pub fn log_reason(p: &Path) -> String {
+    let s = std::fs::read_to_string(p).unwrap_or_default();
+    let hits: Vec<&str> = s
+        .lines()
+        .filter(|l| {
+            l.contains("panicked") || l.contains("memory allocation") || l.starts_with("error")
+        })
+        .take(3)
+        .collect();
+    if hits.is_empty() {
+        log_tail(p, 6)
+    } else {
+        hits.join("\n")
+    }
+}
+
 /// The last `n` lines of a log file.
 pub fn log_tail(p: &Path, n: usize) -> String {
     let s = std::fs::read_to_string(p).unwrap_or_default();

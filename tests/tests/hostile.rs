@@ -56,7 +56,7 @@ fn await_serving(
         if !l.proc.running() {
             return Err(format!(
                 "learner exited before serving; its log ends:\n{}",
-                raw::log_tail(log, 6)
+                raw::log_reason(log)
             ));
         }
         if let Ok(r) = rt.block_on(raw::connect_serving(&l.url, Duration::from_millis(200))) {
@@ -65,7 +65,7 @@ fn await_serving(
         if t.elapsed() > timeout {
             return Err(format!(
                 "learner not serving within {timeout:?}; its log ends:\n{}",
-                raw::log_tail(log, 6)
+                raw::log_reason(log)
             ));
         }
         std::thread::sleep(Duration::from_millis(100));
@@ -283,18 +283,21 @@ fn spec_validation_writes_nothing() -> Result<()> {
                 ),
             );
         }
-        let alive = site.learner.proc.running();
+        // A learner that aborts may take a moment to exit (it prints a backtrace): when `other`
+        // does not answer, wait for the process to go before calling it alive.
+        let other = rt.block_on(site.raw.get_experiment("other"));
+        let alive =
+            other.is_ok() || !wait_until(Duration::from_secs(10), || !site.learner.proc.running());
         c.check(alive, format!("learner alive after {what}"));
         if !alive {
             eprintln!(
                 "learner died; its log ends:\n{}\nstarting a fresh one for the remaining cases",
-                raw::log_tail(&site.log, 4)
+                raw::log_reason(&site.log)
             );
             sites += 1;
             site = fresh_site(&rt, &dir, sites)?;
             continue;
         }
-        let other = rt.block_on(site.raw.get_experiment("other"));
         c.check(
             other.is_ok(),
             format!(
