@@ -3,6 +3,8 @@
 //! core's types (concerto-policy's: no burn behind them). The only crate (besides the service code
 //! and concerto-client) that knows protobuf.
 
+pub mod codec;
+
 #[allow(clippy::all, clippy::pedantic)]
 pub mod v1 {
     tonic::include_proto!("concerto.v1");

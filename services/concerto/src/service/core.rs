@@ -166,7 +166,6 @@ fn publish(
 
 struct Core {
     id: String,
-    dir: PathBuf,
     session: Session,
     store: PolicyStore,
     wal: Wal,
@@ -357,7 +356,6 @@ pub fn start(
     let failure = Arc::new(Mutex::new(None));
     let mut core = Core {
         id: id.to_string(),
-        dir: dir.to_path_buf(),
         session,
         store: store.clone(),
         wal: Wal::open(&wal_dir, next_segment, opts.wal)?,

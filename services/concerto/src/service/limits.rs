@@ -118,6 +118,7 @@ impl Budget {
         self.permits.clone().acquire_many_owned(n).await.ok()
     }
 
+    #[cfg(test)]
     pub fn available(&self) -> usize {
         self.permits.available_permits()
     }
