@@ -3,11 +3,11 @@
 
 use std::time::Duration;
 
+use concerto_policy::{ActorSpec, Policy};
 use concerto_proto::v1;
 use concerto_proto::v1::experiment_service_client::ExperimentServiceClient;
 use concerto_proto::v1::learner_service_client::LearnerServiceClient;
 use concerto_proto::v1::policy_service_client::PolicyServiceClient;
-use concerto_policy::{ActorSpec, Policy};
 use rand::Rng;
 use tonic::metadata::{Ascii, MetadataValue};
 use tonic::service::Interceptor;

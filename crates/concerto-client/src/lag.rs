@@ -47,7 +47,13 @@ impl LagWindow {
     pub fn max(&self) -> u64 {
         let half = usize::try_from(self.seen - self.seen / 2).unwrap_or(usize::MAX);
         let take = half.min(self.recent.len());
-        self.recent.iter().rev().take(take).copied().max().unwrap_or(0)
+        self.recent
+            .iter()
+            .rev()
+            .take(take)
+            .copied()
+            .max()
+            .unwrap_or(0)
     }
 
     /// Lags kept (at most the capacity).

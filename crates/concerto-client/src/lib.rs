@@ -27,13 +27,13 @@ mod policy_watch;
 mod sequence;
 mod uploader;
 
+/// What cuts a host's transitions into [`Batch`]es (one policy version each, metrics attached).
+pub use concerto_policy::Batcher;
 pub use config::{ClientConfig, ClientTls, read_token};
 pub use connection::{Connector, LearnerClient, Registration, backoff};
 pub use error::ClientError;
 pub use policy_watch::{PolicySlot, watch_policies};
 pub use uploader::{Batch, UploadConfig, UploadStatus, Uploader};
-/// What cuts a host's transitions into [`Batch`]es (one policy version each, metrics attached).
-pub use concerto_policy::Batcher;
 
 /// The generated protocol, for callers that need a message type (experiment status, spec).
 pub use concerto_proto::v1;

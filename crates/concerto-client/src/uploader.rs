@@ -511,7 +511,11 @@ mod tests {
                 assert_eq!(up.status().max_version_lag, 10, "in the second half of 8");
             }
             if k == 10 {
-                assert_eq!(up.status().max_version_lag, 3, "5 is in the first half of 10");
+                assert_eq!(
+                    up.status().max_version_lag,
+                    3,
+                    "5 is in the first half of 10"
+                );
             }
         }
         assert_eq!(up.status().acked_batches, n);

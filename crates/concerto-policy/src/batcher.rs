@@ -112,7 +112,9 @@ mod tests {
         let mut b = Batcher::new(3).unwrap();
         assert!(b.push(t(1, 0.0), &m).is_none());
         assert!(b.push(t(1, 1.0), &m).is_none());
-        let out = b.push(t(1, 2.0), &m).expect("third transition fills the batch");
+        let out = b
+            .push(t(1, 2.0), &m)
+            .expect("third transition fills the batch");
         assert_eq!(rewards(&out), vec![0.0, 1.0, 2.0]);
         assert_eq!(out.policy_version, 1);
         assert!(b.is_empty());
@@ -131,9 +133,15 @@ mod tests {
         let mut b = Batcher::new(4).unwrap();
         assert!(b.push(t(1, 0.0), &m).is_none());
         assert!(b.push(t(1, 1.0), &m).is_none());
-        let out = b.push(t(2, 2.0), &m).expect("a new version cuts the old one's batch");
+        let out = b
+            .push(t(2, 2.0), &m)
+            .expect("a new version cuts the old one's batch");
         assert_eq!((out.policy_version, rewards(&out)), (1, vec![0.0, 1.0]));
-        assert_eq!(b.len(), 1, "the new version's transition starts the next batch");
+        assert_eq!(
+            b.len(),
+            1,
+            "the new version's transition starts the next batch"
+        );
         // Size 2: the version cut and the new transition do not fill a second batch at once.
         let mut two = Batcher::new(2).unwrap();
         assert!(two.push(t(1, 0.0), &m).is_none());
@@ -172,7 +180,10 @@ mod tests {
         assert_eq!(out.avg_reward, Some(0.375));
         assert_eq!(out.env_steps, 2);
         assert_eq!(out.progress, m.progress());
-        assert_eq!((out.progress.terminations, out.progress.damage_events), (1, 1));
+        assert_eq!(
+            (out.progress.terminations, out.progress.damage_events),
+            (1, 1)
+        );
         assert!(out.progress.first500_mean_abs_error_deg.is_some());
         // A later step changes what the next batch carries, not what was cut.
         m.record(1.0, &[0.0; 4], false);

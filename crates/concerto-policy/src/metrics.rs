@@ -187,7 +187,11 @@ mod tests {
         }
         for k in 0..EDGE_STEPS {
             let big = k == 0;
-            let e = if big { [100.0 * DEG, 0.0, 0.0, 0.0] } else { [-2.0 * DEG; 4] };
+            let e = if big {
+                [100.0 * DEG, 0.0, 0.0, 0.0]
+            } else {
+                [-2.0 * DEG; 4]
+            };
             m.record(0.0, &e, big);
         }
         assert!((m.first500().unwrap() - 10.0).abs() < 1e-9);

@@ -223,7 +223,10 @@ mod tests {
         let p = Policy::from_weights(&s, &w).unwrap();
         assert_eq!(p.act(&[0.0; 3], None::<&mut StdRng>), [0.0; 4]);
         let mut out = [0.0; 4];
-        assert!(p.act_into(&[0.0; 3], None::<&mut StdRng>, &mut out).is_err());
+        assert!(
+            p.act_into(&[0.0; 3], None::<&mut StdRng>, &mut out)
+                .is_err()
+        );
         let mut short = [0.0; 3];
         let obs = vec![0.0; s.layout.obs_dim()];
         assert!(p.act_into(&obs, None::<&mut StdRng>, &mut short).is_err());

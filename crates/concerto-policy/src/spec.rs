@@ -76,7 +76,9 @@ impl ActorSpec {
             return Err(PolicyError::Config("concerto_hidden must be >= 1".into()));
         }
         if self.log_std_min.partial_cmp(&self.log_std_max) != Some(std::cmp::Ordering::Less) {
-            return Err(PolicyError::Config("log_std_min must be < log_std_max".into()));
+            return Err(PolicyError::Config(
+                "log_std_min must be < log_std_max".into(),
+            ));
         }
         Ok(())
     }
@@ -235,7 +237,11 @@ mod tests {
         concerto_features(&layout, &obs, &mut want).unwrap();
         for j in 0..f {
             let got: f32 = (0..d).map(|i| obs[i] * m[i * f + j]).sum();
-            assert!((got - want[j]).abs() < 1e-6, "feature {j}: {got} vs {}", want[j]);
+            assert!(
+                (got - want[j]).abs() < 1e-6,
+                "feature {j}: {got} vs {}",
+                want[j]
+            );
         }
     }
 
@@ -275,7 +281,10 @@ mod tests {
                 ..spec.clone()
             },
         ] {
-            assert!(matches!(bad.validate(), Err(PolicyError::Config(_))), "{bad:?}");
+            assert!(
+                matches!(bad.validate(), Err(PolicyError::Config(_))),
+                "{bad:?}"
+            );
         }
     }
 }

@@ -50,7 +50,9 @@ pub use burn::tensor::Device;
 pub use config::{OptimizerKind, SacConfig, preset};
 // The actor's description, flat weight order and plain-f32 inference live in concerto-policy
 // (no burn: what a bench host links); re-exported so that `concerto_sac::Policy` etc. still work.
-pub use concerto_policy::{ActorKind, ActorSpec, ObsLayout, Policy, PolicyError, concerto_features};
+pub use concerto_policy::{
+    ActorKind, ActorSpec, ObsLayout, Policy, PolicyError, concerto_features,
+};
 pub use error::SacError;
 pub use replay::{Batch, ReplayBuffer, ReplayExport};
 

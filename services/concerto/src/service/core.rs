@@ -168,11 +168,14 @@ impl Core {
         self.ledger.record(b.worker_id, b.sequence, n);
         let r = self.reports.entry(b.worker_id).or_default();
         r.policy_version = b.policy_version;
-        if b.avg_reward.is_finite() {
-            r.avg_reward = Some(b.avg_reward);
+        // Unset, NaN or infinite: none (the worker has no average yet); keep the last one.
+        let avg = concerto_proto::avg_reward(b);
+        if avg.is_some() {
+            r.avg_reward = avg;
         }
+        // `worker_batch` takes an f64 and skips a non-finite one: NaN stands for none there.
         self.metrics
-            .worker_batch(b.worker_id, n as u64, b.avg_reward, b.env_steps);
+            .worker_batch(b.worker_id, n as u64, avg.unwrap_or(f64::NAN), b.env_steps);
         let ack = v1::PushAck {
             worker_id: b.worker_id,
             sequence: b.sequence,

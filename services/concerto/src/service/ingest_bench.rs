@@ -121,8 +121,9 @@ async fn bench(a: IngestBench) -> Result<()> {
                 reward: vec![-0.2; n],
                 next_obs: (0..n * od).map(|i| (i % 89) as f32 * 0.01).collect(),
                 done: vec![false; n],
-                avg_reward: 0.2,
+                avg_reward: Some(0.2),
                 env_steps: 0,
+                progress: None,
             };
             let (tx, rx) = tokio::sync::mpsc::channel(8);
             let mut client = LearnerServiceClient::new(ch).max_encoding_message_size(64 << 20);

@@ -15,7 +15,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use concerto_client::{Batch, PolicySlot, UploadConfig, UploadStatus, Uploader, watch_policies};
+use concerto_client::{
+    Batch, Batcher, PolicySlot, UploadConfig, UploadStatus, Uploader, watch_policies,
+};
 use concerto_rollout::{Worker, evaluate};
 use serde::Serialize;
 use tokio::sync::mpsc;
@@ -87,7 +89,8 @@ fn write_status(path: &Option<PathBuf>, s: &WorkerStatusFile) {
     }
 }
 
-/// The bench thread: steps the worker, swaps policies between slots, hands batches on.
+/// The bench thread: steps the worker, swaps policies between slots, hands batches on (cut by
+/// the [`Batcher`]: at `batch` transitions or at a policy version change, metrics attached).
 #[allow(clippy::too_many_arguments)]
 fn bench_thread(
     mut w: Worker,
@@ -101,21 +104,9 @@ fn bench_thread(
 ) -> Result<BenchEnd> {
     let mut m = RunMetrics::new(target);
     let mut buf = Vec::new();
-    let mut pending: Vec<concerto_rollout::Transition> = Vec::with_capacity(batch);
+    let mut batcher = Batcher::new(batch)?;
     let mut have = 0u64;
     let mut step = 0u64;
-    let flush = |pending: &mut Vec<concerto_rollout::Transition>, m: &RunMetrics| -> bool {
-        if pending.is_empty() {
-            return true;
-        }
-        let o = Batch {
-            policy_version: pending[0].policy_version,
-            transitions: std::mem::take(pending),
-            avg_reward: m.avg().unwrap_or(f64::NAN),
-            env_steps: m.env_steps,
-        };
-        tx.blocking_send(o).is_ok()
-    };
     while (steps == 0 || step < steps) && !stop.load(Ordering::Relaxed) {
         // Between slots: swap in a newer policy if one arrived.
         if let Some((p, v)) = slot.take_newer(have) {
@@ -123,27 +114,24 @@ fn bench_thread(
             have = v;
         }
         let report = w.step(&mut buf)?;
-        m.record(&report);
+        m.record(report.cost, &report.errors, report.terminated);
         step += 1;
         for t in buf.drain(..) {
-            if pending
-                .first()
-                .is_some_and(|p| p.policy_version != t.policy_version)
-                && !flush(&mut pending, &m)
+            // A closed channel: the upload ended; so does the bench.
+            if let Some(b) = batcher.push(t, &m)
+                && tx.blocking_send(b).is_err()
             {
                 return Ok(BenchEnd { metrics: m });
             }
-            pending.push(t);
-        }
-        if pending.len() >= batch && !flush(&mut pending, &m) {
-            return Ok(BenchEnd { metrics: m });
         }
         if step.is_multiple_of(1024) {
             env_steps.store(step, Ordering::Relaxed);
         }
     }
     env_steps.store(step, Ordering::Relaxed);
-    flush(&mut pending, &m);
+    if let Some(b) = batcher.flush(&m) {
+        let _ = tx.blocking_send(b);
+    }
     Ok(BenchEnd { metrics: m })
 }
 

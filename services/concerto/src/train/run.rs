@@ -150,7 +150,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
     for step in 0..a.steps {
         let w = &mut workers[(step % u64::from(a.workers)) as usize];
         let report = w.step(&mut buf)?;
-        m.record(&report);
+        m.record(report.cost, &report.errors, report.terminated);
         if report.terminated {
             writeln!(term_log, "{},{}", step + 1, w.id())?;
         }
