@@ -75,7 +75,8 @@ mod tests {
         let lags = [9, 1, 0, 2, 1, 0, 0];
         for (i, &l) in lags.iter().enumerate() {
             w.push(l);
-            let want = lags[..=i][(i + 1) / 2..].iter().copied().max().unwrap();
+            let seen = &lags[..=i];
+            let want = seen[seen.len() / 2..].iter().copied().max().unwrap();
             assert_eq!(w.max(), want, "after {} lags", i + 1);
         }
     }

@@ -35,6 +35,10 @@ pub struct BenchProgress {
     pub terminations: u64,
 }
 
+/// A run's score, step by step ([`RunMetrics::record`]): eq (99)'s running average `mean(r)`
+/// over the last [`AVG_WINDOW`] steps and its best full-window value, the steps until it beat
+/// the target, the first / last [`EDGE_STEPS`] steps' mean |E|, terminations, damage events and
+/// the per-wing error of the current metrics row.
 #[derive(Debug, Clone)]
 pub struct RunMetrics {
     window: VecDeque<f64>,
