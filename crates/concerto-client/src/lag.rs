@@ -47,7 +47,13 @@ impl LagWindow {
     pub fn max(&self) -> u64 {
         let half = usize::try_from(self.seen - self.seen / 2).unwrap_or(usize::MAX);
         let take = half.min(self.recent.len());
-        self.recent.iter().rev().take(take).copied().max().unwrap_or(0)
+        self.recent
+            .iter()
+            .rev()
+            .take(take)
+            .copied()
+            .max()
+            .unwrap_or(0)
     }
 
     /// Lags kept (at most the capacity).
@@ -69,7 +75,8 @@ mod tests {
         let lags = [9, 1, 0, 2, 1, 0, 0];
         for (i, &l) in lags.iter().enumerate() {
             w.push(l);
-            let want = lags[..=i][(i + 1) / 2..].iter().copied().max().unwrap();
+            let seen = &lags[..=i];
+            let want = seen[seen.len() / 2..].iter().copied().max().unwrap();
             assert_eq!(w.max(), want, "after {} lags", i + 1);
         }
     }

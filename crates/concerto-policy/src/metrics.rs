@@ -35,6 +35,10 @@ pub struct BenchProgress {
     pub terminations: u64,
 }
 
+/// A run's score, step by step ([`RunMetrics::record`]): eq (99)'s running average `mean(r)`
+/// over the last [`AVG_WINDOW`] steps and its best full-window value, the steps until it beat
+/// the target, the first / last [`EDGE_STEPS`] steps' mean |E|, terminations, damage events and
+/// the per-wing error of the current metrics row.
 #[derive(Debug, Clone)]
 pub struct RunMetrics {
     window: VecDeque<f64>,
@@ -187,7 +191,11 @@ mod tests {
         }
         for k in 0..EDGE_STEPS {
             let big = k == 0;
-            let e = if big { [100.0 * DEG, 0.0, 0.0, 0.0] } else { [-2.0 * DEG; 4] };
+            let e = if big {
+                [100.0 * DEG, 0.0, 0.0, 0.0]
+            } else {
+                [-2.0 * DEG; 4]
+            };
             m.record(0.0, &e, big);
         }
         assert!((m.first500().unwrap() - 10.0).abs() < 1e-9);
