@@ -64,7 +64,8 @@ fn bad_batches_are_refused_with_the_right_code() -> anyhow::Result<()> {
             reward: vec![-0.1; 2],
             next_obs: vec![0.0; 2 * od],
             done: vec![false; 2],
-            avg_reward: 0.1,
+            avg_reward: Some(0.1),
+            progress: None,
             env_steps: 4,
         };
         let mut short = good(1);

@@ -186,36 +186,8 @@ impl Core {
         }
         let report = worker_report(b);
         let flat = concerto_proto::as_flat(b);
-<<<<<<< HEAD
         let batch = BatchIn {
             worker: b.worker_id,
-=======
-        flat.validate(self.learner.obs_dim(), 4)
-            .map_err(|e| invalid(b, e))?;
-        if !self.replaying {
-            // One reused buffer: a fresh ~300 B-per-transition Vec per batch costs page faults.
-            self.wal_buf.clear();
-            b.encode(&mut self.wal_buf)
-                .map_err(|e| Status::internal(format!("encoding the batch: {e}")))?;
-            self.wal
-                .append(&self.wal_buf)
-                .map_err(|e| Status::unavailable(format!("write-ahead log: {e:#}")))?;
-        }
-        let n = self.learner.ingest_flat(&flat).map_err(|e| invalid(b, e))?;
-        self.ledger.record(b.worker_id, b.sequence, n);
-        let r = self.reports.entry(b.worker_id).or_default();
-        r.policy_version = b.policy_version;
-        // Unset, NaN or infinite: none (the worker has no average yet); keep the last one.
-        let avg = concerto_proto::avg_reward(b);
-        if avg.is_some() {
-            r.avg_reward = avg;
-        }
-        // `worker_batch` takes an f64 and skips a non-finite one: NaN stands for none there.
-        self.metrics
-            .worker_batch(b.worker_id, n as u64, avg.unwrap_or(f64::NAN), b.env_steps);
-        let ack = v1::PushAck {
-            worker_id: b.worker_id,
->>>>>>> policy-split
             sequence: b.sequence,
             policy_version: b.policy_version,
             flat,

@@ -15,15 +15,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-<<<<<<< HEAD
 use concerto_experiment::{Aggregate, RunConfig, Summary, WorkerReport, paper};
 use concerto_policy::{Batch, Batcher, RunMetrics};
 use concerto_client::{PolicySlot, UploadConfig, UploadStatus, Uploader, watch_policies};
-=======
-use concerto_client::{
-    Batch, Batcher, PolicySlot, UploadConfig, UploadStatus, Uploader, watch_policies,
-};
->>>>>>> policy-split
 use concerto_rollout::{Worker, evaluate};
 use serde::Serialize;
 use tokio::sync::mpsc;
@@ -92,8 +86,7 @@ fn write_status(path: &Option<PathBuf>, s: &WorkerStatusFile) {
     }
 }
 
-/// The bench thread: steps the worker, swaps policies between slots, hands batches on (cut by
-/// the [`Batcher`]: at `batch` transitions or at a policy version change, metrics attached).
+/// The bench thread: steps the worker, swaps policies between slots, hands batches on.
 #[allow(clippy::too_many_arguments)]
 fn bench_thread(
     mut w: Worker,
@@ -108,10 +101,6 @@ fn bench_thread(
     let mut m = RunMetrics::new(target);
     let mut batcher = Batcher::new(batch)?;
     let mut buf = Vec::new();
-<<<<<<< HEAD
-=======
-    let mut batcher = Batcher::new(batch)?;
->>>>>>> policy-split
     let mut have = 0u64;
     let mut step = 0u64;
     while (steps == 0 || step < steps) && !stop.load(Ordering::Relaxed) {
@@ -124,10 +113,6 @@ fn bench_thread(
         m.record(report.cost, &report.errors, report.terminated);
         step += 1;
         for t in buf.drain(..) {
-<<<<<<< HEAD
-=======
-            // A closed channel: the upload ended; so does the bench.
->>>>>>> policy-split
             if let Some(b) = batcher.push(t, &m)
                 && tx.blocking_send(b).is_err()
             {
