@@ -3,7 +3,7 @@
 //! measured against.
 
 use concerto_control::{
-    ClassicalRate, ControlError, ControllerKind, EpisodeSummary, EpisodeStats, classical_loop,
+    ClassicalRate, ControlError, ControllerKind, EpisodeStats, EpisodeSummary, classical_loop,
 };
 use concerto_plant::{BenchRealism, Condition, PlantParams};
 

@@ -155,8 +155,15 @@ impl RunSpec {
     /// Everything the spec implies, checked against the core's `validate()`s and `limits`.
     pub fn resolve(&self, limits: &Limits) -> Result<ResolvedRun, SpecError> {
         let condition = self.condition()?;
-        let sac = concerto_sac::preset(&self.preset)
-            .map_err(|_| SpecError::new("preset", format!("must be default or paper, got `{}`", truncate(&self.preset, 64))))?;
+        let sac = concerto_sac::preset(&self.preset).map_err(|_| {
+            SpecError::new(
+                "preset",
+                format!(
+                    "must be default or paper, got `{}`",
+                    truncate(&self.preset, 64)
+                ),
+            )
+        })?;
         let doc = parse_tables(
             &self.config_toml,
             "config_toml",
@@ -166,8 +173,16 @@ impl RunSpec {
         let mut config = RunConfig {
             preset: self.preset.clone(),
             sac: merged(&sac, doc.get("sac"), "config_toml [sac]")?,
-            rollout: merged(&RolloutConfig::default(), doc.get("rollout"), "config_toml [rollout]")?,
-            learner: merged(&LearnerConfig::default(), doc.get("learner"), "config_toml [learner]")?,
+            rollout: merged(
+                &RolloutConfig::default(),
+                doc.get("rollout"),
+                "config_toml [rollout]",
+            )?,
+            learner: merged(
+                &LearnerConfig::default(),
+                doc.get("learner"),
+                "config_toml [learner]",
+            )?,
         };
         config.sac.seed = self.seed;
         config.rollout.controller = self.controller;
@@ -199,8 +214,16 @@ impl RunSpec {
             limits.max_toml_bytes,
         )?;
         let file = PlantFile {
-            plant: merged(&PlantParams::default(), plant.get("plant"), "plant_toml [plant]")?,
-            realism: merged(&BenchRealism::default(), plant.get("realism"), "plant_toml [realism]")?,
+            plant: merged(
+                &PlantParams::default(),
+                plant.get("plant"),
+                "plant_toml [plant]",
+            )?,
+            realism: merged(
+                &BenchRealism::default(),
+                plant.get("realism"),
+                "plant_toml [realism]",
+            )?,
         };
         file.plant
             .validate()
@@ -211,7 +234,10 @@ impl RunSpec {
         check(
             file.realism.actuation_delay_steps <= limits.max_delay_steps,
             "plant_toml [realism]",
-            format!("actuation_delay_steps must be <= {}", limits.max_delay_steps),
+            format!(
+                "actuation_delay_steps must be <= {}",
+                limits.max_delay_steps
+            ),
         )?;
         check_config(&config, limits)?;
         Ok(ResolvedRun {
@@ -280,14 +306,18 @@ fn check_config(c: &RunConfig, l: &Limits) -> Result<(), SpecError> {
         ro,
         format!("n_ref and m_hist must be <= {}", l.max_history),
     )?;
-    c.rollout.layout().validate().map_err(|e| SpecError::new(ro, e))?;
+    c.rollout
+        .layout()
+        .validate()
+        .map_err(|e| SpecError::new(ro, e))?;
     check(
         r.torque_scale.is_finite() && r.torque_scale > 0.0,
         ro,
         "torque_scale must be a positive number of N·m",
     )?;
     check(
-        r.supervisor_deg.is_none_or(|d| d.is_finite() && d > 0.0 && d < 90.0),
+        r.supervisor_deg
+            .is_none_or(|d| d.is_finite() && d > 0.0 && d < 90.0),
         ro,
         "supervisor_deg must be in (0, 90)",
     )?;
@@ -302,11 +332,17 @@ fn check_config(c: &RunConfig, l: &Limits) -> Result<(), SpecError> {
         "classical_clamp must be positive",
     )?;
     let s = &c.sac;
-    for (name, widths) in [("actor_hidden", &s.actor_hidden), ("critic_hidden", &s.critic_hidden)] {
+    for (name, widths) in [
+        ("actor_hidden", &s.actor_hidden),
+        ("critic_hidden", &s.critic_hidden),
+    ] {
         check(
             widths.len() <= l.max_layers && widths.iter().all(|&w| w <= l.max_width),
             sac,
-            format!("{name} must have at most {} layers of at most {} units", l.max_layers, l.max_width),
+            format!(
+                "{name} must have at most {} layers of at most {} units",
+                l.max_layers, l.max_width
+            ),
         )?;
     }
     check(
@@ -322,7 +358,10 @@ fn check_config(c: &RunConfig, l: &Limits) -> Result<(), SpecError> {
     check(
         s.updates_per_transition <= l.max_updates_per_transition,
         sac,
-        format!("updates_per_transition must be <= {}", l.max_updates_per_transition),
+        format!(
+            "updates_per_transition must be <= {}",
+            l.max_updates_per_transition
+        ),
     )?;
     let bytes = replay_bytes(s.replay_capacity, r.layout().obs_dim());
     check(
@@ -331,7 +370,10 @@ fn check_config(c: &RunConfig, l: &Limits) -> Result<(), SpecError> {
         format!(
             "replay_capacity {} needs {} of memory; at most {} MiB are allowed",
             s.replay_capacity,
-            bytes.map_or("more than 2^64 bytes".into(), |b| format!("{} MiB", b >> 20)),
+            bytes.map_or("more than 2^64 bytes".into(), |b| format!(
+                "{} MiB",
+                b >> 20
+            )),
             l.max_replay_bytes >> 20
         ),
     )?;
@@ -347,7 +389,10 @@ pub fn replay_bytes(capacity: usize, obs_dim: usize) -> Option<u64> {
 impl ResolvedRun {
     /// Replay memory this run will hold when its ring is full.
     pub fn replay_bytes(&self) -> u64 {
-        replay_bytes(self.config.sac.replay_capacity, self.config.rollout.layout().obs_dim())
-            .unwrap_or(u64::MAX)
+        replay_bytes(
+            self.config.sac.replay_capacity,
+            self.config.rollout.layout().obs_dim(),
+        )
+        .unwrap_or(u64::MAX)
     }
 }

@@ -200,8 +200,13 @@ impl Session {
 
     /// Take one batch: the whole of a worker's contribution, in the one order every run uses.
     pub fn step(&mut self, b: &BatchIn<'_>, fx: &mut impl Effects) -> Result<Ack, SessionError> {
-        let _span = tracing::debug_span!("step", worker = b.worker, seq = b.sequence, n = b.flat.count)
-            .entered();
+        let _span = tracing::debug_span!(
+            "step",
+            worker = b.worker,
+            seq = b.sequence,
+            n = b.flat.count
+        )
+        .entered();
         self.ensure_running()?;
         let reject = |reason: &str| SessionError::Rejected {
             worker: b.worker,
@@ -215,7 +220,9 @@ impl Session {
             return Ok(self.ack(b.worker, b.sequence, 0, true));
         }
         if b.flat.count == 0 {
-            return Err(reject("count is 0; a batch carries at least one transition"));
+            return Err(reject(
+                "count is 0; a batch carries at least one transition",
+            ));
         }
         b.flat
             .validate(self.learner.obs_dim(), 4)

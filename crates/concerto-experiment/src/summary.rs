@@ -107,7 +107,10 @@ impl Summary {
             });
         let vs = match (self.best_avg_reward, pid_1000hz) {
             (Some(b), Some(p)) if p > 0.0 => {
-                format!(", {:.1} % below the 1000 Hz PID's {p:.4}", (1.0 - b / p) * 100.0)
+                format!(
+                    ", {:.1} % below the 1000 Hz PID's {p:.4}",
+                    (1.0 - b / p) * 100.0
+                )
             }
             _ => String::new(),
         };

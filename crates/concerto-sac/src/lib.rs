@@ -54,9 +54,7 @@ pub use concerto_policy::{
     ActorKind, ActorSpec, ObsLayout, Policy, PolicyError, concerto_features,
 };
 pub use error::SacError;
-pub use replay::{
-    Batch, ReplayBuffer, ReplayExport, ReplayMark, ReplayRestore, Rows, RowsSince,
-};
+pub use replay::{Batch, ReplayBuffer, ReplayExport, ReplayMark, ReplayRestore, Rows, RowsSince};
 
 /// The CPU device this crate is tuned for (burn's `flex` backend).
 pub fn cpu_device() -> Device {

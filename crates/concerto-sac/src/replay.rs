@@ -363,7 +363,11 @@ impl ReplayRestore<'_> {
             )));
         }
         let r = &mut *self.ring;
-        let (i, od, ad) = ((self.next % r.capacity as u64) as usize, r.obs_dim, r.act_dim);
+        let (i, od, ad) = (
+            (self.next % r.capacity as u64) as usize,
+            r.obs_dim,
+            r.act_dim,
+        );
         r.obs[i * od..(i + 1) * od].copy_from_slice(obs);
         r.act[i * ad..(i + 1) * ad].copy_from_slice(act);
         r.rew[i] = reward;
@@ -545,7 +549,9 @@ mod tests {
     }
 
     fn rewards(rb: &ReplayBuffer, mark: u64) -> Vec<(u64, Vec<f32>)> {
-        rb.rows_since(mark).map(|r| (r.first, r.rew.to_vec())).collect()
+        rb.rows_since(mark)
+            .map(|r| (r.first, r.rew.to_vec()))
+            .collect()
     }
 
     #[test]
@@ -606,7 +612,8 @@ mod tests {
             // Both go on identically.
             let (mut a, mut b) = (a, b);
             for rb in [&mut a, &mut b] {
-                rb.push(&[9.0, 9.0], &[0.5], 9.0, &[9.0, 9.0], true).unwrap();
+                rb.push(&[9.0, 9.0], &[0.5], 9.0, &[9.0, 9.0], true)
+                    .unwrap();
             }
             assert_eq!(b.storage(), a.storage());
             assert_eq!(b.mark(), a.mark());
@@ -628,14 +635,24 @@ mod tests {
         assert!(r.finish().is_err());
         assert!(b.is_empty());
         let mut r = b.restore(&a.mark()).unwrap();
-        assert!(r.put_row(&[f32::NAN, 0.0], &[0.0], 0.0, &[0.0, 0.0], 0.0).is_err());
-        assert!(r.put_row(&[0.0, 0.0], &[0.0], 0.0, &[0.0, 0.0], 0.5).is_err());
+        assert!(
+            r.put_row(&[f32::NAN, 0.0], &[0.0], 0.0, &[0.0, 0.0], 0.0)
+                .is_err()
+        );
+        assert!(
+            r.put_row(&[0.0, 0.0], &[0.0], 0.0, &[0.0, 0.0], 0.5)
+                .is_err()
+        );
         assert!(r.put_row(&[0.0], &[0.0], 0.0, &[0.0, 0.0], 0.0).is_err());
         assert_eq!(r.next_row(), 2, "nothing taken from a bad row");
         for _ in 0..4 {
-            r.put_row(&[0.0, 0.0], &[0.0], 0.0, &[0.0, 0.0], 0.0).unwrap();
+            r.put_row(&[0.0, 0.0], &[0.0], 0.0, &[0.0, 0.0], 0.0)
+                .unwrap();
         }
-        assert!(r.put_row(&[0.0, 0.0], &[0.0], 0.0, &[0.0, 0.0], 0.0).is_err());
+        assert!(
+            r.put_row(&[0.0, 0.0], &[0.0], 0.0, &[0.0, 0.0], 0.0)
+                .is_err()
+        );
         r.finish().unwrap();
         assert_eq!(b.mark(), a.mark());
     }

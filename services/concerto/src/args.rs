@@ -129,10 +129,12 @@ impl SpecArgs {
     /// The spec, resolved; errors name the flag's file where there is one.
     pub fn resolve(&self, limits: &Limits) -> Result<ResolvedRun> {
         let spec = self.to_spec()?;
-        spec.resolve(limits).map_err(|e| match (&self.config, e.field.starts_with("config_toml")) {
-            (Some(p), true) => anyhow::anyhow!("{}: {}", p.display(), e),
-            _ => self.condition.explain(e),
-        })
+        spec.resolve(limits).map_err(
+            |e| match (&self.config, e.field.starts_with("config_toml")) {
+                (Some(p), true) => anyhow::anyhow!("{}: {}", p.display(), e),
+                _ => self.condition.explain(e),
+            },
+        )
     }
 }
 

@@ -82,7 +82,10 @@ fn condition_figure(
     let lines: Vec<(String, f64)> = [
         ("1000 Hz PID".to_string(), base("pid", 1000)),
         ("2000 Hz PID".to_string(), base("pid", 2000)),
-        ("paper PID+RL".to_string(), concerto_experiment::paper::pid_rl_value(c)),
+        (
+            "paper PID+RL".to_string(),
+            concerto_experiment::paper::pid_rl_value(c),
+        ),
     ]
     .into_iter()
     .filter_map(|(n, v)| v.map(|v| (n, v)))

@@ -307,7 +307,9 @@ impl Checkpointer {
         // is deleted by the next checkpoint.
         match self.sweep(&keep) {
             Ok(n) => out.deleted = n,
-            Err(e) => tracing::warn!(dir = %self.dir.display(), "deleting old replay segments: {e:#}"),
+            Err(e) => {
+                tracing::warn!(dir = %self.dir.display(), "deleting old replay segments: {e:#}")
+            }
         }
         Ok(out)
     }
@@ -381,7 +383,10 @@ fn write_segment(dir: &Path, replay: &ReplayBuffer, from: u64) -> Result<(Segmen
             put(&mut f, &buf)?;
         }
     }
-    ensure!(written == rows, "replay lent {written} rows, expected {rows}");
+    ensure!(
+        written == rows,
+        "replay lent {written} rows, expected {rows}"
+    );
     let body = len;
     crc.update(&body.to_le_bytes());
     let sum = crc.finalize();
@@ -751,7 +756,10 @@ mod tests {
     fn assert_same(a: &Learner, b: &Learner, what: &str) {
         let (ca, cb) = (a.checkpoint(), b.checkpoint());
         assert_eq!(ca.counters, cb.counters, "{what}: counters");
-        assert!(ca.sac_state == cb.sac_state, "{what}: SAC state bytes differ");
+        assert!(
+            ca.sac_state == cb.sac_state,
+            "{what}: SAC state bytes differ"
+        );
         assert_eq!(ca.replay, cb.replay, "{what}: replay mark");
         assert!(
             bits(a.replay().storage()) == bits(b.replay().storage()),
@@ -762,7 +770,12 @@ mod tests {
     }
 
     fn header(l: &Learner) -> Header {
-        Header::new(l.checkpoint().counters, Ledger::default(), 1, BTreeMap::new())
+        Header::new(
+            l.checkpoint().counters,
+            Ledger::default(),
+            1,
+            BTreeMap::new(),
+        )
     }
 
     fn write(w: &mut Checkpointer, l: &Learner) -> Written {
@@ -865,7 +878,15 @@ mod tests {
         let out = w.write(&ck, l.replay(), h).unwrap();
         assert!(out.written);
         assert_eq!(out.rows, 0);
-        assert_eq!(restore(d.path(), 100).unwrap().1.ledger.entry(7).last_sequence, 1);
+        assert_eq!(
+            restore(d.path(), 100)
+                .unwrap()
+                .1
+                .ledger
+                .entry(7)
+                .last_sequence,
+            1
+        );
     }
 
     /// A checkpoint with two segments (rows 0..60 and 60..100) in a fresh directory.
@@ -918,7 +939,10 @@ mod tests {
         b[n..].copy_from_slice(&sum.to_le_bytes());
         std::fs::write(&state, b).unwrap();
         let e = restore_err(d.path());
-        assert!(e.contains("state.bin") && e.contains("beyond the file"), "{e}");
+        assert!(
+            e.contains("state.bin") && e.contains("beyond the file"),
+            "{e}"
+        );
 
         // A flipped byte in a segment's rows, and in its header.
         for at in [SEG_HEAD as usize + 100, 30] {
@@ -928,7 +952,10 @@ mod tests {
             assert!(e.contains(seg_name), "{e}");
         }
         let (d, _) = two_segments();
-        flip(&segment_path(&d.path().join(DIR), 60), SEG_HEAD as usize + 100);
+        flip(
+            &segment_path(&d.path().join(DIR), 60),
+            SEG_HEAD as usize + 100,
+        );
         assert!(restore_err(d.path()).contains("CRC mismatch"));
 
         // A truncated segment.
@@ -942,7 +969,10 @@ mod tests {
             .set_len(len - 7)
             .unwrap();
         let e = restore_err(d.path());
-        assert!(e.contains("replay-00000000000000000000.seg") && e.contains("truncated"), "{e}");
+        assert!(
+            e.contains("replay-00000000000000000000.seg") && e.contains("truncated"),
+            "{e}"
+        );
 
         // A missing segment.
         let (d, _) = two_segments();
@@ -1058,7 +1088,9 @@ mod tests {
         }
         std::fs::rename(&tmp, d.path().join("checkpoint.bin")).unwrap();
         let old = t.elapsed();
-        let old_size = std::fs::metadata(d.path().join("checkpoint.bin")).unwrap().len();
+        let old_size = std::fs::metadata(d.path().join("checkpoint.bin"))
+            .unwrap()
+            .len();
         drop(e);
 
         let mut w = Checkpointer::new(d.path());

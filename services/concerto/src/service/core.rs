@@ -64,7 +64,10 @@ pub struct Experiment {
 impl Experiment {
     /// Why the experiment stopped, if it did.
     pub fn failure(&self) -> Option<String> {
-        self.failure.lock().unwrap_or_else(|e| e.into_inner()).clone()
+        self.failure
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone()
     }
 
     pub fn status(&self) -> SessionStatus {
@@ -182,7 +185,10 @@ impl Core {
     /// One batch through the session; `replaying` = re-ingesting the write-ahead log at restore.
     fn ingest(&mut self, b: &v1::TransitionBatch, replaying: bool) -> IngestReply {
         if self.panic_on_batch && !replaying {
-            panic!("fault injection: CONCERTO_FAULT_PANIC_EXPERIMENT={}", self.id);
+            panic!(
+                "fault injection: CONCERTO_FAULT_PANIC_EXPERIMENT={}",
+                self.id
+            );
         }
         let report = worker_report(b);
         let flat = concerto_proto::as_flat(b);
@@ -208,7 +214,12 @@ impl Core {
             .inc_by(self.session.learner().sac().num_updates() - before);
         match &r {
             Ok(a) if a.duplicate => m.batches_duplicate.inc(),
-            Ok(a) => m.worker_batch(b.worker_id, a.accepted as u64, report.avg_reward, b.env_steps),
+            Ok(a) => m.worker_batch(
+                b.worker_id,
+                a.accepted as u64,
+                report.avg_reward,
+                b.env_steps,
+            ),
             Err(SessionError::Rejected { .. }) => m.batches_rejected.inc(),
             Err(_) => {}
         }
@@ -341,7 +352,11 @@ pub fn start(
         };
         (Session::from_parts(run.clone(), l, book), h.wal_from, ckpt)
     } else {
-        (Session::new(run.clone(), &device)?, 1, Checkpointer::new(dir))
+        (
+            Session::new(run.clone(), &device)?,
+            1,
+            Checkpointer::new(dir),
+        )
     };
     let actor_spec = session.learner().sac().actor_spec().clone();
     store.set_info("actor_spec", &actor_spec)?;
@@ -394,7 +409,12 @@ pub fn start(
             metrics,
             ..
         } = &mut core;
-        struct Pub<'a>(&'a PolicyStore, &'a watch::Sender<u64>, &'a ExperimentMetrics, &'a str);
+        struct Pub<'a>(
+            &'a PolicyStore,
+            &'a watch::Sender<u64>,
+            &'a ExperimentMetrics,
+            &'a str,
+        );
         impl Effects for Pub<'_> {
             fn publish(&mut self, p: &Publication) -> Result<(), String> {
                 publish(self.0, self.1, self.2, self.3, p).map_err(|e| format!("{e:#}"))

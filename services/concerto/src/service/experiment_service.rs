@@ -31,7 +31,9 @@ impl ExperimentService for Experiments {
             .map_err(|e| Status::invalid_argument(format!("invalid spec: {e}")))?;
         let id = (!req.experiment_id.is_empty()).then_some(req.experiment_id);
         let experiment_id = self.0.create(spec, id).await?;
-        Ok(Response::new(v1::CreateExperimentResponse { experiment_id }))
+        Ok(Response::new(v1::CreateExperimentResponse {
+            experiment_id,
+        }))
     }
 
     #[tracing::instrument(skip_all)]

@@ -35,7 +35,9 @@ fn answer(exp: &Experiment, r: Option<IngestReply>) -> Reply {
     match r {
         Some(r) => r.map_err(|e| session_status(&e)),
         None => Err(match exp.failure() {
-            Some(f) => Status::failed_precondition(format!("experiment `{}` has failed: {f}", exp.id)),
+            Some(f) => {
+                Status::failed_precondition(format!("experiment `{}` has failed: {f}", exp.id))
+            }
             None => Status::unavailable("the experiment is shutting down; resend"),
         }),
     }
@@ -53,13 +55,14 @@ async fn hand_over(
             slot.send(Cmd::Ingest(Box::new(b), permit, reply));
             Ok(())
         }
-        Ok(Err(_)) => Err(answer(exp, None).err().unwrap_or_else(|| Status::unavailable("shutting down"))),
+        Ok(Err(_)) => Err(answer(exp, None)
+            .err()
+            .unwrap_or_else(|| Status::unavailable("shutting down"))),
         Err(_) => Err(Status::unavailable(
             "learner busy: batch not taken within 30 s; resend",
         )),
     }
 }
-
 
 #[tonic::async_trait]
 impl LearnerService for Learners {
@@ -96,9 +99,9 @@ impl LearnerService for Learners {
             .ok_or_else(|| Status::unavailable("the learner is shutting down"))?;
         let (tx, rx) = oneshot::channel();
         hand_over(&exp, b, Some(permit), tx).await?;
-        let r = tokio::time::timeout(CORE_DEADLINE, rx)
-            .await
-            .map_err(|_| Status::unavailable("learner busy: batch not stored within 30 s; resend"))?;
+        let r = tokio::time::timeout(CORE_DEADLINE, rx).await.map_err(|_| {
+            Status::unavailable("learner busy: batch not stored within 30 s; resend")
+        })?;
         Ok(Response::new(answer(&exp, r.ok())?))
     }
 

@@ -168,11 +168,20 @@ type Acquire = Pin<Box<dyn Future<Output = Option<OwnedSemaphorePermit>> + Send>
 
 enum State {
     /// Collecting the 5-byte header of the next message.
-    Header { got: usize, buf: [u8; 5] },
+    Header {
+        got: usize,
+        buf: [u8; 5],
+    },
     /// Waiting for the budget to grant the message's length.
-    Acquiring { header: [u8; 5], len: usize, wait: Acquire },
+    Acquiring {
+        header: [u8; 5],
+        len: usize,
+        wait: Acquire,
+    },
     /// Passing on the message's remaining bytes.
-    Message { left: usize },
+    Message {
+        left: usize,
+    },
     Failed,
 }
 
@@ -248,9 +257,8 @@ impl HttpBody for FrameGuard {
                     *got += n;
                     if *got == 5 {
                         let header = *buf;
-                        let len =
-                            u32::from_be_bytes([header[1], header[2], header[3], header[4]])
-                                as usize;
+                        let len = u32::from_be_bytes([header[1], header[2], header[3], header[4]])
+                            as usize;
                         if len > this.budget.max_message {
                             this.state = State::Failed;
                             return refuse(Status::resource_exhausted(format!(
@@ -366,7 +374,10 @@ mod tests {
         let body = framed(&[&[1u8; 50]]);
         let t = tokio::spawn(collect(body.clone(), 8, b.clone()));
         tokio::time::sleep(Duration::from_millis(50)).await;
-        assert!(!t.is_finished(), "50 bytes must wait while only 40 are free");
+        assert!(
+            !t.is_finished(),
+            "50 bytes must wait while only 40 are free"
+        );
         drop(held);
         assert_eq!(t.await.unwrap().unwrap(), body);
     }

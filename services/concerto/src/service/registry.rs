@@ -88,7 +88,10 @@ pub fn check_id(id: &str) -> Result<(), RegistryError> {
 #[derive(Clone)]
 enum Entry {
     Running(Arc<Experiment>),
-    Failed { spec: Option<RunSpec>, reason: String },
+    Failed {
+        spec: Option<RunSpec>,
+        reason: String,
+    },
 }
 
 pub struct Registry {
@@ -239,7 +242,9 @@ impl Registry {
         .map_err(|e| RegistryError::Internal(format!("creating the experiment: {e}")))?
         .map_err(|e| {
             tracing::error!(experiment = %id, "cannot create experiment: {e:#}");
-            RegistryError::Internal("the learner could not start the experiment (see its log)".into())
+            RegistryError::Internal(
+                "the learner could not start the experiment (see its log)".into(),
+            )
         })?;
         self.insert(id.clone(), Entry::Running(exp));
         tracing::info!(experiment = %id, "experiment created");
@@ -286,9 +291,8 @@ impl Registry {
         let path = dir.join("experiment.json");
         let spec: RunSpec = match std::fs::read(&path)
             .map_err(|e| format!("experiment.json: {e}"))
-            .and_then(|b| {
-                serde_json::from_slice(&b).map_err(|e| format!("experiment.json: {e}"))
-            }) {
+            .and_then(|b| serde_json::from_slice(&b).map_err(|e| format!("experiment.json: {e}")))
+        {
             Ok(s) => s,
             Err(e) => return (None, Err(truncate(&e, 512))),
         };

@@ -76,7 +76,6 @@ pub struct LearnerArgs {
 /// Largest request message accepted (bytes); a larger one is RESOURCE_EXHAUSTED.
 pub const MAX_MESSAGE: usize = 64 << 20;
 
-
 /// Accept connections, each wrapped in the idle timeout.
 fn incoming(
     listener: tokio::net::TcpListener,

@@ -8,7 +8,10 @@ fn four(field: &str, v: &[f64]) -> Result<Option<[f64; 4]>, SpecError> {
     match v.len() {
         0 => Ok(None),
         4 => Ok(Some([v[0], v[1], v[2], v[3]])),
-        n => Err(SpecError::new(field, format!("needs exactly four values, got {n}"))),
+        n => Err(SpecError::new(
+            field,
+            format!("needs exactly four values, got {n}"),
+        )),
     }
 }
 

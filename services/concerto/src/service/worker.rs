@@ -15,9 +15,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
+use concerto_client::{PolicySlot, UploadConfig, UploadStatus, Uploader, watch_policies};
 use concerto_experiment::{Aggregate, RunConfig, Summary, WorkerReport, paper};
 use concerto_policy::{Batch, Batcher, RunMetrics};
-use concerto_client::{PolicySlot, UploadConfig, UploadStatus, Uploader, watch_policies};
 use concerto_rollout::{Worker, evaluate};
 use serde::Serialize;
 use tokio::sync::mpsc;

@@ -102,12 +102,19 @@ pub fn run(a: TrainArgs) -> Result<()> {
     let mut benches = (0..a.workers)
         .map(|id| {
             let c = &run.config;
-            Worker::new(id, &c.rollout, &run.condition, &run.params, &run.realism, c.sac.seed)
-                .map(|worker| Bench {
-                    worker,
-                    metrics: RunMetrics::new(target),
-                    sequence: 0,
-                })
+            Worker::new(
+                id,
+                &c.rollout,
+                &run.condition,
+                &run.params,
+                &run.realism,
+                c.sac.seed,
+            )
+            .map(|worker| Bench {
+                worker,
+                metrics: RunMetrics::new(target),
+                sequence: 0,
+            })
         })
         .collect::<Result<Vec<_>, _>>()?;
     let mut fx = TrainEffects {
