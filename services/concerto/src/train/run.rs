@@ -186,8 +186,8 @@ pub fn run(a: TrainArgs) -> Result<()> {
                 let v = b.worker.policy_version().unwrap_or(0);
                 session.report(i as u32, b.report(v));
                 let e = b.metrics.take_row_errors();
-                for w in 0..4 {
-                    errors[w] += e[w] / f64::from(a.workers);
+                for (sum, wing) in errors.iter_mut().zip(e) {
+                    *sum += wing / f64::from(a.workers);
                 }
             }
             let st = session.status();
