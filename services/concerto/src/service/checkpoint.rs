@@ -714,7 +714,9 @@ mod tests {
         let mut v = |n: usize| -> Vec<f32> { (0..n).map(|_| r.random_range(-1.0..1.0)).collect() };
         let (obs, act, next) = (v(ROWS * od), v(ROWS * 4), v(ROWS * od));
         let rew = v(ROWS).iter().map(|x| -x.abs()).collect();
-        let done = (0..ROWS).map(|k| (k as u64 + i) % 17 == 0).collect();
+        let done = (0..ROWS)
+            .map(|k| (k as u64 + i).is_multiple_of(17))
+            .collect();
         Owned {
             obs,
             act,
@@ -803,13 +805,16 @@ mod tests {
         files(dir).into_iter().map(|f| f.0).collect()
     }
 
+    /// (replay capacity, batches fed, checkpoints after batch k: (k, drop and restore?)).
+    type Case = (usize, u64, &'static [(u64, bool)]);
+
     /// Learner A runs N batches uninterrupted; B is checkpointed after some of them (then either
     /// dropped and restored from disk, or kept with the same writer) and fed the rest, as the
     /// write-ahead-log replay would. Both must agree bit for bit.
     #[test]
     fn checkpoint_and_log_restore_equals_an_uninterrupted_run() {
         // (capacity, batches, checkpoints after batch k: (k, drop and restore?)).
-        let cases: [(usize, u64, &[(u64, bool)]); 3] = [
+        let cases: [Case; 3] = [
             // No wrap-around.
             (1000, 8, &[(5, true)]),
             // 20 rows a batch into 50 slots: 80 rows between the checkpoints (> capacity).

@@ -1,0 +1,36 @@
+#!/usr/bin/env bash
+# The README's test command. On a fresh machine of this kind (Debian, Rust and Docker as they come)
+# it first installs what the tests need, then runs every test: `cargo test --workspace --release
+# --locked` (extra arguments go to cargo test) and the compose farm smoke test (tests/compose.sh;
+# CONCERTO_SKIP_COMPOSE=1 skips it, e.g. on a machine without Docker).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+# What the tests run besides cargo: tests/tests/prometheus.rs starts Debian's Prometheus server;
+# tests/compose.sh builds FROM scratch images (objcopy), runs the compose farm and reads
+# Prometheus' answers with python3.
+need_apt=()
+command -v python3 >/dev/null || need_apt+=(python3)
+[ -x /usr/bin/prometheus ] || need_apt+=(prometheus)
+command -v objcopy >/dev/null || need_apt+=(binutils)
+if [ "${CONCERTO_SKIP_COMPOSE:-0}" != 1 ]; then
+    docker compose version >/dev/null 2>&1 || docker-compose version >/dev/null 2>&1 ||
+        need_apt+=(docker-compose)
+fi
+if [ "${#need_apt[@]}" -gt 0 ]; then
+    echo "== installing ${need_apt[*]} (apt-get)"
+    sudo=()
+    [ "$(id -u)" -eq 0 ] || sudo=(sudo)
+    export DEBIAN_FRONTEND=noninteractive
+    "${sudo[@]}" apt-get update -qq
+    "${sudo[@]}" apt-get install -y -qq --no-install-recommends "${need_apt[@]}"
+    # The package may start Prometheus as a system service on :9090; the tests start their own.
+    "${sudo[@]}" service prometheus stop >/dev/null 2>&1 || true
+fi
+
+echo "== cargo test --workspace --release --locked"
+cargo test --workspace --release --locked "$@"
+if [ "${CONCERTO_SKIP_COMPOSE:-0}" != 1 ]; then
+    echo "== compose farm smoke test (tests/compose.sh)"
+    tests/compose.sh
+fi
