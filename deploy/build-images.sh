@@ -13,7 +13,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/concerto-target}"
+# The same target directory as the README's first command (cargo run --release -p concerto), so a
+# newcomer builds once; CI sets CARGO_TARGET_DIR to its cache.
+export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$PWD/target}"
 CONCERTO_IMAGE="${CONCERTO_IMAGE:-concerto:latest}"
 PROMETHEUS_IMAGE="${PROMETHEUS_IMAGE:-concerto-prometheus:latest}"
 PROMETHEUS_BIN="${PROMETHEUS_BIN:-/usr/bin/prometheus}"

@@ -1,23 +1,14 @@
-# The concerto farm: one learner, one experiment, three simulated benches (workers), Prometheus, and
+# The concerto farm: one learner, one experiment, N simulated benches (workers; 3 by default), Prometheus, and
 # Grafana under the `grafana` profile. Images come from deploy/build-images.sh (no registry is needed);
 # Grafana's image must be loaded by hand (`docker load`, see docs/deploy.md).
 #
 #   deploy/build-images.sh
 #   docker-compose -f deploy/compose.yaml up -d                      # or `docker compose`
+#   docker-compose -f deploy/compose.yaml up -d --scale worker=8     # grow (or shrink) the farm
 #   docker-compose -f deploy/compose.yaml --profile grafana up -d    # with Grafana
 #
 # Published on 127.0.0.1 only: learner gRPC ${LEARNER_PORT:-50051}, Prometheus ${PROMETHEUS_PORT:-9090},
 # Grafana ${GRAFANA_PORT:-3000}.
-
-x-worker: &worker
-  image: ${CONCERTO_IMAGE:-concerto:latest}
-  depends_on: [learner]
-  environment:
-    CONCERTO_LOG: info
-  # A worker exits when the experiment does not exist yet (NOT_FOUND) or when the learner stays
-  # unreachable through its reconnect backoff; the restart brings it back. It reconnects by itself
-  # while it runs.
-  restart: on-failure
 
 services:
   learner:
@@ -45,18 +36,22 @@ services:
     depends_on: [learner]
     restart: on-failure
 
-  worker-0:
-    <<: *worker
+  # The simulated benches: one service, as many replicas as wanted (`up -d --scale worker=N`, or
+  # WORKERS=N). Each registers under its container's host name, which differs per replica, and the
+  # learner gives every name its own worker id (kept in the experiment's workers.json): a replica
+  # that is restarted resumes its sequence; two processes can never share an id unseen.
+  worker:
+    image: ${CONCERTO_IMAGE:-concerto:latest}
     command: ["worker", "--learner", "http://learner:50051", "--experiment", "farm",
-              "--worker-id", "0", "--condition", "40hz-standard"]
-  worker-1:
-    <<: *worker
-    command: ["worker", "--learner", "http://learner:50051", "--experiment", "farm",
-              "--worker-id", "1", "--condition", "40hz-standard"]
-  worker-2:
-    <<: *worker
-    command: ["worker", "--learner", "http://learner:50051", "--experiment", "farm",
-              "--worker-id", "2", "--condition", "40hz-standard"]
+              "--condition", "40hz-standard", "--status-file", "/data/status.json"]
+    scale: ${WORKERS:-3}
+    depends_on: [learner]
+    environment:
+      CONCERTO_LOG: info
+    # A worker exits when the experiment does not exist yet (NOT_FOUND) or when the learner stays
+    # unreachable through its reconnect backoff; the restart brings it back. It reconnects by
+    # itself while it runs.
+    restart: on-failure
 
   prometheus:
     image: ${PROMETHEUS_IMAGE:-concerto-prometheus:latest}

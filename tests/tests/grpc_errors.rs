@@ -49,6 +49,7 @@ fn bad_batches_are_refused_with_the_right_code() -> anyhow::Result<()> {
             .register(v1::RegisterRequest {
                 experiment_id: id.clone(),
                 worker_id: 7,
+                ..Default::default()
             })
             .await?
             .into_inner();
@@ -67,6 +68,7 @@ fn bad_batches_are_refused_with_the_right_code() -> anyhow::Result<()> {
             avg_reward: Some(0.1),
             progress: None,
             env_steps: 4,
+            lease: 0,
         };
         let mut short = good(1);
         short.obs.pop();
@@ -97,7 +99,8 @@ fn bad_batches_are_refused_with_the_right_code() -> anyhow::Result<()> {
         assert_eq!(
             c.register(v1::RegisterRequest {
                 experiment_id: "nope".into(),
-                worker_id: 0
+                worker_id: 0,
+                ..Default::default()
             })
             .await
             .unwrap_err()

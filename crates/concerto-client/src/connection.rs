@@ -121,17 +121,18 @@ impl Connector {
     }
 
     /// Connect and register, retrying with [`backoff`] while the learner is unreachable or
-    /// restoring (up to `max_attempts`); a permanent refusal ends it at once.
+    /// restoring (up to `max_attempts`); a permanent refusal ends it at once (e.g. another live
+    /// process holds the worker id: `ALREADY_EXISTS`).
     pub async fn register_with_retry(
         &self,
         experiment: &str,
-        worker_id: u32,
+        who: &WorkerIdentity,
         max_attempts: u32,
     ) -> Result<(LearnerClient, Registration), ClientError> {
         let mut attempt = 0;
         loop {
             let r = match self.connect().await {
-                Ok(c) => c.register(experiment, worker_id).await.map(|r| (c, r)),
+                Ok(c) => c.register(experiment, who, 0).await.map(|r| (c, r)),
                 Err(e) => Err(e),
             };
             match r {
@@ -145,9 +146,32 @@ impl Connector {
     }
 }
 
-/// What the learner tells a worker id that registers.
+/// How a worker asks the learner to know it.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum WorkerIdentity {
+    /// A fixed worker id (a bench that wants a number).
+    Id(u32),
+    /// A name (e.g. the host name): the learner gives it a worker id and keeps it, so a restarted
+    /// worker with the same name resumes its sequence.
+    Name(String),
+}
+
+impl std::fmt::Display for WorkerIdentity {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            WorkerIdentity::Id(id) => write!(f, "worker id {id}"),
+            WorkerIdentity::Name(n) => write!(f, "worker `{n}`"),
+        }
+    }
+}
+
+/// What the learner tells a worker that registers.
 #[derive(Clone, Debug)]
 pub struct Registration {
+    /// The worker id every batch carries (the fixed one, or the one the name was given).
+    pub worker_id: u32,
+    /// The lease every batch carries; another process cannot register this id while it is held.
+    pub lease: u64,
     /// The experiment's resolved run configuration (JSON; `rollout` builds the bench).
     pub run_config_json: String,
     pub actor_spec: ActorSpec,
@@ -186,23 +210,41 @@ impl LearnerClient {
         ExperimentServiceClient::new(self.ch.clone())
     }
 
-    /// Register a worker id with an experiment.
+    /// Register a worker with an experiment; `previous_lease` is the lease this process held
+    /// before (0 = none), so a reconnecting worker keeps its id and its unsent batches stay valid.
     pub async fn register(
         &self,
         experiment: &str,
-        worker_id: u32,
+        who: &WorkerIdentity,
+        previous_lease: u64,
     ) -> Result<Registration, ClientError> {
+        let (worker_id, worker_name) = match who {
+            WorkerIdentity::Id(id) => (*id, String::new()),
+            WorkerIdentity::Name(n) => (0, n.clone()),
+        };
         let r = self
             .learner_service()
             .register(self.req(v1::RegisterRequest {
                 experiment_id: experiment.to_string(),
                 worker_id,
+                worker_name,
+                lease: previous_lease,
             }))
             .await
             .map_err(|s| ClientError::rpc("register", s))?
             .into_inner();
         let actor_spec: ActorSpec = serde_json_spec(&r.actor_spec_json)?;
+        if let WorkerIdentity::Id(id) = who
+            && r.worker_id != *id
+        {
+            return Err(ClientError::Protocol(format!(
+                "registered worker id {id}, the learner answered {}",
+                r.worker_id
+            )));
+        }
         Ok(Registration {
+            worker_id: r.worker_id,
+            lease: r.lease,
             run_config_json: r.run_config_json,
             actor_spec,
             obs_dim: r.obs_dim as usize,

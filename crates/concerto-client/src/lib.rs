@@ -30,7 +30,7 @@ mod uploader;
 /// What cuts a host's transitions into [`Batch`]es (one policy version each, metrics attached).
 pub use concerto_policy::Batcher;
 pub use config::{ClientConfig, ClientTls, read_token};
-pub use connection::{Connector, LearnerClient, Registration, backoff};
+pub use connection::{Connector, LearnerClient, Registration, WorkerIdentity, backoff};
 pub use error::ClientError;
 pub use policy_watch::{PolicySlot, watch_policies};
 pub use uploader::{Batch, UploadConfig, UploadStatus, Uploader};

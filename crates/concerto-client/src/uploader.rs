@@ -21,7 +21,7 @@ use tokio::sync::mpsc;
 use crate::error::is_permanent_code;
 use crate::lag::LagWindow;
 use crate::sequence::Sequencer;
-use crate::{ClientError, Connector, LearnerClient, Registration, backoff};
+use crate::{ClientError, Connector, LearnerClient, Registration, WorkerIdentity, backoff};
 
 /// Bounds of the upload.
 #[derive(Clone, Debug)]
@@ -82,12 +82,14 @@ enum Phase {
     Failed(ClientError),
 }
 
-/// One worker id's upload to one experiment.
+/// One worker's upload to one experiment.
 pub struct Uploader {
     connector: Connector,
     client: LearnerClient,
     experiment: String,
+    who: WorkerIdentity,
     worker_id: u32,
+    lease: u64,
     cfg: UploadConfig,
     pending: VecDeque<v1::TransitionBatch>,
     seq: Sequencer,
@@ -98,23 +100,25 @@ pub struct Uploader {
 }
 
 impl Uploader {
-    /// Continue after `reg` (the worker id's registration on `client`).
+    /// Continue after `reg` (`who`'s registration on `client`).
     pub fn new(
         connector: Connector,
         client: LearnerClient,
         reg: &Registration,
         experiment: impl Into<String>,
-        worker_id: u32,
+        who: WorkerIdentity,
         cfg: UploadConfig,
     ) -> Self {
         Self {
             connector,
             client,
             experiment: experiment.into(),
-            worker_id,
+            who,
+            worker_id: reg.worker_id,
+            lease: reg.lease,
             cfg,
             pending: VecDeque::new(),
-            seq: Sequencer::after(worker_id, reg.last_sequence),
+            seq: Sequencer::after(reg.worker_id, reg.last_sequence),
             status: UploadStatus {
                 acked_transitions: reg.accepted_transitions,
                 last_acked_sequence: reg.last_sequence,
@@ -173,7 +177,8 @@ impl Uploader {
     /// Number `b` and keep it until acknowledged; the message to send.
     fn enqueue(&mut self, b: Batch) -> Result<v1::TransitionBatch, ClientError> {
         let sequence = self.seq.next()?;
-        let m = concerto_proto::batch_message(&self.experiment, self.worker_id, sequence, &b);
+        let mut m = concerto_proto::batch_message(&self.experiment, self.worker_id, sequence, &b);
+        m.lease = self.lease;
         self.status.last_sent_sequence = m.sequence;
         self.status.env_steps = b.env_steps;
         self.pending.push_back(m.clone());
@@ -209,8 +214,22 @@ impl Uploader {
                     continue;
                 }
             };
-            match c.register(&self.experiment, self.worker_id).await {
+            match c.register(&self.experiment, &self.who, self.lease).await {
+                Ok(r) if r.worker_id != self.worker_id => {
+                    // The learner lost the name's id (its data directory was replaced): the
+                    // numbering of this upload no longer matches anything there.
+                    return Err(ClientError::Protocol(format!(
+                        "{} was worker id {}, the learner now answers {}",
+                        self.who, self.worker_id, r.worker_id
+                    )));
+                }
                 Ok(r) => {
+                    if r.lease != self.lease {
+                        self.lease = r.lease;
+                        for b in &mut self.pending {
+                            b.lease = r.lease;
+                        }
+                    }
                     while self
                         .pending
                         .front()
@@ -409,8 +428,10 @@ mod tests {
     use crate::ClientConfig;
     use crate::lag::LAG_WINDOW;
 
-    fn registration(last_sequence: u64) -> Registration {
+    fn registration(last_sequence: u64, worker_id: u32) -> Registration {
         Registration {
+            worker_id,
+            lease: 1,
             run_config_json: "{}".into(),
             actor_spec: ActorSpec {
                 layout: ObsLayout::new(1, 1),
@@ -437,9 +458,9 @@ mod tests {
         Uploader::new(
             connector,
             client,
-            &registration(last_sequence),
+            &registration(last_sequence, worker_id),
             "e",
-            worker_id,
+            WorkerIdentity::Id(worker_id),
             UploadConfig::default(),
         )
     }

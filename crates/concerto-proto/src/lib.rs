@@ -47,6 +47,7 @@ pub fn batch_message(
         avg_reward: finite(batch.avg_reward),
         env_steps: batch.env_steps,
         progress: Some(progress_message(&batch.progress)),
+        lease: 0,
     };
     for t in transitions {
         b.obs.extend_from_slice(&t.obs);

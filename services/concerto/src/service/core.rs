@@ -27,6 +27,7 @@ use prost::Message;
 use tokio::sync::{OwnedSemaphorePermit, mpsc, oneshot, watch};
 
 use super::checkpoint::{Checkpointer, Header};
+use super::identity::Identities;
 use super::metrics::{ExperimentMetrics, Metrics};
 use super::wal::{self, Wal};
 
@@ -58,6 +59,8 @@ pub struct Experiment {
     pub store: PolicyStore,
     /// Set by the periodic ticker; the thread checkpoints after its current command.
     pub checkpoint_due: Arc<AtomicBool>,
+    /// Worker names and leases (`identity.rs`); taken briefly by the gRPC handlers.
+    pub identities: Mutex<Identities>,
     failure: Arc<Mutex<Option<String>>>,
 }
 
@@ -68,6 +71,10 @@ impl Experiment {
             .lock()
             .unwrap_or_else(|e| e.into_inner())
             .clone()
+    }
+
+    pub fn identities(&self) -> std::sync::MutexGuard<'_, Identities> {
+        self.identities.lock().unwrap_or_else(|e| e.into_inner())
     }
 
     pub fn status(&self) -> SessionStatus {
@@ -85,6 +92,8 @@ pub struct Options {
     /// Fault injection for the tests (`CONCERTO_FAULT_PANIC_EXPERIMENT`): the thread of this
     /// experiment panics on its first batch.
     pub panic_experiment: Option<String>,
+    /// How long a worker's lease outlives its last unary push (`identity.rs`).
+    pub lease_ttl: std::time::Duration,
 }
 
 pub fn experiment_dir(data: &Path, id: &str) -> PathBuf {
@@ -429,6 +438,7 @@ pub fn start(
     if replayed > 0 || !restoring {
         core.checkpoint()?;
     }
+    let identities = Identities::open(Some(dir), opts.lease_ttl).context("worker names")?;
     let (tx, rx) = mpsc::channel(16);
     let checkpoint_due = core.checkpoint_due.clone();
     let exp = Arc::new(Experiment {
@@ -442,6 +452,7 @@ pub fn start(
         version: version_rx,
         store,
         checkpoint_due,
+        identities: Mutex::new(identities),
         failure: failure.clone(),
     });
     core.metrics.set_running();

@@ -55,6 +55,7 @@ pub fn status_json(s: &v1::ExperimentStatus) -> serde_json::Value {
         "workers": s.workers.iter().map(|w| serde_json::json!({
             "worker_id": w.worker_id, "last_sequence": w.last_sequence, "accepted_transitions": w.accepted_transitions,
             "avg_reward": nan_none(w.avg_reward), "policy_version": w.policy_version,
+            "worker_name": (!w.worker_name.is_empty()).then_some(&w.worker_name), "live": w.live,
         })).collect::<Vec<_>>(),
     })
 }

@@ -43,6 +43,8 @@ impl ExperimentService for Experiments {
     ) -> Result<Response<v1::ExperimentStatus>, Status> {
         let exp = self.0.get(&r.get_ref().experiment_id)?;
         let s = exp.status();
+        let ids = exp.identities();
+        let now = std::time::Instant::now();
         let workers = s
             .ledger
             .workers
@@ -55,9 +57,12 @@ impl ExperimentService for Experiments {
                     accepted_transitions: e.accepted,
                     avg_reward: nan(rep.avg_reward),
                     policy_version: rep.policy_version,
+                    worker_name: ids.name_of(w).unwrap_or_default().to_string(),
+                    live: ids.live(w, now),
                 }
             })
             .collect();
+        drop(ids);
         Ok(Response::new(v1::ExperimentStatus {
             experiment_id: exp.id.clone(),
             spec: Some(spec_proto::to_proto(&exp.run.spec)),

@@ -101,6 +101,7 @@ async fn bench(a: IngestBench) -> Result<()> {
         .register(v1::RegisterRequest {
             experiment_id: id.clone(),
             worker_id: 0,
+            ..Default::default()
         })
         .await?
         .into_inner();
@@ -128,6 +129,7 @@ async fn bench(a: IngestBench) -> Result<()> {
                 avg_reward: Some(0.2),
                 env_steps: 0,
                 progress: None,
+                lease: 0,
             };
             let (tx, rx) = tokio::sync::mpsc::channel(8);
             let mut client = LearnerServiceClient::new(ch).max_encoding_message_size(64 << 20);

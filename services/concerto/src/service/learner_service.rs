@@ -3,7 +3,7 @@
 //! in the write-ahead log, and visible to GetExperiment.
 
 use std::sync::Arc;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use concerto_proto::v1;
 use concerto_proto::v1::learner_service_server::LearnerService;
@@ -13,13 +13,16 @@ use tonic::{Request, Response, Status, Streaming};
 
 use super::BoxStream;
 use super::core::{Cmd, Experiment, IngestReply};
+use super::identity::Who;
 use super::limits::Budget;
-use super::registry::{Registry, session_status};
+use super::registry::{Registry, identity_status, session_status};
 
 /// How long a handler waits for an experiment thread before answering UNAVAILABLE.
 const CORE_DEADLINE: Duration = Duration::from_secs(30);
 /// Batches of one push stream in flight at the experiment thread.
 const PIPELINE: usize = 4;
+/// Distinct worker leases one push stream may carry (a worker's stream carries one).
+const MAX_STREAM_LEASES: usize = 16;
 
 pub struct Learners {
     pub registry: Arc<Registry>,
@@ -64,6 +67,29 @@ async fn hand_over(
     }
 }
 
+/// Refuse a batch whose lease another process holds now (nothing of it is stored).
+fn admit_lease(exp: &Experiment, b: &v1::TransitionBatch) -> Result<(), Status> {
+    exp.identities()
+        .admit(b.worker_id, b.lease, Instant::now())
+        .map_err(|e| identity_status(&e))
+}
+
+/// Counts one push stream on a worker's lease while it lives: its end (the peer died, the
+/// connection dropped) frees the lease at once.
+struct StreamLease {
+    exp: Arc<Experiment>,
+    worker: u32,
+    lease: u64,
+}
+
+impl Drop for StreamLease {
+    fn drop(&mut self) {
+        self.exp
+            .identities()
+            .stream_closed(self.worker, self.lease);
+    }
+}
+
 #[tonic::async_trait]
 impl LearnerService for Learners {
     #[tracing::instrument(skip_all, fields(worker = r.get_ref().worker_id))]
@@ -73,9 +99,27 @@ impl LearnerService for Learners {
     ) -> Result<Response<v1::RegisterResponse>, Status> {
         let req = r.into_inner();
         let exp = self.registry.get(&req.experiment_id)?;
-        let e = exp.status().ledger.entry(req.worker_id);
-        tracing::info!(experiment = %exp.id, worker = req.worker_id, last_sequence = e.last_sequence, "worker registered");
+        let status = exp.status();
+        let who = if req.worker_name.is_empty() {
+            Who::Fixed(req.worker_id)
+        } else {
+            Who::Named(&req.worker_name)
+        };
+        let g = exp
+            .identities()
+            .register(
+                who,
+                req.lease,
+                |id| status.ledger.workers.contains_key(&id),
+                Instant::now(),
+                rand::random::<u64>().max(1),
+            )
+            .map_err(|e| identity_status(&e))?;
+        let e = status.ledger.entry(g.worker_id);
+        tracing::info!(experiment = %exp.id, worker = g.worker_id, named = !req.worker_name.is_empty(), last_sequence = e.last_sequence, "worker registered");
         Ok(Response::new(v1::RegisterResponse {
+            worker_id: g.worker_id,
+            lease: g.lease,
             run_config_json: exp.run_config_json.clone(),
             actor_spec_json: exp.actor_spec_json.clone(),
             obs_dim: exp.obs_dim as u32,
@@ -91,6 +135,7 @@ impl LearnerService for Learners {
     async fn push(&self, r: Request<v1::TransitionBatch>) -> Result<Response<v1::PushAck>, Status> {
         let b = r.into_inner();
         let exp = self.registry.get(&b.experiment_id)?;
+        admit_lease(&exp, &b)?;
         // The decoded batch stays in the decode budget until its thread has stored it.
         let permit = self
             .budget
@@ -123,6 +168,8 @@ impl LearnerService for Learners {
         let (pending_tx, mut pending_rx) = mpsc::channel::<Result<Pending, Status>>(PIPELINE);
         tokio::spawn(async move {
             let mut exp: Option<Arc<Experiment>> = None;
+            // The leases this stream holds, freed when the task ends (however it ends).
+            let mut held: Vec<StreamLease> = Vec::new();
             loop {
                 let msg = match tokio::time::timeout(idle, inbound.message()).await {
                     Ok(Ok(Some(m))) => m,
@@ -155,6 +202,29 @@ impl LearnerService for Learners {
                         return;
                     }
                 };
+                if let Err(s) = admit_lease(&e, &msg) {
+                    let _ = pending_tx.send(Err(s)).await;
+                    return;
+                }
+                let known = held.iter().any(|h| {
+                    h.worker == msg.worker_id && h.lease == msg.lease && Arc::ptr_eq(&h.exp, &e)
+                });
+                if msg.lease != 0 && !known {
+                    if held.len() >= MAX_STREAM_LEASES {
+                        let _ = pending_tx
+                            .send(Err(Status::invalid_argument(format!(
+                                "a push stream carries the leases of at most {MAX_STREAM_LEASES} workers"
+                            ))))
+                            .await;
+                        return;
+                    }
+                    e.identities().stream_opened(msg.worker_id, msg.lease);
+                    held.push(StreamLease {
+                        exp: e.clone(),
+                        worker: msg.worker_id,
+                        lease: msg.lease,
+                    });
+                }
                 let (reply_tx, reply_rx) = oneshot::channel();
                 if let Err(s) = hand_over(&e, msg, None, reply_tx).await {
                     let _ = pending_tx.send(Err(s)).await;

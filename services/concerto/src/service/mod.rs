@@ -13,6 +13,7 @@ mod checkpoint;
 mod core;
 pub mod experiment;
 mod experiment_service;
+mod identity;
 pub mod ingest_bench;
 mod learner_service;
 mod limits;

@@ -13,6 +13,7 @@ use thiserror::Error;
 use tonic::Status;
 
 use super::core::{self, Experiment, Options};
+use super::identity::IdentityError;
 use super::metrics::Metrics;
 
 /// Longest experiment id (bytes of `[A-Za-z0-9_-]`).
@@ -56,6 +57,22 @@ impl From<RegistryError> for Status {
             RegistryError::Exists(_) => Status::already_exists(m),
             RegistryError::Internal(_) => Status::internal(m),
         }
+    }
+}
+
+/// The status of a registration or batch refused for the worker's identity.
+pub fn identity_status(e: &IdentityError) -> Status {
+    let m = e.to_string();
+    match e {
+        IdentityError::BadName(_) => Status::invalid_argument(m),
+        IdentityError::TooManyNames | IdentityError::TooManyLeases => {
+            Status::resource_exhausted(m)
+        }
+        IdentityError::Held { .. } => Status::already_exists(m),
+        IdentityError::IdOfName { .. } | IdentityError::LeaseLost { .. } => {
+            Status::failed_precondition(m)
+        }
+        IdentityError::Io(_) => Status::unavailable(m),
     }
 }
 

@@ -65,6 +65,11 @@ pub struct LearnerArgs {
     /// HTTP/2 MAX_CONCURRENT_STREAMS of every connection.
     #[arg(long, default_value_t = 64)]
     pub max_streams_per_connection: u32,
+    /// A worker's lease on its id lasts this long after its last unary push or registration (an
+    /// open push stream holds it for as long as it is open); meanwhile another process
+    /// registering that id is refused.
+    #[arg(long, default_value_t = 30)]
+    pub lease_secs: u64,
     /// Learner-wide MiB of request messages being received and decoded at once.
     #[arg(long, default_value_t = 256)]
     pub decode_budget_mib: usize,
@@ -120,6 +125,7 @@ pub async fn serve(
     let opts = Options {
         wal: !a.no_wal,
         panic_experiment: std::env::var("CONCERTO_FAULT_PANIC_EXPERIMENT").ok(),
+        lease_ttl: Duration::from_secs(a.lease_secs),
     };
     let limits = Limits {
         max_replay_bytes: a.max_replay_mib.saturating_mul(1 << 20),

@@ -15,7 +15,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use concerto_client::{PolicySlot, UploadConfig, UploadStatus, Uploader, watch_policies};
+use concerto_client::{
+    PolicySlot, UploadConfig, UploadStatus, Uploader, WorkerIdentity, watch_policies,
+};
 use concerto_experiment::{Aggregate, RunConfig, Summary, WorkerReport, paper};
 use concerto_policy::{Batch, Batcher, RunMetrics};
 use concerto_rollout::{Worker, evaluate};
@@ -31,8 +33,13 @@ pub struct WorkerArgs {
     /// Experiment id (from `concerto experiment create`).
     #[arg(long)]
     pub experiment: String,
-    #[arg(long, default_value_t = 0)]
-    pub worker_id: u32,
+    /// A fixed worker id, for a bench that wants a number. Without it the worker registers by
+    /// name and the learner gives the name an id (kept: a restart resumes its sequence).
+    #[arg(long, conflicts_with = "worker_name")]
+    pub worker_id: Option<u32>,
+    /// The name to register [default: this host's name, so every compose or swarm replica differs].
+    #[arg(long)]
+    pub worker_name: Option<String>,
     #[command(flatten)]
     pub condition: ConditionArgs,
     /// Env steps (0.5 ms each) to run, then flush, write the summary and exit; 0 = run until SIGTERM.
@@ -70,6 +77,9 @@ struct BenchEnd {
 #[derive(Debug, Default, Clone, Serialize)]
 struct WorkerStatusFile {
     worker_id: u32,
+    /// The name registered (absent for a fixed worker id).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    worker_name: Option<String>,
     experiment: String,
     #[serde(flatten)]
     upload: UploadStatus,
@@ -140,15 +150,37 @@ pub fn run(a: WorkerArgs) -> Result<()> {
     rt.block_on(run_async(a))
 }
 
+/// Who this worker registers as: `--worker-id`, else `--worker-name`, else the host name.
+fn identity(a: &WorkerArgs) -> Result<WorkerIdentity> {
+    if let Some(id) = a.worker_id {
+        return Ok(WorkerIdentity::Id(id));
+    }
+    if let Some(n) = &a.worker_name {
+        return Ok(WorkerIdentity::Name(n.clone()));
+    }
+    let host = std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .ok()
+        .or_else(|| std::env::var("HOSTNAME").ok())
+        .map(|h| h.trim().to_string())
+        .unwrap_or_default();
+    anyhow::ensure!(
+        !host.is_empty(),
+        "this host has no name to register with: pass --worker-name or --worker-id"
+    );
+    Ok(WorkerIdentity::Name(host))
+}
+
 async fn run_async(a: WorkerArgs) -> Result<()> {
     let (condition, params, realism) = a.condition.resolve()?;
     let connector = a.connect.connector()?;
+    let who = identity(&a)?;
     let start = Instant::now();
     // Connect and register (with backoff: the learner may be starting or restoring).
     let (client, reg) = connector
-        .register_with_retry(&a.experiment, a.worker_id, REGISTER_ATTEMPTS)
+        .register_with_retry(&a.experiment, &who, REGISTER_ATTEMPTS)
         .await
-        .with_context(|| format!("learner {}", a.connect.learner))?;
+        .with_context(|| format!("learner {}, {who}", a.connect.learner))?;
+    tracing::info!(%who, worker_id = reg.worker_id, last_sequence = reg.last_sequence, "registered");
     if reg.condition != condition.name.to_string() {
         bail!(
             "this worker flies `{}` but experiment `{}` trains on `{}` (pass --condition {})",
@@ -162,7 +194,7 @@ async fn run_async(a: WorkerArgs) -> Result<()> {
         .context("learner sent an unreadable run configuration")?;
     let spec = reg.actor_spec.clone();
     let worker = Worker::new(
-        a.worker_id,
+        reg.worker_id,
         &cfg.rollout,
         &condition,
         &params,
@@ -215,7 +247,11 @@ async fn run_async(a: WorkerArgs) -> Result<()> {
     };
 
     let mut st = WorkerStatusFile {
-        worker_id: a.worker_id,
+        worker_id: reg.worker_id,
+        worker_name: match &who {
+            WorkerIdentity::Name(n) => Some(n.clone()),
+            WorkerIdentity::Id(_) => None,
+        },
         experiment: a.experiment.clone(),
         ..Default::default()
     };
@@ -224,7 +260,7 @@ async fn run_async(a: WorkerArgs) -> Result<()> {
         client,
         &reg,
         a.experiment.clone(),
-        a.worker_id,
+        who.clone(),
         UploadConfig {
             buffer_batches: a.buffer_batches,
             max_in_flight: a.max_in_flight,

@@ -1,0 +1,454 @@
+//! Who a worker is. A worker registers with a **name** (default: its host name, so every compose or
+//! swarm replica differs) and the learner gives the name a worker id, durably (`workers.json` in the
+//! experiment's directory, written before the answer); or it registers a **fixed id**
+//! (`--worker-id`, for benches that want a number). Either way it gets a **lease** on the id: a
+//! token that its batches carry. The lease is held while a push stream carrying it is open, and
+//! for `ttl` after the last unary push carrying it; a stream's end (the process died, the
+//! connection dropped, keep-alive gave up on the peer) frees it at once. A registration alone
+//! holds nothing, so a process that registered and died before pushing blocks no one.
+//!
+//! A batch without a lease (0: a sender that never registered, or one written before leases) is
+//! taken as the ledger alone says; only senders that carry leases are kept apart.
+//!
+//! Why: two live processes on one id would have each other's batches acknowledged as duplicates and
+//! thrown away unseen. With leases the second one is refused at registration (ALREADY_EXISTS) and a
+//! batch carrying a lost lease is refused (FAILED_PRECONDITION), so nothing is dropped silently; a
+//! restarted worker with the same name gets the same id, hence its ledger entry, and resumes its
+//! sequence.
+//!
+//! Time is passed in (`now`), so the rules are unit-tested without sleeping.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use serde::{Deserialize, Serialize};
+
+/// Names one experiment keeps: a bound on what registering clients can make it store.
+pub const MAX_NAMES: usize = 4096;
+/// Leases one experiment tracks at once (stale ones are dropped first): the same kind of bound.
+pub const MAX_LEASES: usize = 4096;
+/// Longest worker name (a host name is at most 253).
+pub const MAX_NAME_LEN: usize = 253;
+const FILE: &str = "workers.json";
+
+/// How a worker asks to be known.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Who<'a> {
+    Fixed(u32),
+    Named(&'a str),
+}
+
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum IdentityError {
+    #[error("worker_name: {0}")]
+    BadName(String),
+    #[error("this experiment has {MAX_NAMES} worker names already; no more can be registered")]
+    TooManyNames,
+    #[error("{MAX_LEASES} workers hold leases on this experiment now; no more can")]
+    TooManyLeases,
+    #[error(
+        "worker id {id}{} is held by a live worker (a push stream is open, or it was seen {seen_secs:.0} s ago; the lease lapses {ttl_secs} s after its last push): \
+         two processes on one id would lose each other's batches; give this one another name or --worker-id",
+        name.as_ref().map(|n| format!(" (worker name `{n}`)")).unwrap_or_default()
+    )]
+    Held {
+        id: u32,
+        name: Option<String>,
+        seen_secs: f64,
+        ttl_secs: u64,
+    },
+    #[error("worker id {id} belongs to the named worker `{name}`; register with that name or another id")]
+    IdOfName { id: u32, name: String },
+    #[error("the lease on worker id {id} is not this sender's (another process registered it): register again")]
+    LeaseLost { id: u32 },
+    #[error("recording the worker name: {0}")]
+    Io(String),
+}
+
+#[derive(Debug, Clone)]
+struct Lease {
+    token: u64,
+    streams: u32,
+    /// The last unary push carrying the token.
+    last_push: Option<Instant>,
+}
+
+#[derive(Debug, Default, Serialize, Deserialize)]
+struct NamesFile {
+    names: BTreeMap<String, u32>,
+}
+
+/// The names and leases of one experiment.
+#[derive(Debug)]
+pub struct Identities {
+    names: BTreeMap<String, u32>,
+    leases: HashMap<u32, Lease>,
+    path: Option<PathBuf>,
+    ttl: Duration,
+}
+
+/// What a registration gets.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Granted {
+    pub worker_id: u32,
+    pub lease: u64,
+}
+
+/// A host name or a name like one: 1..=253 of `[A-Za-z0-9._:@-]`. The message never echoes it.
+pub fn check_name(name: &str) -> Result<(), IdentityError> {
+    if name.is_empty() || name.len() > MAX_NAME_LEN {
+        return Err(IdentityError::BadName(format!(
+            "must be 1 to {MAX_NAME_LEN} bytes long (got {})",
+            name.len()
+        )));
+    }
+    if let Some(c) = name
+        .chars()
+        .find(|c| !(c.is_ascii_alphanumeric() || "._:@-".contains(*c)))
+    {
+        return Err(IdentityError::BadName(format!(
+            "may hold only letters, digits and . _ : @ - (found {c:?})"
+        )));
+    }
+    Ok(())
+}
+
+impl Identities {
+    /// The identities of the experiment in `dir` (its names file, if any); `None`: kept in memory.
+    pub fn open(dir: Option<&Path>, ttl: Duration) -> Result<Self, IdentityError> {
+        let path = dir.map(|d| d.join(FILE));
+        let names = match &path {
+            Some(p) if p.exists() => {
+                let text = std::fs::read_to_string(p)
+                    .map_err(|e| IdentityError::Io(format!("reading {FILE}: {e}")))?;
+                serde_json::from_str::<NamesFile>(&text)
+                    .map_err(|e| IdentityError::Io(format!("{FILE} is unreadable: {e}")))?
+                    .names
+            }
+            _ => BTreeMap::new(),
+        };
+        Ok(Self {
+            names,
+            leases: HashMap::new(),
+            path,
+            ttl,
+        })
+    }
+
+    /// The name a worker id was given, if it was given one.
+    pub fn name_of(&self, id: u32) -> Option<&str> {
+        self.names
+            .iter()
+            .find(|(_, &v)| v == id)
+            .map(|(k, _)| k.as_str())
+    }
+
+    /// Whether someone holds the lease on `id` at `now`.
+    pub fn live(&self, id: u32, now: Instant) -> bool {
+        self.leases.get(&id).is_some_and(|l| self.holds(l, now))
+    }
+
+    fn holds(&self, l: &Lease, now: Instant) -> bool {
+        l.streams > 0
+            || l
+                .last_push
+                .is_some_and(|t| now.saturating_duration_since(t) < self.ttl)
+    }
+
+    /// Register `who`; `previous` is the lease token the sender held before (0: none), so a worker
+    /// that reconnects keeps its id. `used` are the ids the ledger knows, which a new name must not
+    /// take. A new name is written to disk before it is granted.
+    pub fn register(
+        &mut self,
+        who: Who<'_>,
+        previous: u64,
+        used: impl Fn(u32) -> bool,
+        now: Instant,
+        token: u64,
+    ) -> Result<Granted, IdentityError> {
+        let (id, new_name) = match who {
+            Who::Fixed(id) => {
+                if let Some(name) = self.name_of(id) {
+                    return Err(IdentityError::IdOfName {
+                        id,
+                        name: name.to_string(),
+                    });
+                }
+                (id, None)
+            }
+            Who::Named(name) => {
+                check_name(name)?;
+                match self.names.get(name) {
+                    Some(&id) => (id, None),
+                    None => {
+                        if self.names.len() >= MAX_NAMES {
+                            return Err(IdentityError::TooManyNames);
+                        }
+                        let taken: std::collections::HashSet<u32> =
+                            self.names.values().copied().collect();
+                        let id = (0..=u32::MAX)
+                            .find(|&i| !taken.contains(&i) && !used(i) && !self.leases.contains_key(&i))
+                            .ok_or(IdentityError::TooManyNames)?;
+                        (id, Some(name))
+                    }
+                }
+            }
+        };
+        if let Some(l) = self.leases.get(&id)
+            && self.holds(l, now)
+            && (previous == 0 || previous != l.token)
+        {
+            return Err(IdentityError::Held {
+                id,
+                name: self.name_of(id).map(str::to_string),
+                seen_secs: l
+                    .last_push
+                    .map_or(0.0, |t| now.saturating_duration_since(t).as_secs_f64()),
+                ttl_secs: self.ttl.as_secs(),
+            });
+        }
+        if let Some(name) = new_name {
+            self.names.insert(name.to_string(), id);
+            if let Err(e) = self.save() {
+                self.names.remove(name);
+                return Err(e);
+            }
+        }
+        // A reconnecting holder keeps its token, so the batches it still has to resend stay
+        // valid, also after a learner restart (leases are not durable); its open streams count on.
+        let lease = match self.leases.get(&id) {
+            Some(l) if previous != 0 && l.token == previous => l.clone(),
+            _ => Lease {
+                token: if previous != 0 { previous } else { token },
+                streams: 0,
+                last_push: None,
+            },
+        };
+        let granted = Granted {
+            worker_id: id,
+            lease: lease.token,
+        };
+        self.insert(id, lease, now)?;
+        Ok(granted)
+    }
+
+    /// May a batch of worker `id` carrying `lease` (0: a sender without one) be taken at `now`?
+    /// Refreshes the lease it carries. After a learner restart (leases are not durable) or after
+    /// its stream ended, a batch's lease is taken as given.
+    pub fn admit(&mut self, id: u32, lease: u64, now: Instant) -> Result<(), IdentityError> {
+        if lease == 0 {
+            return Ok(());
+        }
+        match self.leases.get_mut(&id) {
+            Some(l) if l.token == lease => {
+                l.last_push = Some(now);
+                Ok(())
+            }
+            Some(_) => Err(IdentityError::LeaseLost { id }),
+            None => self.insert(
+                id,
+                Lease {
+                    token: lease,
+                    streams: 0,
+                    last_push: Some(now),
+                },
+                now,
+            ),
+        }
+    }
+
+    /// Keep `lease` for `id`, dropping leases nobody holds any more when the table is full.
+    fn insert(&mut self, id: u32, lease: Lease, now: Instant) -> Result<(), IdentityError> {
+        if !self.leases.contains_key(&id) && self.leases.len() >= MAX_LEASES {
+            let ttl = self.ttl;
+            self.leases.retain(|_, l| {
+                l.streams > 0 || l.last_push.is_some_and(|t| now.saturating_duration_since(t) < ttl)
+            });
+            if self.leases.len() >= MAX_LEASES {
+                return Err(IdentityError::TooManyLeases);
+            }
+        }
+        self.leases.insert(id, lease);
+        Ok(())
+    }
+
+    /// A push stream carrying `lease` for `id` has started.
+    pub fn stream_opened(&mut self, id: u32, lease: u64) {
+        if let Some(l) = self.leases.get_mut(&id)
+            && l.token == lease
+        {
+            l.streams += 1;
+        }
+    }
+
+    /// That stream has ended: when it was the lease's last, the lease is freed at once (the
+    /// holder re-registers with its token if it reconnects).
+    pub fn stream_closed(&mut self, id: u32, lease: u64) {
+        if let Some(l) = self.leases.get_mut(&id)
+            && l.token == lease
+        {
+            l.streams = l.streams.saturating_sub(1);
+            if l.streams == 0 {
+                self.leases.remove(&id);
+            }
+        }
+    }
+
+    fn save(&self) -> Result<(), IdentityError> {
+        let Some(p) = &self.path else { return Ok(()) };
+        let io = |e: std::io::Error| IdentityError::Io(e.to_string());
+        let text = serde_json::to_vec_pretty(&NamesFile {
+            names: self.names.clone(),
+        })
+        .map_err(|e| IdentityError::Io(e.to_string()))?;
+        let tmp = p.with_extension("json.tmp");
+        {
+            use std::io::Write;
+            let mut f = std::fs::File::create(&tmp).map_err(io)?;
+            f.write_all(&text).map_err(io)?;
+            f.sync_all().map_err(io)?;
+        }
+        std::fs::rename(&tmp, p).map_err(io)?;
+        if let Some(d) = p.parent() {
+            std::fs::File::open(d).and_then(|f| f.sync_all()).map_err(io)?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const TTL: Duration = Duration::from_secs(30);
+
+    fn none(_: u32) -> bool {
+        false
+    }
+
+    #[test]
+    fn names_get_the_lowest_free_ids_and_keep_them_across_a_restart() {
+        let d = tempfile::tempdir().unwrap();
+        let t = Instant::now();
+        let mut ids = Identities::open(Some(d.path()), TTL).unwrap();
+        // Id 0 is in the ledger (a fixed-id worker sent batches): names start above it.
+        let a = ids.register(Who::Named("a"), 0, |i| i == 0, t, 11).unwrap();
+        let b = ids.register(Who::Named("b"), 0, |i| i == 0, t, 12).unwrap();
+        assert_eq!((a.worker_id, b.worker_id), (1, 2));
+        drop(ids);
+        let mut again = Identities::open(Some(d.path()), TTL).unwrap();
+        let b2 = again.register(Who::Named("b"), 0, none, t, 13).unwrap();
+        assert_eq!(b2.worker_id, 2, "a restarted learner gives a name its id again");
+        assert_eq!(again.name_of(1), Some("a"));
+    }
+
+    #[test]
+    fn a_second_live_process_is_refused_and_a_freed_lease_is_taken() {
+        let mut ids = Identities::open(None, TTL).unwrap();
+        let t = Instant::now();
+        let g = ids.register(Who::Named("h"), 0, none, t, 7).unwrap();
+        ids.stream_opened(g.worker_id, g.lease);
+        // Even long after its last push, an open stream holds the lease.
+        let later = t + TTL * 3;
+        let e = ids
+            .register(Who::Named("h"), 0, none, later, 8)
+            .unwrap_err();
+        assert!(matches!(e, IdentityError::Held { id: 0, .. }), "{e}");
+        assert!(e.to_string().contains("`h`"));
+        // The holder reconnecting with its token keeps the lease and its token.
+        let again = ids.register(Who::Named("h"), 7, none, later, 9).unwrap();
+        assert_eq!(again, g);
+        // Its stream ends (the process died): the lease is free at once for a restarted process.
+        ids.stream_closed(g.worker_id, g.lease);
+        let restarted = ids.register(Who::Named("h"), 0, none, later, 10).unwrap();
+        assert_eq!(restarted.worker_id, 0);
+        assert_eq!(restarted.lease, 10);
+        // The old process's batches now carry a lost lease.
+        assert_eq!(
+            ids.admit(0, 7, later),
+            Err(IdentityError::LeaseLost { id: 0 })
+        );
+        assert_eq!(ids.admit(0, 10, later), Ok(()));
+    }
+
+    #[test]
+    fn a_unary_lease_lapses_after_the_ttl_and_a_registration_alone_holds_nothing() {
+        let mut ids = Identities::open(None, TTL).unwrap();
+        let t = Instant::now();
+        ids.register(Who::Fixed(3), 0, none, t, 5).unwrap();
+        // Registered but silent (it may have died): another process may take the id.
+        let g = ids.register(Who::Fixed(3), 0, none, t, 6).unwrap();
+        assert_eq!(g.lease, 6);
+        assert_eq!(ids.admit(3, 5, t), Err(IdentityError::LeaseLost { id: 3 }));
+        assert!(ids.admit(3, 6, t + TTL / 2).is_ok());
+        assert!(matches!(
+            ids.register(Who::Fixed(3), 0, none, t + TTL, 7),
+            Err(IdentityError::Held { .. })
+        ));
+        // A sender without a lease is left to the ledger.
+        assert_eq!(ids.admit(3, 0, t + TTL), Ok(()));
+        let g = ids.register(Who::Fixed(3), 0, none, t + TTL * 2, 7).unwrap();
+        assert_eq!(g.lease, 7);
+    }
+
+    #[test]
+    fn fixed_ids_of_names_and_bad_names_are_refused() {
+        let mut ids = Identities::open(None, TTL).unwrap();
+        let t = Instant::now();
+        ids.register(Who::Named("bench-a"), 0, none, t, 1).unwrap();
+        assert!(matches!(
+            ids.register(Who::Fixed(0), 0, none, t + TTL * 2, 2),
+            Err(IdentityError::IdOfName { id: 0, .. })
+        ));
+        let long = "x".repeat(MAX_NAME_LEN + 1);
+        for bad in ["", "a b", "naïve", long.as_str()] {
+            let e = ids.register(Who::Named(bad), 0, none, t, 3).unwrap_err();
+            assert!(matches!(e, IdentityError::BadName(_)), "{bad:?}: {e}");
+            assert!(bad.len() < 2 || !e.to_string().contains(bad), "no echo");
+        }
+    }
+
+    #[test]
+    fn the_number_of_names_is_bounded() {
+        let mut ids = Identities::open(None, TTL).unwrap();
+        let t = Instant::now();
+        for i in 0..MAX_NAMES {
+            ids.register(Who::Named(&format!("w{i}")), 0, none, t, 1)
+                .unwrap();
+        }
+        assert_eq!(
+            ids.register(Who::Named("one-more"), 0, none, t, 1),
+            Err(IdentityError::TooManyNames)
+        );
+    }
+
+    #[test]
+    fn the_number_of_leases_is_bounded_and_stale_ones_make_room() {
+        let mut ids = Identities::open(None, TTL).unwrap();
+        let t = Instant::now();
+        for i in 0..MAX_LEASES as u32 {
+            ids.admit(i, 1 + i as u64, t).unwrap();
+        }
+        assert_eq!(ids.admit(9999, 5, t), Err(IdentityError::TooManyLeases));
+        // After the TTL nobody holds them: a new one takes a place.
+        assert_eq!(ids.admit(9999, 5, t + TTL), Ok(()));
+        assert!(ids.live(9999, t + TTL));
+    }
+
+    #[test]
+    fn a_batch_lease_after_a_learner_restart_is_taken_as_given() {
+        let mut ids = Identities::open(None, TTL).unwrap();
+        let t = Instant::now();
+        assert_eq!(ids.admit(4, 99, t), Ok(()));
+        assert!(ids.live(4, t));
+        assert_eq!(ids.admit(4, 98, t), Err(IdentityError::LeaseLost { id: 4 }));
+        // Senders that never registered (no lease) are taken while nobody holds the id.
+        assert_eq!(ids.admit(5, 0, t), Ok(()));
+        // A worker re-registering after the restart keeps the token its unsent batches carry.
+        let mut fresh = Identities::open(None, TTL).unwrap();
+        let g = fresh.register(Who::Named("w"), 42, none, t, 1).unwrap();
+        assert_eq!(g.lease, 42);
+        assert_eq!(fresh.admit(g.worker_id, 42, t), Ok(()));
+    }
+}
