@@ -193,7 +193,6 @@ fn fresh_site(rt: &Runtime, dir: &Path, n: usize) -> Result<Site> {
 }
 
 #[test]
-#[ignore = "issue 10: written against the target behaviour; not yet seen green — cargo test --release -p concerto-integration --test hostile -- --ignored"]
 fn spec_validation_writes_nothing() -> Result<()> {
     let _g = serial();
     let dir = scratch("hostile-spec");
@@ -411,7 +410,6 @@ fn cp_a(from: &Path, to: &Path) -> Result<()> {
 }
 
 #[test]
-#[ignore = "issue 10: written against the target behaviour; not yet seen green — cargo test --release -p concerto-integration --test hostile -- --ignored"]
 fn restart_with_a_broken_experiment() -> Result<()> {
     let _g = serial();
     let dir = scratch("hostile-restart");
@@ -527,7 +525,6 @@ fn restart_with_a_broken_experiment() -> Result<()> {
 }
 
 #[test]
-#[ignore = "issue 10: written against the target behaviour; not yet seen green — cargo test --release -p concerto-integration --test hostile -- --ignored"]
 fn panicking_experiment_thread() -> Result<()> {
     let _g = serial();
     let dir = scratch("hostile-panic");
@@ -591,7 +588,6 @@ fn panicking_experiment_thread() -> Result<()> {
 }
 
 #[test]
-#[ignore = "issue 10: written against the target behaviour; not yet seen green — cargo test --release -p concerto-integration --test hostile -- --ignored"]
 fn undecodable_input() -> Result<()> {
     let _g = serial();
     let dir = scratch("hostile-undecodable");
@@ -726,7 +722,6 @@ fn undecodable_input() -> Result<()> {
 }
 
 #[test]
-#[ignore = "issue 10: written against the target behaviour; not yet seen green — cargo test --release -p concerto-integration --test hostile -- --ignored"]
 fn overlong_ids_are_refused_without_echo() -> Result<()> {
     let _g = serial();
     let dir = scratch("hostile-longid");
@@ -1028,7 +1023,6 @@ fn max_streams(rt: &Runtime, c: &mut Checks, dir: &Path) -> Result<()> {
 type SubCase = fn(&Runtime, &mut Checks, &Path) -> Result<()>;
 
 #[test]
-#[ignore = "issue 10: written against the target behaviour; not yet seen green — cargo test --release -p concerto-integration --test hostile -- --ignored"]
 fn bounded_resources() -> Result<()> {
     let _g = serial();
     let rt = runtime()?;
@@ -1049,7 +1043,6 @@ fn bounded_resources() -> Result<()> {
 }
 
 #[test]
-#[ignore = "issue 10: written against the target behaviour; not yet seen green — cargo test --release -p concerto-integration --test hostile -- --ignored"]
 fn visibility_and_semantics() -> Result<()> {
     let _g = serial();
     let dir = scratch("hostile-visibility");
@@ -1159,7 +1152,6 @@ fn visibility_and_semantics() -> Result<()> {
 }
 
 #[test]
-#[ignore = "issue 10: written against the target behaviour; not yet seen green — cargo test --release -p concerto-integration --test hostile -- --ignored"]
 fn reflection_v1_and_v1alpha() -> Result<()> {
     let _g = serial();
     let dir = scratch("hostile-reflection");

@@ -184,6 +184,8 @@ pub struct Registration {
     pub latest_version: u64,
     /// The Table 1 condition the experiment trains on.
     pub condition: String,
+    /// The experiment has reached its `max_env_steps` and takes no more batches.
+    pub finished: bool,
 }
 
 /// A connected client; clones share the connection.
@@ -253,6 +255,7 @@ impl LearnerClient {
             accepted_transitions: r.accepted_transitions,
             latest_version: r.latest_version,
             condition: r.condition,
+            finished: r.finished,
         })
     }
 

@@ -68,6 +68,9 @@ pub struct UploadStatus {
     /// acknowledgements, but at most over the last 1024 (a bounded record: `lag.rs`).
     pub max_version_lag: u64,
     pub env_steps: u64,
+    /// The learner said the experiment reached its `max_env_steps`: the upload ended there and
+    /// what was still unacknowledged is not wanted (it would be refused).
+    pub experiment_finished: bool,
 }
 
 /// How one connected phase ended.
@@ -140,8 +143,10 @@ impl Uploader {
         &self.client
     }
 
-    /// Upload until the host closes `batches` and every batch is acknowledged, or until `stop`
-    /// resolves (then flush for at most [`UploadConfig::flush`]). `on_ack(status, latest)` runs
+    /// Upload until the host closes `batches` and every batch is acknowledged, until an
+    /// acknowledgement says the experiment is finished ([`UploadStatus::experiment_finished`]; the
+    /// host should stop then), or until `stop` resolves (then flush for at most
+    /// [`UploadConfig::flush`]). `on_ack(status, latest)` runs
     /// after every acknowledgement with the learner's latest policy version. Returns an error
     /// only for a permanent one ([`ClientError::is_permanent`]): a refusal on reconnect or on the
     /// stream (e.g. the token was revoked) other than a rejected batch (`INVALID_ARGUMENT`: that
@@ -222,6 +227,13 @@ impl Uploader {
                         "{} was worker id {}, the learner now answers {}",
                         self.who, self.worker_id, r.worker_id
                     )));
+                }
+                Ok(r) if r.finished => {
+                    tracing::info!("the experiment is finished");
+                    self.status.experiment_finished = true;
+                    self.pending.clear();
+                    self.client = c;
+                    return Ok(false);
                 }
                 Ok(r) => {
                     if r.lease != self.lease {
@@ -312,6 +324,12 @@ impl Uploader {
                             return Phase::Reconnect;
                         }
                         on_ack(&self.status, ack.latest_version);
+                        if ack.finished {
+                            tracing::info!(unsent = self.pending.len(), "the experiment is finished");
+                            self.status.experiment_finished = true;
+                            self.pending.clear();
+                            return Phase::Done;
+                        }
                     }
                     Ok(Ok(None)) => return Phase::Reconnect,
                     Ok(Err(s)) => {
@@ -448,6 +466,7 @@ mod tests {
             accepted_transitions: 0,
             latest_version: 1,
             condition: "40hz-standard".into(),
+            finished: false,
         }
     }
 
@@ -526,6 +545,7 @@ mod tests {
                 duplicate: false,
                 worker_accepted_transitions: 0,
                 latest_version: k + lag,
+                finished: false,
             };
             assert!(up.acknowledged(&ack));
             if k == 8 {

@@ -154,6 +154,12 @@ fn check(ok: bool, field: &str, reason: impl std::fmt::Display) -> Result<(), Sp
 impl RunSpec {
     /// Everything the spec implies, checked against the core's `validate()`s and `limits`.
     pub fn resolve(&self, limits: &Limits) -> Result<ResolvedRun, SpecError> {
+        if self.max_env_steps == Some(0) {
+            return Err(SpecError::new(
+                "max_env_steps",
+                "must be at least 1 (leave it unset for an experiment without an end)",
+            ));
+        }
         let condition = self.condition()?;
         let sac = concerto_sac::preset(&self.preset).map_err(|_| {
             SpecError::new(

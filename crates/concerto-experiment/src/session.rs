@@ -47,6 +47,9 @@ pub struct Ack {
     /// Transitions of this worker in replay after this batch.
     pub worker_accepted: u64,
     pub latest_version: u64,
+    /// The experiment has reached its `max_env_steps` (with this batch, or before it: then
+    /// `accepted` is 0 and nothing of the batch was stored). The bench stops.
+    pub finished: bool,
 }
 
 /// The one error policy.
@@ -88,6 +91,10 @@ pub struct SessionStatus {
     pub aggregate: Aggregate,
     pub ledger: Ledger,
     pub reports: BTreeMap<u32, WorkerReport>,
+    /// Env steps summed over the workers' latest reports.
+    pub env_steps: u64,
+    /// `max_env_steps` reached.
+    pub finished: bool,
 }
 
 pub struct Session {
@@ -149,6 +156,19 @@ impl Session {
         self.failed.as_deref()
     }
 
+    /// Env steps summed over the workers' latest reports (each bench counts its own).
+    pub fn env_steps(&self) -> u64 {
+        self.reports.values().map(|r| r.env_steps).sum()
+    }
+
+    /// Whether the run has reached its `max_env_steps`.
+    pub fn finished(&self) -> bool {
+        self.run
+            .spec
+            .max_env_steps
+            .is_some_and(|m| self.env_steps() >= m)
+    }
+
     fn fail(&mut self, reason: String) -> SessionError {
         tracing::error!(reason = %reason, "experiment failed");
         self.failed = Some(reason.clone());
@@ -195,6 +215,7 @@ impl Session {
             duplicate,
             worker_accepted: self.ledger.entry(worker).accepted,
             latest_version: self.learner.version(),
+            finished: self.finished(),
         }
     }
 
@@ -218,6 +239,10 @@ impl Session {
         }
         if self.ledger.admit(b.worker, b.sequence) == Admission::Duplicate {
             return Ok(self.ack(b.worker, b.sequence, 0, true));
+        }
+        if self.finished() {
+            // Not an error: every worker of a finished experiment is told so on its next ack.
+            return Ok(self.ack(b.worker, b.sequence, 0, false));
         }
         if b.flat.count == 0 {
             return Err(reject(
@@ -260,6 +285,8 @@ impl Session {
             aggregate: Aggregate::of(self.reports.values()),
             ledger: self.ledger.clone(),
             reports: self.reports.clone(),
+            env_steps: self.env_steps(),
+            finished: self.finished(),
         }
     }
 

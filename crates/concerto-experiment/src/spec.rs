@@ -101,6 +101,11 @@ pub struct RunSpec {
     /// TOML text with a `[plant]` table of parameters and a `[realism]` table.
     #[serde(default, skip_serializing_if = "String::is_empty")]
     pub plant_toml: String,
+    /// Env steps (summed over the workers' reports) after which the experiment is finished: its
+    /// final summary is written and no more batches are taken (§4.1 trains 450,000). `None`: it
+    /// runs until stopped.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_env_steps: Option<u64>,
 }
 
 impl RunSpec {
@@ -118,6 +123,7 @@ impl RunSpec {
             seed: 0,
             config_toml: String::new(),
             plant_toml: String::new(),
+            max_env_steps: None,
         }
     }
 }

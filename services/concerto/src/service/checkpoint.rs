@@ -1005,7 +1005,7 @@ mod tests {
         // A segment beyond state.bin's rows (a checkpoint that died before its state.bin) and a
         // torn temporary file: restore ignores them.
         std::fs::write(dir.join(seg(60)), b"garbage").unwrap();
-        std::fs::write(dir.join("replay-00000000000000000060.seg.tmp"), b"x").unwrap();
+        std::fs::write(dir.join("replay-00000000000000000050.seg.tmp"), b"x").unwrap();
         let (r, _, _) = restore(d.path(), 50).unwrap();
         assert_same(&l, &r, "with strays");
         // 80 rows: rows 0..20 are all overwritten; its segment goes, and so does the torn

@@ -126,6 +126,7 @@ fn push_ack(a: &Ack) -> v1::PushAck {
         duplicate: a.duplicate,
         worker_accepted_transitions: a.worker_accepted,
         latest_version: a.latest_version,
+        finished: a.finished,
     }
 }
 
@@ -188,6 +189,9 @@ struct Core {
     checkpoint_due: Arc<AtomicBool>,
     panic_on_batch: bool,
     ckpt: Checkpointer,
+    dir: PathBuf,
+    /// The final summary of a finished experiment is on disk.
+    final_written: bool,
 }
 
 impl Core {
@@ -223,6 +227,8 @@ impl Core {
             .inc_by(self.session.learner().sac().num_updates() - before);
         match &r {
             Ok(a) if a.duplicate => m.batches_duplicate.inc(),
+            // After the end: nothing stored, nothing to count.
+            Ok(a) if a.finished && a.accepted == 0 => {}
             Ok(a) => m.worker_batch(
                 b.worker_id,
                 a.accepted as u64,
@@ -268,6 +274,34 @@ impl Core {
         Ok(())
     }
 
+    /// The experiment reached its `max_env_steps`: write its final `summary.json` (the keys of
+    /// `concerto train`'s, with the deterministic evaluation), `lineage.json` (every published
+    /// version's lineage) and a checkpoint.
+    fn finish(&mut self) -> Result<()> {
+        let _span = tracing::info_span!("finish", experiment = %self.id).entered();
+        // Wall time from the experiment's creation (experiment.json is written then).
+        let wall = std::fs::metadata(self.dir.join("experiment.json"))
+            .and_then(|m| m.modified())
+            .ok()
+            .and_then(|t| t.elapsed().ok())
+            .map_or(0.0, |d| d.as_secs_f64());
+        let summary = self.session.summary(wall)?;
+        write_json(&self.dir.join("summary.json"), &summary)?;
+        let lineage: Vec<serde_json::Value> = self.store.list()?;
+        write_json(&self.dir.join("lineage.json"), &lineage)?;
+        self.checkpoint()?;
+        self.final_written = true;
+        self.metrics.set_finished();
+        tracing::info!(experiment = %self.id, env_steps = self.session.env_steps(), best = ?summary.best_avg_reward, "experiment finished");
+        Ok(())
+    }
+
+    fn finish_logged(&mut self) {
+        if let Err(e) = self.finish() {
+            tracing::error!(experiment = %self.id, "writing the final summary failed: {e:#}");
+        }
+    }
+
     fn checkpoint_logged(&mut self) {
         if let Err(e) = self.checkpoint() {
             self.metrics.checkpoint_failures.inc();
@@ -281,6 +315,11 @@ impl Core {
             Cmd::Ingest(b, permit, reply) => {
                 let r = self.ingest(&b, false);
                 drop(permit);
+                if self.session.finished() && !self.final_written {
+                    // Before the answer that says "finished": a worker that stops on it finds
+                    // the experiment's summary written.
+                    self.finish_logged();
+                }
                 self.refresh();
                 let _ = reply.send(r);
             }
@@ -390,6 +429,8 @@ pub fn start(
         checkpoint_due: Arc::new(AtomicBool::new(false)),
         panic_on_batch: opts.panic_experiment.as_deref() == Some(id),
         ckpt,
+        dir: dir.to_path_buf(),
+        final_written: dir.join("summary.json").exists(),
     };
     // Re-ingest what was acknowledged after the checkpoint, in the order it was acknowledged: the
     // learner is deterministic, so it reaches the same counters (and weights) as before the crash.
@@ -456,8 +497,24 @@ pub fn start(
         failure: failure.clone(),
     });
     core.metrics.set_running();
+    if core.session.finished() {
+        if core.final_written {
+            core.metrics.set_finished();
+        } else {
+            core.finish()?;
+        }
+    }
     std::thread::Builder::new()
         .name(format!("learner-{id}"))
         .spawn(move || core.run(rx, failure))?;
     Ok(exp)
+}
+
+/// `value` as pretty JSON in `path`, whole or not at all (a temporary file renamed over it).
+fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
+    let tmp = path.with_extension("json.tmp");
+    std::fs::write(&tmp, serde_json::to_vec_pretty(value)?)
+        .with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
+    Ok(())
 }

@@ -24,6 +24,11 @@ pub struct CreateArgs {
     /// Experiment id (default: the learner picks one).
     #[arg(long)]
     pub id: Option<String>,
+    /// Env steps (summed over its workers) after which the experiment is finished: the learner
+    /// writes its summary.json and lineage.json, takes no more batches and tells its workers
+    /// (the paper trains 450,000). Default: no end.
+    #[arg(long)]
+    pub max_env_steps: Option<u64>,
 }
 
 #[derive(Args, Debug)]
@@ -45,6 +50,8 @@ fn nan_none(v: f64) -> Option<f64> {
 pub fn status_json(s: &v1::ExperimentStatus) -> serde_json::Value {
     serde_json::json!({
         "experiment_id": s.experiment_id,
+        "state": s.state,
+        "env_steps": s.env_steps,
         "learner_step": s.learner_step,
         "updates": s.updates,
         "policy_version": s.policy_version,
@@ -72,7 +79,12 @@ pub fn run(c: ExperimentCommand) -> Result<()> {
                     max_replay_bytes: u64::MAX, // the learner's own budget decides
                     ..Default::default()
                 };
-                let run = a.spec.resolve(&limits)?;
+                let mut spec = a.spec.to_spec()?;
+                spec.max_env_steps = a.max_env_steps;
+                // The spec's own checks, named in the words of the flags (SpecArgs::resolve)...
+                a.spec.resolve(&limits)?;
+                // ...and the one the flags above add.
+                let run = spec.resolve(&limits).map_err(|e| anyhow::anyhow!("{e}"))?;
                 let spec = super::spec_proto::to_proto(&run.spec);
                 let r = client(&a.connect)
                     .await?

@@ -75,6 +75,8 @@ impl ExperimentService for Experiments {
             updates: s.updates,
             workers,
             run_config_json: exp.run_config_json.clone(),
+            env_steps: s.env_steps,
+            state: if s.finished { "finished" } else { "running" }.into(),
         }))
     }
 }

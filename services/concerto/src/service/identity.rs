@@ -39,7 +39,7 @@ pub enum Who<'a> {
     Named(&'a str),
 }
 
-#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+#[derive(Debug, thiserror::Error, PartialEq)]
 pub enum IdentityError {
     #[error("worker_name: {0}")]
     BadName(String),
@@ -58,9 +58,13 @@ pub enum IdentityError {
         seen_secs: f64,
         ttl_secs: u64,
     },
-    #[error("worker id {id} belongs to the named worker `{name}`; register with that name or another id")]
+    #[error(
+        "worker id {id} belongs to the named worker `{name}`; register with that name or another id"
+    )]
     IdOfName { id: u32, name: String },
-    #[error("the lease on worker id {id} is not this sender's (another process registered it): register again")]
+    #[error(
+        "the lease on worker id {id} is not this sender's (another process registered it): register again"
+    )]
     LeaseLost { id: u32 },
     #[error("recording the worker name: {0}")]
     Io(String),
@@ -140,7 +144,7 @@ impl Identities {
     pub fn name_of(&self, id: u32) -> Option<&str> {
         self.names
             .iter()
-            .find(|(_, &v)| v == id)
+            .find(|(_, v)| **v == id)
             .map(|(k, _)| k.as_str())
     }
 
@@ -151,8 +155,7 @@ impl Identities {
 
     fn holds(&self, l: &Lease, now: Instant) -> bool {
         l.streams > 0
-            || l
-                .last_push
+            || l.last_push
                 .is_some_and(|t| now.saturating_duration_since(t) < self.ttl)
     }
 
@@ -188,7 +191,9 @@ impl Identities {
                         let taken: std::collections::HashSet<u32> =
                             self.names.values().copied().collect();
                         let id = (0..=u32::MAX)
-                            .find(|&i| !taken.contains(&i) && !used(i) && !self.leases.contains_key(&i))
+                            .find(|&i| {
+                                !taken.contains(&i) && !used(i) && !self.leases.contains_key(&i)
+                            })
                             .ok_or(IdentityError::TooManyNames)?;
                         (id, Some(name))
                     }
@@ -263,7 +268,9 @@ impl Identities {
         if !self.leases.contains_key(&id) && self.leases.len() >= MAX_LEASES {
             let ttl = self.ttl;
             self.leases.retain(|_, l| {
-                l.streams > 0 || l.last_push.is_some_and(|t| now.saturating_duration_since(t) < ttl)
+                l.streams > 0
+                    || l.last_push
+                        .is_some_and(|t| now.saturating_duration_since(t) < ttl)
             });
             if self.leases.len() >= MAX_LEASES {
                 return Err(IdentityError::TooManyLeases);
@@ -311,7 +318,9 @@ impl Identities {
         }
         std::fs::rename(&tmp, p).map_err(io)?;
         if let Some(d) = p.parent() {
-            std::fs::File::open(d).and_then(|f| f.sync_all()).map_err(io)?;
+            std::fs::File::open(d)
+                .and_then(|f| f.sync_all())
+                .map_err(io)?;
         }
         Ok(())
     }
@@ -339,7 +348,10 @@ mod tests {
         drop(ids);
         let mut again = Identities::open(Some(d.path()), TTL).unwrap();
         let b2 = again.register(Who::Named("b"), 0, none, t, 13).unwrap();
-        assert_eq!(b2.worker_id, 2, "a restarted learner gives a name its id again");
+        assert_eq!(
+            b2.worker_id, 2,
+            "a restarted learner gives a name its id again"
+        );
         assert_eq!(again.name_of(1), Some("a"));
     }
 
@@ -388,7 +400,9 @@ mod tests {
         ));
         // A sender without a lease is left to the ledger.
         assert_eq!(ids.admit(3, 0, t + TTL), Ok(()));
-        let g = ids.register(Who::Fixed(3), 0, none, t + TTL * 2, 7).unwrap();
+        let g = ids
+            .register(Who::Fixed(3), 0, none, t + TTL * 2, 7)
+            .unwrap();
         assert_eq!(g.lease, 7);
     }
 

@@ -58,6 +58,7 @@ async fn bench(a: IngestBench) -> Result<()> {
         idle_timeout_secs: 300,
         keepalive_secs: 30,
         max_streams_per_connection: 64,
+        lease_secs: 30,
         decode_budget_mib: 256,
         max_replay_mib: 2048,
     };

@@ -84,9 +84,7 @@ struct StreamLease {
 
 impl Drop for StreamLease {
     fn drop(&mut self) {
-        self.exp
-            .identities()
-            .stream_closed(self.worker, self.lease);
+        self.exp.identities().stream_closed(self.worker, self.lease);
     }
 }
 
@@ -128,6 +126,7 @@ impl LearnerService for Learners {
             accepted_transitions: e.accepted,
             latest_version: *exp.version.borrow(),
             condition: exp.run.spec.condition.to_string(),
+            finished: status.finished,
         }))
     }
 

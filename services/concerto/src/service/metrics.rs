@@ -204,7 +204,6 @@ pub struct ExperimentMetrics {
 }
 
 impl ExperimentMetrics {
-    /// An accepted batch of `n` transitions from worker `w`, with what the worker reported.
     pub fn set_running(&self) {
         self.all.experiments.with_label_values(&["running"]).inc();
     }
@@ -215,6 +214,13 @@ impl ExperimentMetrics {
         self.all.experiments.with_label_values(&["failed"]).inc();
     }
 
+    /// A running experiment that reached its `max_env_steps`.
+    pub fn set_finished(&self) {
+        self.all.experiments.with_label_values(&["running"]).dec();
+        self.all.experiments.with_label_values(&["finished"]).inc();
+    }
+
+    /// An accepted batch of `n` transitions from worker `w`, with what the worker reported.
     pub fn worker_batch(&mut self, w: u32, n: u64, avg_reward: Option<f64>, env_steps: u64) {
         let (id, all) = (&self.id, &self.all);
         let l = || [id.clone(), w.to_string()];

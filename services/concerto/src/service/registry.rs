@@ -65,9 +65,7 @@ pub fn identity_status(e: &IdentityError) -> Status {
     let m = e.to_string();
     match e {
         IdentityError::BadName(_) => Status::invalid_argument(m),
-        IdentityError::TooManyNames | IdentityError::TooManyLeases => {
-            Status::resource_exhausted(m)
-        }
+        IdentityError::TooManyNames | IdentityError::TooManyLeases => Status::resource_exhausted(m),
         IdentityError::Held { .. } => Status::already_exists(m),
         IdentityError::IdOfName { .. } | IdentityError::LeaseLost { .. } => {
             Status::failed_precondition(m)
@@ -106,7 +104,8 @@ pub fn check_id(id: &str) -> Result<(), RegistryError> {
 enum Entry {
     Running(Arc<Experiment>),
     Failed {
-        spec: Option<RunSpec>,
+        /// Boxed: a spec is large beside an `Arc`, and failed entries are rare.
+        spec: Option<Box<RunSpec>>,
         reason: String,
     },
 }
@@ -228,7 +227,7 @@ impl Registry {
         let _one = self.creating.lock().await;
         match self.entry(&id) {
             Some(Entry::Running(e)) if e.run.spec == spec => return Ok(id),
-            Some(Entry::Failed { spec: Some(s), .. }) if s == spec => {
+            Some(Entry::Failed { spec: Some(s), .. }) if *s == spec => {
                 return Err(self.get(&id).err().unwrap_or(RegistryError::Exists(id)));
             }
             Some(_) => return Err(RegistryError::Exists(id)),
@@ -293,7 +292,13 @@ impl Registry {
                     tracing::error!(experiment = %id, "cannot restore: {reason}");
                     eprintln!("learner: experiment `{id}` cannot be restored: {reason}");
                     self.metrics.experiment_failed_to_open();
-                    self.insert(id, Entry::Failed { spec, reason });
+                    self.insert(
+                        id,
+                        Entry::Failed {
+                            spec: spec.map(Box::new),
+                            reason,
+                        },
+                    );
                 }
             }
         }

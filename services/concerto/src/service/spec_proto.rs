@@ -69,6 +69,7 @@ pub fn from_proto(p: &v1::ExperimentSpec) -> Result<RunSpec, SpecError> {
         seed: p.seed,
         config_toml: p.config_toml.clone(),
         plant_toml: p.plant_toml.clone(),
+        max_env_steps: p.max_env_steps,
     })
 }
 
@@ -90,6 +91,7 @@ pub fn to_proto(s: &RunSpec) -> v1::ExperimentSpec {
         amplitudes_deg: s.amplitudes_deg.map(Vec::from).unwrap_or_default(),
         phases_rad: s.phases_rad.map(Vec::from).unwrap_or_default(),
         plant_toml: s.plant_toml.clone(),
+        max_env_steps: s.max_env_steps,
     }
 }
 
@@ -106,6 +108,7 @@ mod tests {
         s.actor = Some(concerto_sac::ActorKind::Mlp);
         s.seed = 7;
         s.config_toml = "[sac]\nbatch_size = 64\n".into();
+        s.max_env_steps = Some(450_000);
         assert_eq!(from_proto(&to_proto(&s)).unwrap(), s);
         let d = RunSpec::new(concerto_plant::NamedCondition::Hz40Standard);
         assert_eq!(from_proto(&to_proto(&d)).unwrap(), d);

@@ -181,6 +181,13 @@ async fn run_async(a: WorkerArgs) -> Result<()> {
         .await
         .with_context(|| format!("learner {}, {who}", a.connect.learner))?;
     tracing::info!(%who, worker_id = reg.worker_id, last_sequence = reg.last_sequence, "registered");
+    if reg.finished {
+        println!(
+            "experiment `{}` is finished (it reached its max_env_steps); nothing to do",
+            a.experiment
+        );
+        return Ok(());
+    }
     if reg.condition != condition.name.to_string() {
         bail!(
             "this worker flies `{}` but experiment `{}` trains on `{}` (pass --condition {})",
@@ -284,6 +291,9 @@ async fn run_async(a: WorkerArgs) -> Result<()> {
             write_status(&a.status_file, &st);
         })
         .await;
+    if up.status().experiment_finished {
+        tracing::info!("the experiment reached its max_env_steps; stopping the bench");
+    }
     stop.store(true, Ordering::Relaxed);
     drop(brx);
     let end = bench

@@ -1,0 +1,230 @@
+//! A farm's workers against a real learner process: workers registered by name (no hand-numbering),
+//! a second live process with a name in use refused, a restarted one resuming its sequence, and an
+//! experiment with `max_env_steps` that finishes by itself (summary written, workers told).
+
+use std::time::Duration;
+
+use concerto_integration::*;
+use serde_json::Value;
+
+fn named_worker(url: &str, id: &str, name: &str, steps: u64, dir: &std::path::Path) -> Vec<String> {
+    let mut a = vec![
+        "worker".to_string(),
+        "--learner".into(),
+        url.into(),
+        "--experiment".into(),
+        id.into(),
+        "--worker-name".into(),
+        name.into(),
+        "--batch".into(),
+        "32".into(),
+        "--status-file".into(),
+        dir.join(format!("{name}.json")).display().to_string(),
+    ];
+    if steps > 0 {
+        a.extend(["--steps".into(), steps.to_string()]);
+    }
+    a
+}
+
+fn workers(v: &Value) -> Vec<Value> {
+    v["workers"].as_array().cloned().unwrap_or_default()
+}
+
+fn by_name<'a>(ws: &'a [Value], name: &str) -> Option<&'a Value> {
+    ws.iter().find(|w| w["worker_name"] == name)
+}
+
+#[test]
+fn named_workers_get_their_own_ids_refuse_a_twin_and_resume_after_a_kill() -> anyhow::Result<()> {
+    let _g = serial();
+    let (dir, learner, id) = learner_with_experiment("farm-names", "names", 0, 3600.0)?;
+    let url = learner.url.clone();
+    let mut a = spawn(
+        "a",
+        &named_worker(&url, &id, "bench-a", 0, &dir),
+        &dir.join("a.log"),
+    )?;
+    let mut b = spawn(
+        "b",
+        &named_worker(&url, &id, "bench-b", 0, &dir),
+        &dir.join("b.log"),
+    )?;
+    let both_live = wait_until(Duration::from_secs(60), || {
+        status(&url, &id).is_ok_and(|s| {
+            let ws = workers(&s);
+            ["bench-a", "bench-b"].iter().all(|n| {
+                by_name(&ws, n)
+                    .is_some_and(|w| w["live"] == true && u(w, "accepted_transitions") > 0)
+            })
+        })
+    });
+    assert!(
+        both_live,
+        "both named workers live with transitions: {:?}",
+        status(&url, &id)
+    );
+    let s = status(&url, &id)?;
+    let ws = workers(&s);
+    let ida = u(by_name(&ws, "bench-a").unwrap(), "worker_id");
+    let idb = u(by_name(&ws, "bench-b").unwrap(), "worker_id");
+    assert_ne!(ida, idb, "two names, two worker ids");
+
+    // A twin: a second process named bench-a while the first one streams.
+    let out = std::process::Command::new(binary())
+        .args(named_worker(&url, &id, "bench-a", 0, &dir))
+        .output()?;
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "the twin must be refused");
+    assert!(
+        err.contains("AlreadyExists") && err.contains("bench-a"),
+        "the refusal says why: {err}"
+    );
+
+    // Kill bench-a: its lease is freed when its stream breaks; a restart resumes its sequence.
+    a.kill9();
+    assert!(
+        wait_until(Duration::from_secs(20), || status(&url, &id).is_ok_and(
+            |s| { by_name(&workers(&s), "bench-a").is_some_and(|w| w["live"] == false) }
+        )),
+        "bench-a's lease is freed after kill -9"
+    );
+    // Batches it had sent before it died may still be on their way into replay.
+    std::thread::sleep(Duration::from_secs(2));
+    let before = status(&url, &id)?;
+    let wa = by_name(&workers(&before), "bench-a").unwrap().clone();
+    let (seq0, acc0) = (u(&wa, "last_sequence"), u(&wa, "accepted_transitions"));
+    let mut a2 = spawn(
+        "a2",
+        &named_worker(&url, &id, "bench-a", 0, &dir),
+        &dir.join("a2.log"),
+    )?;
+    assert!(
+        wait_until(Duration::from_secs(60), || status(&url, &id).is_ok_and(
+            |s| {
+                by_name(&workers(&s), "bench-a")
+                    .is_some_and(|w| u(w, "accepted_transitions") > acc0 && w["live"] == true)
+            }
+        )),
+        "the restarted bench-a goes on"
+    );
+    let after = status(&url, &id)?;
+    let ws = workers(&after);
+    assert_eq!(ws.len(), 2, "no third worker id: {ws:?}");
+    assert_eq!(u(by_name(&ws, "bench-a").unwrap(), "worker_id"), ida);
+    let log = std::fs::read_to_string(dir.join("a2.log"))?;
+    assert!(
+        log.contains(&format!("worker_id={ida} last_sequence={seq0}")),
+        "resumed right after sequence {seq0}: {log}"
+    );
+    let metrics = scrape(learner.metrics_port)?;
+    let dups: f64 = metrics
+        .lines()
+        .find(|l| l.starts_with("concerto_batches_duplicate_total{"))
+        .and_then(|l| l.rsplit(' ').next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0.0);
+    assert_eq!(dups, 0.0, "nothing was sent twice");
+    // The name map is durable: workers.json lists both.
+    let names = read_json(&dir.join("data/experiments").join(&id).join("workers.json"))?;
+    assert_eq!(names["names"]["bench-a"], ida);
+    assert_eq!(names["names"]["bench-b"], idb);
+    a2.sigterm();
+    b.sigterm();
+    a2.wait(Duration::from_secs(20))?;
+    b.wait(Duration::from_secs(20))?;
+    Ok(())
+}
+
+#[test]
+fn an_experiment_with_max_env_steps_finishes_by_itself() -> anyhow::Result<()> {
+    let _g = serial();
+    let dir = scratch("farm-finish");
+    let cfg = small_config(&dir);
+    let learner = start_learner(
+        &dir.join("data"),
+        free_port(),
+        free_port(),
+        3600.0,
+        &dir.join("learner.log"),
+    )?;
+    let url = learner.url.clone();
+    let cfgs = cfg.display().to_string();
+    let t = std::time::Instant::now();
+    loop {
+        match cli(&[
+            "experiment",
+            "create",
+            "--learner",
+            &url,
+            "--id",
+            "short",
+            "--config",
+            &cfgs,
+            "--condition",
+            "40hz-standard",
+            "--max-env-steps",
+            "3000",
+        ]) {
+            Ok(_) => break,
+            Err(e) if t.elapsed() > Duration::from_secs(30) => return Err(e),
+            Err(_) => std::thread::sleep(Duration::from_millis(200)),
+        }
+    }
+    // Two unbounded workers: they stop by themselves when the learner says the experiment is done.
+    let mut ws: Vec<Proc> = ["f1", "f2"]
+        .iter()
+        .map(|n| {
+            spawn(
+                n,
+                &named_worker(&url, "short", n, 0, &dir),
+                &dir.join(format!("{n}.log")),
+            )
+        })
+        .collect::<anyhow::Result<_>>()?;
+    for w in &mut ws {
+        assert!(
+            w.wait(Duration::from_secs(120))?,
+            "an unbounded worker exits once the experiment is finished"
+        );
+    }
+    let s = status(&url, "short")?;
+    assert_eq!(s["state"], "finished", "{s}");
+    let steps = u(&s, "env_steps");
+    // The batch that crossed the line is the last one taken: at most a batch beyond the end.
+    assert!((3000..4000).contains(&steps), "env steps {steps}");
+    let exp = dir.join("data/experiments/short");
+    let summary = read_json(&exp.join("summary.json"))?;
+    assert_eq!(
+        u(&summary, "env_steps"),
+        steps,
+        "summary.json counts what the learner took"
+    );
+    assert_eq!(summary["condition"], "40hz-standard");
+    assert!(summary["eval_avg_reward"].as_f64().is_some(), "{summary}");
+    let lineage = read_json(&exp.join("lineage.json"))?;
+    assert!(
+        !lineage.as_array().unwrap().is_empty(),
+        "lineage.json lists the versions"
+    );
+    for n in ["f1", "f2"] {
+        let st = read_json(&dir.join(format!("{n}.json")))?;
+        assert_eq!(st["experiment_finished"], true, "{n}: {st}");
+    }
+    // A worker that joins later is told at once, and exits 0.
+    let out = std::process::Command::new(binary())
+        .args(named_worker(&url, "short", "late", 0, &dir))
+        .output()?;
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stdout).contains("is finished"));
+    let metrics = scrape(learner.metrics_port)?;
+    assert!(
+        metrics.contains("concerto_experiments{state=\"finished\"} 1"),
+        "{metrics}"
+    );
+    Ok(())
+}
