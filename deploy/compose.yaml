@@ -26,24 +26,29 @@ services:
     # No healthcheck: the image has no shell or probe program. Clients retry instead (the
     # experiment service below by its restart policy, the workers by backoff and restart).
 
-  # One-shot: create the experiment. The same id with the same spec is a no-op, so a re-run (or a
-  # restart of the farm) is safe. It exits non-zero while the learner is not up yet; on-failure
-  # restarts it until it succeeds.
+  # One-shot: create the experiments of the farm file deploy/farms/${FARM}.toml (`endless`: one
+  # experiment `farm` without an end; `table3`: the paper's Table 3, 12 experiments of 450,000 env
+  # steps; `smoke`: the same shape, short). Applying the same file again is a no-op, so a re-run
+  # (or a restart of the farm) is safe. It exits non-zero while the learner is not up yet;
+  # on-failure restarts it until it succeeds.
   experiment:
     image: ${CONCERTO_IMAGE:-concerto:latest}
-    command: ["experiment", "create", "--learner", "http://learner:50051", "--id", "farm",
-              "--condition", "40hz-standard", "--seed", "0"]
+    command: ["experiment", "apply", "--learner", "http://learner:50051", "/farms/${FARM:-endless}.toml"]
+    volumes:
+      - ./farms:/farms:ro
     depends_on: [learner]
     restart: on-failure
 
   # The simulated benches: one service, as many replicas as wanted (`up -d --scale worker=N`, or
-  # WORKERS=N). Each registers under its container's host name, which differs per replica, and the
-  # learner gives every name its own worker id (kept in the experiment's workers.json): a replica
-  # that is restarted resumes its sequence; two processes can never share an id unseen.
+  # WORKERS=N). Each asks the learner for the experiment that most needs a worker (`--farm`),
+  # moves on when it finishes and exits 0 when the farm is done. Each registers under its
+  # container's host name, which differs per replica, and the learner gives every name its own
+  # worker id (kept in the experiment's workers.json): a replica that is restarted resumes its
+  # sequence; two processes can never share an id unseen.
   worker:
     image: ${CONCERTO_IMAGE:-concerto:latest}
-    command: ["worker", "--learner", "http://learner:50051", "--experiment", "farm",
-              "--condition", "40hz-standard", "--status-file", "/data/status.json"]
+    command: ["worker", "--learner", "http://learner:50051", "--farm",
+              "--status-file", "/data/status.json"]
     scale: ${WORKERS:-3}
     depends_on: [learner]
     environment:

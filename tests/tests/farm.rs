@@ -228,3 +228,123 @@ fn an_experiment_with_max_env_steps_finishes_by_itself() -> anyhow::Result<()> {
     );
     Ok(())
 }
+
+#[test]
+fn a_farm_file_is_applied_once_and_farm_workers_run_it_to_the_end() -> anyhow::Result<()> {
+    let _g = serial();
+    let dir = scratch("farm-apply");
+    let learner = start_learner(
+        &dir.join("data"),
+        free_port(),
+        free_port(),
+        3600.0,
+        &dir.join("learner.log"),
+    )?;
+    let url = learner.url.clone();
+    let farm = workspace().join("deploy/farms/smoke.toml");
+    let farm = farm.display().to_string();
+    let apply = |file: &str| {
+        std::process::Command::new(binary())
+            .args(["experiment", "apply", "--learner", &url, file])
+            .output()
+    };
+    let t = std::time::Instant::now();
+    let first = loop {
+        let o = apply(&farm)?;
+        if o.status.success() || t.elapsed() > Duration::from_secs(30) {
+            break o;
+        }
+        std::thread::sleep(Duration::from_millis(300));
+    };
+    let out = String::from_utf8_lossy(&first.stdout).to_string();
+    assert!(
+        first.status.success(),
+        "{out}{}",
+        String::from_utf8_lossy(&first.stderr)
+    );
+    assert!(out.contains("4 created, 0 unchanged, 0 refused"), "{out}");
+    let again = apply(&farm)?;
+    let out = String::from_utf8_lossy(&again.stdout).to_string();
+    assert!(
+        again.status.success() && out.contains("0 created, 4 unchanged, 0 refused"),
+        "{out}"
+    );
+    // The same ids with another length: refused, and the learner keeps the first specs.
+    let changed = dir.join("changed.toml");
+    std::fs::write(
+        &changed,
+        std::fs::read_to_string(workspace().join("deploy/farms/smoke.toml"))?
+            .replace("max_env_steps = 4000", "max_env_steps = 5000"),
+    )?;
+    let refused = apply(&changed.display().to_string())?;
+    let out = String::from_utf8_lossy(&refused.stdout).to_string();
+    assert!(!refused.status.success(), "{out}");
+    assert!(
+        out.contains("0 created, 0 unchanged, 4 refused") && out.contains("AlreadyExists"),
+        "{out}"
+    );
+
+    // Two farm workers: each is given the experiment that most needs one, moves on when it
+    // finishes, and exits 0 when the farm has finished.
+    let mut ws: Vec<Proc> = ["fa", "fb"]
+        .iter()
+        .map(|n| {
+            let args: Vec<String> = [
+                "worker",
+                "--learner",
+                &url,
+                "--farm",
+                "--worker-name",
+                n,
+                "--batch",
+                "32",
+            ]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+            spawn(n, &args, &dir.join(format!("{n}.log")))
+        })
+        .collect::<anyhow::Result<_>>()?;
+    for w in &mut ws {
+        assert!(
+            w.wait(Duration::from_secs(240))?,
+            "a farm worker exits 0 once the farm is done"
+        );
+    }
+    for n in ["fa", "fb"] {
+        let log = std::fs::read_to_string(dir.join(format!("{n}.log")))?;
+        assert!(log.contains("the farm has finished"), "{n}: {log}");
+    }
+    let rows: Value =
+        serde_json::from_str(&cli(&["experiment", "list", "--learner", &url, "--json"])?)?;
+    let rows = rows.as_array().cloned().unwrap_or_default();
+    assert_eq!(rows.len(), 4, "{rows:?}");
+    for r in &rows {
+        let id = r["experiment_id"].as_str().unwrap_or_default();
+        assert_eq!(r["state"], "finished", "{r}");
+        assert_eq!(r["max_env_steps"], 4000, "the first spec was kept: {r}");
+        let summary = read_json(&dir.join("data/experiments").join(id).join("summary.json"))?;
+        assert_eq!(
+            u(&summary, "env_steps"),
+            u(r, "env_steps"),
+            "{id}: list and summary agree"
+        );
+        assert_eq!(summary["condition"], r["condition"], "{id}");
+        assert_eq!(summary["best_avg_reward"], r["best_avg_reward"], "{id}");
+        assert!(
+            r["pid_1000hz_cost"].as_f64().is_some_and(|c| c > 0.0),
+            "{r}"
+        );
+    }
+    let table = cli(&["experiment", "list", "--learner", &url])?;
+    assert_eq!(
+        table.lines().count(),
+        5,
+        "a header and one row each:\n{table}"
+    );
+    assert!(
+        table.lines().skip(1).all(|l| l.ends_with("finished")),
+        "{table}"
+    );
+    Ok(())
+}

@@ -186,6 +186,8 @@ pub struct Registration {
     pub condition: String,
     /// The experiment has reached its `max_env_steps` and takes no more batches.
     pub finished: bool,
+    /// What the experiment trains (condition, plant, ...): a simulated bench is built from it.
+    pub spec: Option<v1::ExperimentSpec>,
 }
 
 /// A connected client; clones share the connection.
@@ -256,6 +258,7 @@ impl LearnerClient {
             latest_version: r.latest_version,
             condition: r.condition,
             finished: r.finished,
+            spec: r.spec,
         })
     }
 
@@ -324,6 +327,32 @@ impl LearnerClient {
     ) -> Result<(u64, Policy), ClientError> {
         let (v, w) = self.fetch_weights(experiment, version).await?;
         Ok((v, Policy::from_weights(spec, &w)?))
+    }
+
+    /// Every experiment the learner has, with its state and figures (sorted by id).
+    pub async fn experiments(&self) -> Result<Vec<v1::ExperimentRow>, ClientError> {
+        Ok(self
+            .experiment_service()
+            .list_experiments(self.req(v1::ListExperimentsRequest {}))
+            .await
+            .map_err(|s| ClientError::rpc("list_experiments", s))?
+            .into_inner()
+            .experiments)
+    }
+
+    /// The experiment a farm worker should fly now (`None`: none is running; `.1`: the farm
+    /// has finished).
+    pub async fn assign(&self) -> Result<(Option<String>, bool), ClientError> {
+        let r = self
+            .experiment_service()
+            .assign_worker(self.req(v1::AssignWorkerRequest {}))
+            .await
+            .map_err(|s| ClientError::rpc("assign_worker", s))?
+            .into_inner();
+        Ok((
+            (!r.experiment_id.is_empty()).then_some(r.experiment_id),
+            r.farm_finished,
+        ))
     }
 
     /// An experiment's status (learner step, versions, replay, per-worker ledger).

@@ -467,6 +467,7 @@ mod tests {
             latest_version: 1,
             condition: "40hz-standard".into(),
             finished: false,
+            spec: None,
         }
     }
 

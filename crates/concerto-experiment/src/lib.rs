@@ -7,11 +7,13 @@
 //! * [`RunSpec::resolve`]: every `validate()` of the core plus the size bounds of [`Limits`]; pure.
 //! * [`Session`]: the learner, the ledger, the benches' reports and the one order of a step.
 //! * [`Summary`]: summary.json, the same keys for both runs.
+//! * [`parse_farm`]: a farm file's experiments (entries and matrices of RunSpecs).
 //!
 //! No I/O, no async, no clock: the shells own files, sockets and time.
 
 mod baseline;
 mod error;
+mod farm;
 pub mod paper;
 mod resolve;
 mod session;
@@ -20,6 +22,7 @@ mod summary;
 
 pub use baseline::classical_episode;
 pub use error::SpecError;
+pub use farm::{FarmEntry, FarmError, parse_farm};
 pub use resolve::{Limits, ResolvedRun, RunConfig, replay_bytes, truncate};
 pub use session::{
     Ack, BatchIn, Effects, Session, SessionBook, SessionError, SessionStatus, WorkerReport,

@@ -160,6 +160,12 @@ impl RunSpec {
                 "must be at least 1 (leave it unset for an experiment without an end)",
             ));
         }
+        if matches!(self.worker_share, Some(0) | Some(1025..)) {
+            return Err(SpecError::new(
+                "worker_share",
+                "must be 1 to 1024 (leave it unset for 1)",
+            ));
+        }
         let condition = self.condition()?;
         let sac = concerto_sac::preset(&self.preset).map_err(|_| {
             SpecError::new(

@@ -106,6 +106,10 @@ pub struct RunSpec {
     /// runs until stopped.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_env_steps: Option<u64>,
+    /// Workers a farm gives this experiment before it gives any a second share (`worker
+    /// --farm`; default 1). Training does not depend on it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub worker_share: Option<u32>,
 }
 
 impl RunSpec {
@@ -124,6 +128,7 @@ impl RunSpec {
             config_toml: String::new(),
             plant_toml: String::new(),
             max_env_steps: None,
+            worker_share: None,
         }
     }
 }

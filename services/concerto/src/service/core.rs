@@ -61,6 +61,10 @@ pub struct Experiment {
     pub checkpoint_due: Arc<AtomicBool>,
     /// Worker names and leases (`identity.rs`); taken briefly by the gRPC handlers.
     pub identities: Mutex<Identities>,
+    /// The 1000 Hz PID's cost on this experiment's bench (Table 3's reference), computed once.
+    pub pid_1000hz: Option<f64>,
+    /// When `worker --farm` processes were sent here and may not have registered yet.
+    assigned: Mutex<Vec<Instant>>,
     failure: Arc<Mutex<Option<String>>>,
 }
 
@@ -77,6 +81,32 @@ impl Experiment {
         self.identities.lock().unwrap_or_else(|e| e.into_inner())
     }
 
+    /// Workers holding a lease now, plus farm workers assigned here within the last
+    /// [`ASSIGNMENT_HOLD`] that may not have registered yet.
+    pub fn workers_claimed(&self, now: Instant) -> usize {
+        let live = {
+            let ids = self.identities();
+            self.status()
+                .ledger
+                .workers
+                .keys()
+                .filter(|&&w| ids.live(w, now))
+                .count()
+        };
+        let mut a = self.assigned.lock().unwrap_or_else(|e| e.into_inner());
+        a.retain(|t| now.saturating_duration_since(*t) < ASSIGNMENT_HOLD);
+        live + a.len()
+    }
+
+    /// Count a farm worker sent here (for [`Experiment::workers_claimed`]).
+    pub fn reserve(&self, now: Instant) {
+        let mut a = self.assigned.lock().unwrap_or_else(|e| e.into_inner());
+        // Bounded: a client asking in a loop cannot grow it beyond what one hold period allows.
+        if a.len() < 4096 {
+            a.push(now);
+        }
+    }
+
     pub fn status(&self) -> SessionStatus {
         self.snapshot
             .lock()
@@ -84,6 +114,10 @@ impl Experiment {
             .clone()
     }
 }
+
+/// How long an assignment to a farm worker counts before it registers (a worker registers within
+/// a second of being assigned; its lease counts from then).
+pub const ASSIGNMENT_HOLD: std::time::Duration = std::time::Duration::from_secs(5);
 
 /// Learner-wide options of every experiment thread.
 #[derive(Debug, Clone, Default)]
@@ -480,6 +514,7 @@ pub fn start(
         core.checkpoint()?;
     }
     let identities = Identities::open(Some(dir), opts.lease_ttl).context("worker names")?;
+    let pid_1000hz = run.pid_1000hz_cost();
     let (tx, rx) = mpsc::channel(16);
     let checkpoint_due = core.checkpoint_due.clone();
     let exp = Arc::new(Experiment {
@@ -494,6 +529,8 @@ pub fn start(
         store,
         checkpoint_due,
         identities: Mutex::new(identities),
+        pid_1000hz,
+        assigned: Mutex::new(Vec::new()),
         failure: failure.clone(),
     });
     core.metrics.set_running();

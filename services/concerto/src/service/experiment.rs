@@ -1,6 +1,8 @@
-//! `concerto experiment create|status`: a thin client of the experiment service.
+//! `concerto experiment create|status|list|apply`: a thin client of the experiment service.
 
-use anyhow::Result;
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use concerto_proto::v1;
 
@@ -12,6 +14,85 @@ pub enum ExperimentCommand {
     Create(CreateArgs),
     /// Print an experiment's status (learner step, versions, replay, rewards) as JSON.
     Status(StatusArgs),
+    /// One row per experiment: condition, seed, env steps, best average cost, improvement over the
+    /// 1000 Hz PID, policy version, live workers, state.
+    List(ListArgs),
+    /// Create every experiment a farm file lists (entries and matrices; docs/deploy.md). The same
+    /// file again changes nothing; an entry whose spec changed is refused.
+    Apply(ApplyArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct ListArgs {
+    #[command(flatten)]
+    pub connect: ConnectArgs,
+    /// Print the rows as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Args, Debug)]
+pub struct ApplyArgs {
+    #[command(flatten)]
+    pub connect: ConnectArgs,
+    /// The farm file (TOML), e.g. deploy/farms/table3.toml.
+    pub farm: PathBuf,
+}
+
+/// A row as JSON (NaN as null).
+fn row_json(r: &v1::ExperimentRow) -> serde_json::Value {
+    let spec = r.spec.clone().unwrap_or_default();
+    serde_json::json!({
+        "experiment_id": r.experiment_id,
+        "condition": spec.condition,
+        "seed": spec.seed,
+        "preset": spec.preset,
+        "controller": spec.controller,
+        "state": r.state,
+        "env_steps": r.env_steps,
+        "max_env_steps": spec.max_env_steps,
+        "best_avg_reward": nan_none(r.best_avg_reward),
+        "pid_1000hz_cost": nan_none(r.pid_1000hz_cost),
+        "improvement_over_pid_1000hz": improvement(r),
+        "policy_version": r.policy_version,
+        "live_workers": r.live_workers,
+        "reason": (!r.reason.is_empty()).then_some(&r.reason),
+    })
+}
+
+/// 1 − best / PID (Table 3's "improvement"), if both are known.
+fn improvement(r: &v1::ExperimentRow) -> Option<f64> {
+    (r.best_avg_reward.is_finite() && r.pid_1000hz_cost.is_finite() && r.pid_1000hz_cost > 0.0)
+        .then(|| 1.0 - r.best_avg_reward / r.pid_1000hz_cost)
+}
+
+fn print_rows(rows: &[v1::ExperimentRow]) {
+    println!(
+        "{:<32} {:<17} {:>4} {:>9} {:>9} {:>8} {:>7} {:>4}  state",
+        "experiment", "condition", "seed", "env steps", "best", "vs PID", "version", "live"
+    );
+    for r in rows {
+        let spec = r.spec.clone().unwrap_or_default();
+        let best = nan_none(r.best_avg_reward).map_or("-".into(), |b| format!("{b:.4}"));
+        let imp = improvement(r).map_or("-".into(), |i| format!("{:.1} %", 100.0 * i));
+        let state = if r.reason.is_empty() {
+            r.state.clone()
+        } else {
+            format!("{}: {}", r.state, r.reason)
+        };
+        println!(
+            "{:<32} {:<17} {:>4} {:>9} {:>9} {:>8} {:>7} {:>4}  {}",
+            r.experiment_id,
+            spec.condition,
+            spec.seed,
+            r.env_steps,
+            best,
+            imp,
+            r.policy_version,
+            r.live_workers,
+            state
+        );
+    }
 }
 
 #[derive(Args, Debug)]
@@ -101,7 +182,73 @@ pub fn run(c: ExperimentCommand) -> Result<()> {
                 let r = client(&a.connect).await?.experiment(&a.id).await?;
                 println!("{}", serde_json::to_string_pretty(&status_json(&r))?);
             }
+            ExperimentCommand::List(a) => {
+                let rows = client(&a.connect).await?.experiments().await?;
+                if a.json {
+                    let v: Vec<_> = rows.iter().map(row_json).collect();
+                    println!("{}", serde_json::to_string_pretty(&v)?);
+                } else {
+                    print_rows(&rows);
+                }
+            }
+            ExperimentCommand::Apply(a) => apply(&a).await?,
         }
         Ok(())
     })
+}
+
+/// `experiment apply`: every entry of the farm file, resolved here first (errors name the entry
+/// and the field), then created; one line per entry, an error at the end if any was refused.
+async fn apply(a: &ApplyArgs) -> Result<()> {
+    let text = std::fs::read_to_string(&a.farm)
+        .with_context(|| format!("cannot read {}", a.farm.display()))?;
+    let entries = concerto_experiment::parse_farm(&text)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", a.farm.display()))?;
+    let limits = concerto_experiment::Limits {
+        max_replay_bytes: u64::MAX, // the learner's own budget decides
+        ..Default::default()
+    };
+    for e in &entries {
+        e.spec
+            .resolve(&limits)
+            .map_err(|err| anyhow::anyhow!("{}: experiment `{}`: {err}", a.farm.display(), e.id))?;
+    }
+    let c = client(&a.connect).await?;
+    let existing: std::collections::BTreeSet<String> = c
+        .experiments()
+        .await?
+        .into_iter()
+        .map(|r| r.experiment_id)
+        .collect();
+    let (mut created, mut same, mut refused) = (0, 0, 0);
+    for e in &entries {
+        let r = c
+            .experiment_service()
+            .create_experiment(v1::CreateExperimentRequest {
+                spec: Some(super::spec_proto::to_proto(&e.spec)),
+                experiment_id: e.id.clone(),
+            })
+            .await;
+        match r {
+            Ok(_) if existing.contains(&e.id) => {
+                same += 1;
+                println!("{:<32} unchanged", e.id);
+            }
+            Ok(_) => {
+                created += 1;
+                println!("{:<32} created", e.id);
+            }
+            Err(s) => {
+                refused += 1;
+                println!("{:<32} refused: {:?}: {}", e.id, s.code(), s.message());
+            }
+        }
+    }
+    println!("{created} created, {same} unchanged, {refused} refused");
+    anyhow::ensure!(
+        refused == 0,
+        "{refused} of {} experiments were refused (an existing id with another spec is ALREADY_EXISTS: give the entry a new id)",
+        entries.len()
+    );
+    Ok(())
 }

@@ -1,4 +1,5 @@
-//! `concerto.v1.ExperimentService`: create an experiment from a spec, read its status.
+//! `concerto.v1.ExperimentService`: create an experiment from a spec, read its status, list every
+//! experiment, and tell a farm worker which experiment to fly.
 
 use std::sync::Arc;
 
@@ -6,7 +7,7 @@ use concerto_proto::v1;
 use concerto_proto::v1::experiment_service_server::ExperimentService;
 use tonic::{Request, Response, Status};
 
-use super::registry::Registry;
+use super::registry::{Registry, Row};
 use super::spec_proto;
 
 pub struct Experiments(pub Arc<Registry>);
@@ -77,6 +78,70 @@ impl ExperimentService for Experiments {
             run_config_json: exp.run_config_json.clone(),
             env_steps: s.env_steps,
             state: if s.finished { "finished" } else { "running" }.into(),
+        }))
+    }
+    #[tracing::instrument(skip_all)]
+    async fn list_experiments(
+        &self,
+        _r: Request<v1::ListExperimentsRequest>,
+    ) -> Result<Response<v1::ListExperimentsResponse>, Status> {
+        let now = std::time::Instant::now();
+        let experiments = self
+            .0
+            .rows()?
+            .into_iter()
+            .map(|row| match row {
+                Row::Live(e) => {
+                    let s = e.status();
+                    let live = {
+                        let ids = e.identities();
+                        s.ledger
+                            .workers
+                            .keys()
+                            .filter(|&&w| ids.live(w, now))
+                            .count()
+                    };
+                    v1::ExperimentRow {
+                        experiment_id: e.id.clone(),
+                        spec: Some(spec_proto::to_proto(&e.run.spec)),
+                        state: if s.finished { "finished" } else { "running" }.into(),
+                        env_steps: s.env_steps,
+                        best_avg_reward: nan(s.aggregate.best_avg_reward),
+                        pid_1000hz_cost: nan(e.pid_1000hz),
+                        policy_version: s.policy_version,
+                        live_workers: live as u32,
+                        reason: String::new(),
+                    }
+                }
+                Row::Failed { id, spec, reason } => v1::ExperimentRow {
+                    experiment_id: id,
+                    spec: spec.as_deref().map(spec_proto::to_proto),
+                    state: "failed".into(),
+                    best_avg_reward: f64::NAN,
+                    pid_1000hz_cost: f64::NAN,
+                    reason,
+                    ..Default::default()
+                },
+            })
+            .collect();
+        Ok(Response::new(v1::ListExperimentsResponse { experiments }))
+    }
+
+    #[tracing::instrument(skip_all)]
+    async fn assign_worker(
+        &self,
+        _r: Request<v1::AssignWorkerRequest>,
+    ) -> Result<Response<v1::AssignWorkerResponse>, Status> {
+        let chosen = self.0.assign()?;
+        let farm_finished = chosen.is_none()
+            && self
+                .0
+                .rows()?
+                .iter()
+                .any(|r| matches!(r, Row::Live(e) if e.status().finished));
+        Ok(Response::new(v1::AssignWorkerResponse {
+            experiment_id: chosen.map(|e| e.id.clone()).unwrap_or_default(),
+            farm_finished,
         }))
     }
 }

@@ -127,6 +127,7 @@ impl LearnerService for Learners {
             latest_version: *exp.version.borrow(),
             condition: exp.run.spec.condition.to_string(),
             finished: status.finished,
+            spec: Some(super::spec_proto::to_proto(&exp.run.spec)),
         }))
     }
 

@@ -100,6 +100,25 @@ pub fn check_id(id: &str) -> Result<(), RegistryError> {
     }
 }
 
+/// One experiment as [`Registry::rows`] lists it.
+pub enum Row {
+    Live(Arc<Experiment>),
+    Failed {
+        id: String,
+        spec: Option<Box<RunSpec>>,
+        reason: String,
+    },
+}
+
+impl Row {
+    pub fn id(&self) -> &str {
+        match self {
+            Row::Live(e) => &e.id,
+            Row::Failed { id, .. } => id,
+        }
+    }
+}
+
 #[derive(Clone)]
 enum Entry {
     Running(Arc<Experiment>),
@@ -201,6 +220,65 @@ impl Registry {
                 _ => None,
             })
             .collect()
+    }
+
+    /// Every experiment, sorted by id: running or finished ones with their handle, failed ones
+    /// with their spec (if it could be read) and reason.
+    pub fn rows(&self) -> Result<Vec<Row>, RegistryError> {
+        self.ensure_ready()?;
+        let mut rows: Vec<Row> = self
+            .entries
+            .read()
+            .unwrap_or_else(|e| e.into_inner())
+            .iter()
+            .map(|(id, e)| match e {
+                Entry::Running(exp) => match exp.failure() {
+                    None => Row::Live(exp.clone()),
+                    Some(reason) => Row::Failed {
+                        id: id.clone(),
+                        spec: Some(Box::new(exp.run.spec.clone())),
+                        reason,
+                    },
+                },
+                Entry::Failed { spec, reason } => Row::Failed {
+                    id: id.clone(),
+                    spec: spec.clone(),
+                    reason: reason.clone(),
+                },
+            })
+            .collect();
+        rows.sort_by(|a, b| a.id().cmp(b.id()));
+        Ok(rows)
+    }
+
+    /// The running experiment that most needs a worker for `worker --farm`: the largest deficit
+    /// of `worker_share` over live and recently assigned workers, then the fewest of those per
+    /// share, then the lowest id. `Ok(None)`: none is running. The choice is reserved for a while
+    /// (`Experiment::reserve`), so workers that start together spread.
+    pub fn assign(&self) -> Result<Option<Arc<Experiment>>, RegistryError> {
+        let now = std::time::Instant::now();
+        let mut best: Option<(i64, u64, Arc<Experiment>)> = None;
+        for row in self.rows()? {
+            let Row::Live(e) = row else { continue };
+            if e.status().finished {
+                continue;
+            }
+            let share = i64::from(e.run.spec.worker_share.unwrap_or(1));
+            let have = e.workers_claimed(now) as i64;
+            // Per mille of the share taken: breaks ties between deficits.
+            let load = (have as u64 * 1000) / share as u64;
+            let better = match &best {
+                None => true,
+                Some((d, l, _)) => share - have > *d || (share - have == *d && load < *l),
+            };
+            if better {
+                best = Some((share - have, load, e));
+            }
+        }
+        Ok(best.map(|(_, _, e)| {
+            e.reserve(now);
+            e
+        }))
     }
 
     /// Create an experiment (or find the same one). The spec is resolved, and so refused, before

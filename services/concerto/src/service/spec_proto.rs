@@ -70,6 +70,7 @@ pub fn from_proto(p: &v1::ExperimentSpec) -> Result<RunSpec, SpecError> {
         config_toml: p.config_toml.clone(),
         plant_toml: p.plant_toml.clone(),
         max_env_steps: p.max_env_steps,
+        worker_share: p.worker_share,
     })
 }
 
@@ -92,6 +93,7 @@ pub fn to_proto(s: &RunSpec) -> v1::ExperimentSpec {
         phases_rad: s.phases_rad.map(Vec::from).unwrap_or_default(),
         plant_toml: s.plant_toml.clone(),
         max_env_steps: s.max_env_steps,
+        worker_share: s.worker_share,
     }
 }
 
@@ -109,6 +111,7 @@ mod tests {
         s.seed = 7;
         s.config_toml = "[sac]\nbatch_size = 64\n".into();
         s.max_env_steps = Some(450_000);
+        s.worker_share = Some(3);
         assert_eq!(from_proto(&to_proto(&s)).unwrap(), s);
         let d = RunSpec::new(concerto_plant::NamedCondition::Hz40Standard);
         assert_eq!(from_proto(&to_proto(&d)).unwrap(), d);

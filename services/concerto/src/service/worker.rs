@@ -24,15 +24,19 @@ use concerto_rollout::{Worker, evaluate};
 use serde::Serialize;
 use tokio::sync::mpsc;
 
-use crate::args::{ConditionArgs, ConnectArgs};
+use crate::args::ConnectArgs;
 
 #[derive(Args, Debug)]
 pub struct WorkerArgs {
     #[command(flatten)]
     pub connect: ConnectArgs,
     /// Experiment id (from `concerto experiment create`).
+    #[arg(long, required_unless_present = "farm", conflicts_with = "farm")]
+    pub experiment: Option<String>,
+    /// Fly the experiment the learner's farm needs most (`AssignWorker`), move on to the next when
+    /// it finishes, exit 0 when the farm has finished.
     #[arg(long)]
-    pub experiment: String,
+    pub farm: bool,
     /// A fixed worker id, for a bench that wants a number. Without it the worker registers by
     /// name and the learner gives the name an id (kept: a restart resumes its sequence).
     #[arg(long, conflicts_with = "worker_name")]
@@ -40,8 +44,14 @@ pub struct WorkerArgs {
     /// The name to register [default: this host's name, so every compose or swarm replica differs].
     #[arg(long)]
     pub worker_name: Option<String>,
-    #[command(flatten)]
-    pub condition: ConditionArgs,
+    /// Check that the experiment trains on this condition. The bench is built from the
+    /// experiment's own spec (condition, custom fields, plant), which the learner sends.
+    #[arg(long)]
+    pub condition: Option<concerto_plant::NamedCondition>,
+    /// A TOML file with a `[plant]` table and an optional `[realism]` table to fly instead of the
+    /// experiment's plant: a bench that differs from the learner's spec on purpose.
+    #[arg(long)]
+    pub params: Option<PathBuf>,
     /// Env steps (0.5 ms each) to run, then flush, write the summary and exit; 0 = run until SIGTERM.
     #[arg(long, default_value_t = 0)]
     pub steps: u64,
@@ -170,31 +180,104 @@ fn identity(a: &WorkerArgs) -> Result<WorkerIdentity> {
     Ok(WorkerIdentity::Name(host))
 }
 
+/// How long a farm worker waits before asking again when no experiment is running.
+const FARM_POLL: Duration = Duration::from_secs(2);
+
 async fn run_async(a: WorkerArgs) -> Result<()> {
-    let (condition, params, realism) = a.condition.resolve()?;
     let connector = a.connect.connector()?;
     let who = identity(&a)?;
+    let term = Arc::new(AtomicBool::new(false));
+    {
+        let term = term.clone();
+        tokio::spawn(async move {
+            super::server::terminated().await;
+            term.store(true, Ordering::Relaxed);
+        });
+    }
+    if !a.farm {
+        let id = a.experiment.clone().unwrap_or_default();
+        return run_experiment(&a, &connector, &who, &id, &term).await;
+    }
+    let mut attempt = 0;
+    while !term.load(Ordering::Relaxed) {
+        let assigned = match connector.connect().await {
+            Ok(c) => c.assign().await,
+            Err(e) => Err(e),
+        };
+        match assigned {
+            Ok((Some(id), _)) => {
+                attempt = 0;
+                tracing::info!(experiment = %id, "farm: assigned");
+                run_experiment(&a, &connector, &who, &id, &term).await?;
+            }
+            Ok((None, true)) => {
+                println!("the farm has finished: every experiment reached its max_env_steps");
+                return Ok(());
+            }
+            Ok((None, false)) => tokio::time::sleep(FARM_POLL).await,
+            Err(e) if e.is_permanent() || attempt + 1 >= REGISTER_ATTEMPTS => {
+                return Err(e).with_context(|| format!("learner {}", a.connect.learner));
+            }
+            Err(e) => {
+                tracing::info!("farm: {e}; retrying");
+                tokio::time::sleep(concerto_client::backoff(attempt)).await;
+                attempt += 1;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Fly experiment `experiment` until its end (`max_env_steps`), `--steps`, or SIGTERM (`term`).
+async fn run_experiment(
+    a: &WorkerArgs,
+    connector: &concerto_client::Connector,
+    who: &WorkerIdentity,
+    experiment: &str,
+    term: &Arc<AtomicBool>,
+) -> Result<()> {
     let start = Instant::now();
     // Connect and register (with backoff: the learner may be starting or restoring).
     let (client, reg) = connector
-        .register_with_retry(&a.experiment, &who, REGISTER_ATTEMPTS)
+        .register_with_retry(experiment, who, REGISTER_ATTEMPTS)
         .await
         .with_context(|| format!("learner {}, {who}", a.connect.learner))?;
     tracing::info!(%who, worker_id = reg.worker_id, last_sequence = reg.last_sequence, "registered");
     if reg.finished {
         println!(
-            "experiment `{}` is finished (it reached its max_env_steps); nothing to do",
-            a.experiment
+            "experiment `{experiment}` is finished (it reached its max_env_steps); nothing to do"
         );
         return Ok(());
     }
-    if reg.condition != condition.name.to_string() {
+    // The bench is the experiment's own: its spec, resolved here as the learner resolved it.
+    let mut run_spec = super::spec_proto::from_proto(
+        reg.spec
+            .as_ref()
+            .context("the learner sent no experiment spec (is it older than this worker?)")?,
+    )
+    .map_err(|e| anyhow::anyhow!("the learner's experiment spec: {e}"))?;
+    if let Some(p) = &a.params {
+        run_spec.plant_toml =
+            std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?;
+    }
+    let run = run_spec
+        .resolve(&concerto_experiment::Limits {
+            max_replay_bytes: u64::MAX, // the learner's replay, not ours
+            ..Default::default()
+        })
+        .map_err(|e| match &a.params {
+            Some(p) if e.field.starts_with("plant_toml") => {
+                anyhow::anyhow!("{}: {e}", p.display())
+            }
+            _ => anyhow::anyhow!("the learner's experiment spec: {e}"),
+        })?;
+    let (condition, params, realism) = (run.condition, run.params, run.realism);
+    if let Some(c) = a.condition
+        && c != run.spec.condition
+    {
         bail!(
-            "this worker flies `{}` but experiment `{}` trains on `{}` (pass --condition {})",
-            condition.name,
-            a.experiment,
-            reg.condition,
-            reg.condition
+            "--condition {c}, but experiment `{experiment}` trains on `{}`",
+            run.spec.condition
         );
     }
     let cfg: RunConfig = serde_json::from_str(&reg.run_config_json)
@@ -220,7 +303,7 @@ async fn run_async(a: WorkerArgs) -> Result<()> {
     // The bench starts with a policy, as in the embedded run (without one no transition is made).
     let t0 = Instant::now();
     loop {
-        match client.fetch_policy(&a.experiment, 0, &spec).await {
+        match client.fetch_policy(experiment, 0, &spec).await {
             Ok((v, p)) => {
                 slot.put(p, v);
                 break;
@@ -235,7 +318,7 @@ async fn run_async(a: WorkerArgs) -> Result<()> {
     let wake = Arc::new(tokio::sync::Notify::new());
     let poller = tokio::spawn(watch_policies(
         client.clone(),
-        a.experiment.clone(),
+        experiment.to_string(),
         spec.clone(),
         slot.clone(),
         wake.clone(),
@@ -259,14 +342,14 @@ async fn run_async(a: WorkerArgs) -> Result<()> {
             WorkerIdentity::Name(n) => Some(n.clone()),
             WorkerIdentity::Id(_) => None,
         },
-        experiment: a.experiment.clone(),
+        experiment: experiment.to_string(),
         ..Default::default()
     };
     let mut up = Uploader::new(
-        connector,
+        connector.clone(),
         client,
         &reg,
-        a.experiment.clone(),
+        experiment.to_string(),
         who.clone(),
         UploadConfig {
             buffer_batches: a.buffer_batches,
@@ -276,9 +359,11 @@ async fn run_async(a: WorkerArgs) -> Result<()> {
     );
     // SIGTERM stops the bench first, so that the flush sees its last batch.
     let on_term = {
-        let stop = stop.clone();
+        let (stop, term) = (stop.clone(), term.clone());
         async move {
-            super::server::terminated().await;
+            while !term.load(Ordering::Relaxed) {
+                tokio::time::sleep(Duration::from_millis(100)).await;
+            }
             stop.store(true, Ordering::Relaxed);
         }
     };
@@ -307,13 +392,19 @@ async fn run_async(a: WorkerArgs) -> Result<()> {
     write_status(&a.status_file, &st);
     println!("{}", serde_json::to_string(&st)?);
     if let Some(out) = &a.out {
-        std::fs::create_dir_all(out)?;
+        // A farm worker flies several experiments: one directory each.
+        let out = if a.farm {
+            out.join(experiment)
+        } else {
+            out.clone()
+        };
+        std::fs::create_dir_all(&out)?;
         let client = up.client();
         let updates = client
-            .experiment(&a.experiment)
+            .experiment(experiment)
             .await
             .map_or(0, |s| s.learner_step);
-        let eval = match client.fetch_policy(&a.experiment, 0, &spec).await {
+        let eval = match client.fetch_policy(experiment, 0, &spec).await {
             Ok((_, p)) => {
                 evaluate(&p, &cfg.rollout, &condition, &params, &realism, 4000)?.avg_reward
             }
