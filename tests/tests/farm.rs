@@ -346,5 +346,16 @@ fn a_farm_file_is_applied_once_and_farm_workers_run_it_to_the_end() -> anyhow::R
         table.lines().skip(1).all(|l| l.ends_with("finished")),
         "{table}"
     );
+    // The paper's tables straight out of the farm: `concerto report` on the learner's data.
+    let data = dir.join("data").display().to_string();
+    let md = cli(&["report", "--runs", &data])?;
+    for r in &rows {
+        let best = r["best_avg_reward"].as_f64().unwrap_or(f64::NAN);
+        assert!(
+            md.contains(&format!("{best:.4}")),
+            "report shows {} best {best:.4}:\n{md}",
+            r["experiment_id"]
+        );
+    }
     Ok(())
 }

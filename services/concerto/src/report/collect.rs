@@ -120,6 +120,7 @@ pub struct Aborted {
 
 /// Run directories that have metrics.csv but no summary.json, sorted by path.
 pub fn aborted(root: &Path) -> Result<Vec<Aborted>> {
+    let root = &runs_dir(root);
     let mut out = Vec::new();
     let mut dirs: Vec<PathBuf> = std::fs::read_dir(root)?
         .filter_map(|e| e.ok().map(|e| e.path()))
@@ -158,8 +159,21 @@ pub fn aborted(root: &Path) -> Result<Vec<Aborted>> {
     Ok(out)
 }
 
-/// Every subdirectory of `root` that holds a finished run, sorted by path.
+/// Where the runs under `root` are: `root` itself, or a learner's data directory's
+/// `experiments/` (each finished experiment there holds summary.json and config.json).
+pub fn runs_dir(root: &Path) -> PathBuf {
+    let learner = root.join("experiments");
+    if learner.is_dir() {
+        learner
+    } else {
+        root.to_path_buf()
+    }
+}
+
+/// Every subdirectory of `root` (or of a learner data directory's `experiments/`) that holds a
+/// finished run, sorted by path.
 pub fn collect(root: &Path) -> Result<Vec<Run>> {
+    let root = &runs_dir(root);
     let mut dirs: Vec<PathBuf> = std::fs::read_dir(root)
         .with_context(|| format!("cannot read {}", root.display()))?
         .filter_map(|e| e.ok().map(|e| e.path()))

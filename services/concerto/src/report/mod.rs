@@ -13,7 +13,8 @@ use clap::Args;
 
 #[derive(Args, Debug)]
 pub struct ReportArgs {
-    /// Directory whose subdirectories are `concerto train --out` run directories.
+    /// Directory whose subdirectories are `concerto train --out` run directories, or a learner's
+    /// `--data` directory (its finished experiments: a farm's results).
     #[arg(long, default_value = "runs")]
     pub runs: PathBuf,
     /// Write the markdown here (default: stdout).

@@ -309,8 +309,9 @@ impl Core {
     }
 
     /// The experiment reached its `max_env_steps`: write its final `summary.json` (the keys of
-    /// `concerto train`'s, with the deterministic evaluation), `lineage.json` (every published
-    /// version's lineage) and a checkpoint.
+    /// `concerto train`'s, with the deterministic evaluation), `config.json` (the resolved
+    /// configuration, as `concerto train` writes it: `concerto report` reads both), `lineage.json`
+    /// (every published version's lineage) and a checkpoint.
     fn finish(&mut self) -> Result<()> {
         let _span = tracing::info_span!("finish", experiment = %self.id).entered();
         // Wall time from the experiment's creation (experiment.json is written then).
@@ -320,6 +321,7 @@ impl Core {
             .and_then(|t| t.elapsed().ok())
             .map_or(0.0, |d| d.as_secs_f64());
         let summary = self.session.summary(wall)?;
+        write_json(&self.dir.join("config.json"), &self.session.run().config)?;
         write_json(&self.dir.join("summary.json"), &summary)?;
         let lineage: Vec<serde_json::Value> = self.store.list()?;
         write_json(&self.dir.join("lineage.json"), &lineage)?;
