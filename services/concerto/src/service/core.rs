@@ -281,6 +281,9 @@ impl Core {
             self.metrics.set_best_avg_reward(b);
         }
         self.metrics.replay_size.set(s.replay_size as i64);
+        self.metrics
+            .env_steps
+            .set(i64::try_from(s.env_steps).unwrap_or(i64::MAX));
         *self.snapshot.lock().unwrap_or_else(|e| e.into_inner()) = s;
     }
 
@@ -536,6 +539,7 @@ pub fn start(
         failure: failure.clone(),
     });
     core.metrics.set_running();
+    core.metrics.set_pid_1000hz_cost(pid_1000hz);
     if core.session.finished() {
         if core.final_written {
             core.metrics.set_finished();

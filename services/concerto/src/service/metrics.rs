@@ -30,6 +30,8 @@ pub struct Metrics {
     policy_version: IntGaugeVec,
     replay_size: IntGaugeVec,
     best_avg_reward: GaugeVec,
+    pid_1000hz_cost: GaugeVec,
+    env_steps: IntGaugeVec,
     avg_reward: GaugeVec,
     worker_env_steps: IntGaugeVec,
     worker_transitions_accepted: IntCounterVec,
@@ -119,6 +121,18 @@ impl Metrics {
                 "Best (lowest) mean over workers of their running average cost, taken once every worker has reported.",
                 E,
             )?,
+            pid_1000hz_cost: gauge(
+                &r,
+                "concerto_pid_1000hz_cost",
+                "The 1000 Hz PID's cost on the experiment's bench (Table 3's reference: improvement = 1 - best / this).",
+                E,
+            )?,
+            env_steps: int_gauge(
+                &r,
+                "concerto_env_steps",
+                "Env steps of the experiment: the sum of its workers' latest reports (what max_env_steps counts).",
+                E,
+            )?,
             avg_reward: gauge(
                 &r,
                 "concerto_avg_reward",
@@ -161,6 +175,7 @@ impl Metrics {
             checkpoint_duration: self.checkpoint_duration.with_label_values(&l),
             policy_version: self.policy_version.with_label_values(&l),
             replay_size: self.replay_size.with_label_values(&l),
+            env_steps: self.env_steps.with_label_values(&l),
             best_avg_reward: None,
             workers: BTreeMap::new(),
         }
@@ -198,6 +213,7 @@ pub struct ExperimentMetrics {
     pub checkpoint_duration: Histogram,
     pub policy_version: IntGauge,
     pub replay_size: IntGauge,
+    pub env_steps: IntGauge,
     /// Created with the first best value, for the same reason as a worker's average cost.
     best_avg_reward: Option<Gauge>,
     workers: BTreeMap<u32, WorkerMetrics>,
@@ -238,6 +254,16 @@ impl ExperimentMetrics {
                 .set(avg_reward);
         }
         self.transitions_accepted.inc_by(n);
+    }
+
+    /// The experiment's PID reference, if its bench has one (set once, at start).
+    pub fn set_pid_1000hz_cost(&self, v: Option<f64>) {
+        if let Some(v) = v.filter(|v| v.is_finite()) {
+            self.all
+                .pid_1000hz_cost
+                .with_label_values(&[self.id.as_str()])
+                .set(v);
+        }
     }
 
     pub fn set_best_avg_reward(&mut self, v: f64) {
