@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # The README's test command. On a fresh machine of this kind (Debian, Rust and Docker as they come)
 # it first installs what the tests need, then runs every test: `cargo test --workspace --release
-# --locked` (extra arguments go to cargo test) and the compose farm smoke test (tests/compose.sh;
-# CONCERTO_SKIP_COMPOSE=1 skips it, e.g. on a machine without Docker).
+# --locked` (extra arguments go to cargo test), the compose farm smoke test (tests/compose.sh) and
+# the swarm stack test (tests/swarm.sh; it joins a one-node swarm and leaves it). CONCERTO_SKIP_COMPOSE=1
+# skips both Docker tests, e.g. on a machine without Docker; it says so, nothing is skipped silently.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -33,4 +34,8 @@ cargo test --workspace --release --locked "$@"
 if [ "${CONCERTO_SKIP_COMPOSE:-0}" != 1 ]; then
     echo "== compose farm smoke test (tests/compose.sh)"
     tests/compose.sh
+    echo "== swarm stack test (tests/swarm.sh)"
+    tests/swarm.sh
+else
+    echo "== CONCERTO_SKIP_COMPOSE=1: tests/compose.sh and tests/swarm.sh NOT run"
 fi
