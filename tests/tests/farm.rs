@@ -27,6 +27,17 @@ fn named_worker(url: &str, id: &str, name: &str, steps: u64, dir: &std::path::Pa
     a
 }
 
+/// A learner on free ports with its data in `dir/data` and no periodic checkpoints.
+fn learner_in(dir: &std::path::Path) -> anyhow::Result<Learner> {
+    start_learner(
+        &dir.join("data"),
+        free_port(),
+        free_port(),
+        3600.0,
+        &dir.join("learner.log"),
+    )
+}
+
 fn workers(v: &Value) -> Vec<Value> {
     v["workers"].as_array().cloned().unwrap_or_default()
 }
@@ -141,13 +152,7 @@ fn an_experiment_with_max_env_steps_finishes_by_itself() -> anyhow::Result<()> {
     let _g = serial();
     let dir = scratch("farm-finish");
     let cfg = small_config(&dir);
-    let learner = start_learner(
-        &dir.join("data"),
-        free_port(),
-        free_port(),
-        3600.0,
-        &dir.join("learner.log"),
-    )?;
+    let learner = learner_in(&dir)?;
     let url = learner.url.clone();
     let cfgs = cfg.display().to_string();
     let t = std::time::Instant::now();
@@ -233,13 +238,7 @@ fn an_experiment_with_max_env_steps_finishes_by_itself() -> anyhow::Result<()> {
 fn a_farm_file_is_applied_once_and_farm_workers_run_it_to_the_end() -> anyhow::Result<()> {
     let _g = serial();
     let dir = scratch("farm-apply");
-    let learner = start_learner(
-        &dir.join("data"),
-        free_port(),
-        free_port(),
-        3600.0,
-        &dir.join("learner.log"),
-    )?;
+    let learner = learner_in(&dir)?;
     let url = learner.url.clone();
     let farm = workspace().join("deploy/farms/smoke.toml");
     let farm = farm.display().to_string();
