@@ -111,7 +111,8 @@ ledger | sed 's/^/  /'
 [ "$(ledger | awk '{print $2}' | sort -u | wc -l)" -eq "$SCALE" ] || fail "worker names are not distinct"
 [ "$(value 'up{job="concerto-learner"}')" = 1 ] || fail "up{job=\"concerto-learner\"} is not 1"
 
-victim=$(dc ps -q worker | head -1)
+# (awk, not head: head would close the pipe early, and pipefail would make that a failure.)
+victim=$(dc ps -q worker | awk 'NR == 1')
 [ -n "$victim" ] || fail "no worker container"
 host=$(docker inspect -f '{{.Config.Hostname}}' "$victim")
 vid=$(ledger | awk -v h="$host" '$2 == h {print $1}')
@@ -164,7 +165,7 @@ echo "  its registration: $resumed"
 echo "$resumed" | grep -q "worker_id=$vid " || fail "the restarted replica registered as another worker id: $resumed"
 echo "$resumed" | grep -q "last_sequence=$led_seq" || fail "the restarted replica did not resume after sequence $led_seq: $resumed"
 [ "$(ledger | wc -l)" -eq "$SCALE" ] || fail "after the restart the ledger has $(ledger | wc -l) workers, want $SCALE"
-sleep "$(( $(sed -n 's/^ *scrape_interval: *\([0-9]*\)s.*/\1/p' deploy/prometheus/prometheus.yml | head -1) + 1 ))"
+sleep "$(( $(sed -n 's/^ *scrape_interval: *\([0-9]*\)s.*/\1/p' deploy/prometheus/prometheus.yml | awk 'NR == 1') + 1 ))"
 dup1=$(dups)
 [ "${dup1:-0}" = "${dup0:-0}" ] || fail "concerto_batches_duplicate_total went from $dup0 to $dup1 across the restart"
 total1=$(ledger | awk '{s += $3} END {print s}')

@@ -92,7 +92,7 @@ wait_for() { # wait_for SECONDS DESCRIPTION COMMAND...
     t0=$(date +%s)
     until "$@"; do
         [ $(($(date +%s) - t0)) -gt "$limit" ] && fail "after ${limit}s: $what
-$(status | head -40)"
+$(status | awk 'NR <= 40')"
         sleep 2
     done
 }
