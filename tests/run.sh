@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The README's test command. On a fresh machine of this kind (Debian, Rust and Docker as they come)
 # it first installs what the tests need, then runs every test: `cargo test --workspace --release
-# --locked` (extra arguments go to cargo test), the compose farm smoke test (tests/compose.sh) and
+# --locked` (extra arguments go to cargo test), the Python bench host's tests in their own venv
+# (tests/python.sh), the compose farm smoke test (tests/compose.sh) and
 # the swarm stack test (tests/swarm.sh; it joins a one-node swarm and leaves it). CONCERTO_SKIP_COMPOSE=1
 # skips both Docker tests, e.g. on a machine without Docker; it says so, nothing is skipped silently.
 set -euo pipefail
@@ -12,6 +13,8 @@ cd "$(dirname "$0")/.."
 # Prometheus' answers with python3.
 need_apt=()
 command -v python3 >/dev/null || need_apt+=(python3)
+# tests/python.sh makes a venv (Debian's python3 needs python3-venv for that).
+python3 -c 'import ensurepip, venv' >/dev/null 2>&1 || need_apt+=(python3-venv)
 [ -x /usr/bin/prometheus ] || need_apt+=(prometheus)
 command -v objcopy >/dev/null || need_apt+=(binutils)
 # tests/tests/secure.rs makes its CA and server certificates with the openssl CLI.
@@ -33,6 +36,8 @@ fi
 
 echo "== cargo test --workspace --release --locked"
 cargo test --workspace --release --locked "$@"
+echo "== the Python bench host (tests/python.sh)"
+tests/python.sh
 if [ "${CONCERTO_SKIP_COMPOSE:-0}" != 1 ]; then
     echo "== compose farm smoke test (tests/compose.sh)"
     tests/compose.sh

@@ -1,5 +1,5 @@
-//! The learner's answers to bad input over real gRPC: status codes, messages, nothing stored; health
-//! and chunked policy download.
+//! The learner's answers to bad input over real gRPC: status codes, messages, nothing stored; health,
+//! chunked policy download (flat and ONNX) and the observation contract a foreign host receives.
 
 use std::time::Duration;
 
@@ -130,21 +130,85 @@ fn bad_batches_are_refused_with_the_right_code() -> anyhow::Result<()> {
             .get_policy(v1::GetPolicyRequest {
                 experiment_id: id.clone(),
                 version: v,
+                format: 0,
             })
             .await?
             .into_inner();
-        let mut n = 0;
+        let mut flat = Vec::new();
         let mut total = 0;
         while let Some(ch) = s.message().await? {
-            assert_eq!(ch.offset, n as u64);
-            n += ch.weights.len();
+            assert_eq!(ch.offset, flat.len() as u64);
+            flat.extend_from_slice(&ch.weights);
             total = ch.total;
         }
-        assert_eq!(n as u64, total);
+        assert_eq!(flat.len() as u64, total);
+
+        // The same version as an ONNX model: bytes in chunks, the flat weights as its layers.
+        let mut s = p
+            .get_policy(v1::GetPolicyRequest {
+                experiment_id: id.clone(),
+                version: v,
+                format: v1::PolicyFormat::Onnx as i32,
+            })
+            .await?
+            .into_inner();
+        let mut model = Vec::new();
+        while let Some(ch) = s.message().await? {
+            assert_eq!(ch.format, v1::PolicyFormat::Onnx as i32);
+            assert_eq!(ch.offset, model.len() as u64);
+            assert!(ch.weights.is_empty());
+            model.extend_from_slice(&ch.model);
+            total = ch.total;
+        }
+        assert_eq!(model.len() as u64, total);
+        let m = <concerto_onnx::proto::ModelProto as prost::Message>::decode(&model[..])?;
+        let meta: std::collections::HashMap<_, _> = m
+            .metadata_props
+            .iter()
+            .map(|p| (p.key().to_string(), p.value().to_string()))
+            .collect();
+        assert_eq!(meta["experiment_id"], id);
+        assert_eq!(meta["version"], v.to_string());
+        let layers: Vec<f32> = m
+            .graph
+            .as_ref()
+            .map(|g| g.initializer.iter())
+            .into_iter()
+            .flatten()
+            .filter(|t| t.name().starts_with("layer"))
+            .flat_map(|t| {
+                t.raw_data()
+                    .chunks_exact(4)
+                    .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                    .collect::<Vec<_>>()
+            })
+            .collect();
+        assert_eq!(layers, flat, "the ONNX layers are the flat weights");
+        let e = p
+            .get_policy(v1::GetPolicyRequest {
+                experiment_id: id.clone(),
+                version: v,
+                format: 7,
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), Code::InvalidArgument);
+        assert!(e.message().contains("format 7"), "{}", e.message());
+
+        // What a foreign host builds its observation from (docs/bench-host.md).
+        let o = reg.observation.expect("RegisterResponse.observation");
+        assert_eq!((o.n_ref, o.m_hist, o.wings), (3, 3, 4));
+        assert_eq!(4 * (o.n_ref + 2 * o.m_hist), reg.obs_dim);
+        assert_eq!((o.dt_s, o.torque_scale), (0.0005, 0.5));
+        assert_eq!((o.amplitudes_rad.len(), o.phases_rad.len()), (4, 4));
+        assert_eq!(o.controller, "pid");
+        assert!((o.supervisor_deg.expect("a supervisor") - 60.0).abs() < 1e-9);
+        assert_eq!((o.supervisor_kp, o.supervisor_kd), (0.48, 7e-4));
         assert_eq!(
             p.get_policy(v1::GetPolicyRequest {
                 experiment_id: id.clone(),
-                version: 999
+                version: 999,
+                format: 0,
             })
             .await
             .unwrap_err()

@@ -280,15 +280,44 @@ impl LearnerClient {
         experiment: &str,
         version: u64,
     ) -> Result<(u64, Vec<f32>), ClientError> {
+        self.download(experiment, version, v1::PolicyFormat::Flat, |c| {
+            std::mem::take(&mut c.weights)
+        })
+        .await
+    }
+
+    /// A policy version (0 = latest) as the learner's ONNX model (the bytes of an `.onnx` file,
+    /// docs/bench-host.md), for a host that runs an ONNX runtime instead of [`Policy`].
+    pub async fn fetch_onnx(
+        &self,
+        experiment: &str,
+        version: u64,
+    ) -> Result<(u64, Vec<u8>), ClientError> {
+        self.download(experiment, version, v1::PolicyFormat::Onnx, |c| {
+            std::mem::take(&mut c.model)
+        })
+        .await
+    }
+
+    /// `GetPolicy` in `format`, its chunks reassembled (offsets and the total checked, in the
+    /// format's unit: floats or bytes).
+    async fn download<T>(
+        &self,
+        experiment: &str,
+        version: u64,
+        format: v1::PolicyFormat,
+        take: impl Fn(&mut v1::PolicyChunk) -> Vec<T>,
+    ) -> Result<(u64, Vec<T>), ClientError> {
         let mut s = PolicyServiceClient::new(self.ch.clone())
             .get_policy(self.req(v1::GetPolicyRequest {
                 experiment_id: experiment.to_string(),
                 version,
+                format: format as i32,
             }))
             .await
             .map_err(|s| ClientError::rpc("get_policy", s))?
             .into_inner();
-        let mut w = Vec::new();
+        let mut out = Vec::new();
         let mut got_version = version;
         let mut total = None;
         loop {
@@ -296,26 +325,26 @@ impl LearnerClient {
                 .await
                 .map_err(|_| ClientError::Timeout(self.rpc_deadline))?
                 .map_err(|s| ClientError::rpc("get_policy", s))?;
-            let Some(chunk) = chunk else { break };
-            if chunk.offset != w.len() as u64 {
+            let Some(mut chunk) = chunk else { break };
+            if chunk.offset != out.len() as u64 {
                 return Err(ClientError::Protocol(format!(
-                    "policy chunk at offset {} after {} floats",
+                    "policy chunk at offset {} after {} elements",
                     chunk.offset,
-                    w.len()
+                    out.len()
                 )));
             }
             got_version = chunk.version;
             total = Some(chunk.total);
-            w.extend_from_slice(&chunk.weights);
+            out.extend(take(&mut chunk));
         }
-        if total != Some(w.len() as u64) {
+        if total != Some(out.len() as u64) {
             return Err(ClientError::Protocol(format!(
-                "policy download incomplete: {} of {:?} floats",
-                w.len(),
+                "policy download incomplete: {} of {:?} elements",
+                out.len(),
                 total
             )));
         }
-        Ok((got_version, w))
+        Ok((got_version, out))
     }
 
     /// A policy version (0 = latest) built for local inference.

@@ -18,6 +18,7 @@ pub struct EpisodeStats {
     count: u64,
     steps: u64,
     terminated_at: Option<u64>,
+    peak_abs_error: f64,
 }
 
 /// The finished numbers, as `simulate --json` prints them.
@@ -32,6 +33,9 @@ pub struct EpisodeSummary {
     pub steps: u64,
     pub terminated: bool,
     pub terminated_at: Option<u64>,
+    /// Largest |E_i| over every step of the episode (not only the window), degrees: how close the
+    /// bench came to the 90° damage limit.
+    pub peak_abs_error_deg: f64,
 }
 
 impl EpisodeStats {
@@ -43,6 +47,7 @@ impl EpisodeStats {
             count: 0,
             steps: 0,
             terminated_at: None,
+            peak_abs_error: 0.0,
         }
     }
 
@@ -57,6 +62,10 @@ impl EpisodeStats {
 
     pub fn record(&mut self, o: &StepOutcome) {
         self.steps = o.step + 1;
+        self.peak_abs_error = o
+            .errors
+            .iter()
+            .fold(self.peak_abs_error, |m, e| m.max(e.abs()));
         if o.terminated && self.terminated_at.is_none() {
             self.terminated_at = Some(o.step + 1);
         }
@@ -78,6 +87,7 @@ impl EpisodeStats {
             steps: self.steps,
             terminated: self.terminated_at.is_some(),
             terminated_at: self.terminated_at,
+            peak_abs_error_deg: self.peak_abs_error / DEG,
         }
     }
 }

@@ -14,8 +14,10 @@
 mod baseline;
 mod error;
 mod farm;
+mod host;
 pub mod paper;
 mod resolve;
+mod robustness;
 mod session;
 mod spec;
 mod summary;
@@ -23,7 +25,9 @@ mod summary;
 pub use baseline::classical_episode;
 pub use error::SpecError;
 pub use farm::{FarmEntry, FarmError, parse_farm};
-pub use resolve::{Limits, ResolvedRun, RunConfig, replay_bytes, truncate};
+pub use host::HostContract;
+pub use resolve::{Limits, ResolvedRun, RunConfig, parse_benches, replay_bytes, truncate};
+pub use robustness::{BenchScore, RobustnessError, score_on_benches};
 pub use session::{
     Ack, BatchIn, Effects, Session, SessionBook, SessionError, SessionStatus, WorkerReport,
 };

@@ -3,7 +3,7 @@
 //! can refuse a spec before anything of it exists on disk.
 
 use concerto_learner::LearnerConfig;
-use concerto_plant::{BenchRealism, Condition, PlantFile, PlantParams};
+use concerto_plant::{BenchDistribution, BenchRealism, Condition, PlantFile, PlantParams};
 use concerto_rollout::RolloutConfig;
 use concerto_sac::SacConfig;
 use serde::{Deserialize, Serialize};
@@ -27,6 +27,8 @@ pub struct ResolvedRun {
     pub condition: Condition,
     pub params: PlantParams,
     pub realism: BenchRealism,
+    /// The distribution each worker draws its bench from (`realism_toml`), if any.
+    pub benches: Option<BenchDistribution>,
 }
 
 /// Bounds on what one spec may ask of the machine. A learner serves many clients: a spec must not
@@ -251,6 +253,7 @@ impl RunSpec {
                 limits.max_delay_steps
             ),
         )?;
+        let benches = self.benches(&file, limits)?;
         check_config(&config, limits)?;
         Ok(ResolvedRun {
             spec: self.clone(),
@@ -258,7 +261,49 @@ impl RunSpec {
             condition,
             params: file.plant,
             realism: file.realism,
+            benches,
         })
+    }
+
+    /// `realism_toml` parsed and checked: bounded like the other TOML texts, its delay within
+    /// `limits`, every perturbed name a plant parameter, and not beside a `plant_toml` [realism]
+    /// (one bench for all, or a distribution: not both).
+    fn benches(
+        &self,
+        file: &PlantFile,
+        limits: &Limits,
+    ) -> Result<Option<BenchDistribution>, SpecError> {
+        if self.realism_toml.trim().is_empty() {
+            return Ok(None);
+        }
+        check(
+            self.realism_toml.len() <= limits.max_toml_bytes,
+            "realism_toml",
+            format!(
+                "{} bytes, more than {}",
+                self.realism_toml.len(),
+                limits.max_toml_bytes
+            ),
+        )?;
+        check(
+            file.realism.is_ideal(),
+            "realism_toml",
+            "give the bench's imperfections either as plant_toml [realism] (one bench for every worker) or as realism_toml (a distribution), not both",
+        )?;
+        let d = parse_benches(&self.realism_toml)?;
+        check(
+            d.actuation_delay_steps
+                .is_none_or(|[_, hi]| hi <= limits.max_delay_steps),
+            "realism_toml",
+            format!(
+                "actuation_delay_steps must be <= {}",
+                limits.max_delay_steps
+            ),
+        )?;
+        d.draw(self.seed, 0)
+            .perturb_params(&file.plant)
+            .map_err(|e| SpecError::new("realism_toml", e))?;
+        Ok(Some(d))
     }
 
     /// The condition: a Table 1 name alone, or `custom` with frequency and amplitudes.
@@ -392,6 +437,15 @@ fn check_config(c: &RunConfig, l: &Limits) -> Result<(), SpecError> {
     Ok(())
 }
 
+/// A bench distribution's TOML text (docs/robustness.md), parsed and validated.
+pub fn parse_benches(text: &str) -> Result<BenchDistribution, SpecError> {
+    let d: BenchDistribution = toml::from_str(text)
+        .map_err(|e| SpecError::new("realism_toml", truncate(&e.to_string(), 256)))?;
+    d.validate()
+        .map_err(|e| SpecError::new("realism_toml", e))?;
+    Ok(d)
+}
+
 /// Bytes of a replay ring of `capacity` transitions: obs, next_obs, 4 actions, reward, done as f32.
 pub fn replay_bytes(capacity: usize, obs_dim: usize) -> Option<u64> {
     let per = obs_dim.checked_mul(2)?.checked_add(4 + 2)?.checked_mul(4)?;
@@ -399,6 +453,15 @@ pub fn replay_bytes(capacity: usize, obs_dim: usize) -> Option<u64> {
 }
 
 impl ResolvedRun {
+    /// The bench worker `identity` flies: its draw from the experiment's distribution under the
+    /// experiment's seed, or the one bench of `plant_toml`.
+    pub fn bench_for(&self, identity: u64) -> BenchRealism {
+        match &self.benches {
+            Some(d) => d.draw(self.spec.seed, identity),
+            None => self.realism.clone(),
+        }
+    }
+
     /// Replay memory this run will hold when its ring is full.
     pub fn replay_bytes(&self) -> u64 {
         replay_bytes(

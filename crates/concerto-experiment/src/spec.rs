@@ -110,6 +110,11 @@ pub struct RunSpec {
     /// --farm`; default 1). Training does not depend on it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub worker_share: Option<u32>,
+    /// TOML text of a distribution of benches (`concerto_plant::BenchDistribution`,
+    /// docs/robustness.md): every worker flies its own draw, chosen by the experiment's seed and
+    /// the worker's id (domain randomisation). Empty: every worker flies `plant_toml`'s bench.
+    #[serde(default, skip_serializing_if = "String::is_empty")]
+    pub realism_toml: String,
 }
 
 impl RunSpec {
@@ -129,6 +134,7 @@ impl RunSpec {
             plant_toml: String::new(),
             max_env_steps: None,
             worker_share: None,
+            realism_toml: String::new(),
         }
     }
 }

@@ -1,7 +1,8 @@
 //! What a worker needs to know beyond the plant: the controller it interleaves with, the observation
 //! shape (n, m of eqs 95–97), the torque scale of an action, and the safety supervisor.
 
-use concerto_control::ControllerKind;
+use concerto_control::{ControllerKind, SafetySupervisor};
+use concerto_plant::DEG;
 use serde::{Deserialize, Serialize};
 
 /// The classical partner of the policy, or none (pure SAC, §4.2).
@@ -87,5 +88,17 @@ impl Default for RolloutConfig {
 impl RolloutConfig {
     pub fn layout(&self) -> concerto_policy::ObsLayout {
         concerto_policy::ObsLayout::new(self.n_ref, self.m_hist)
+    }
+
+    /// The safety supervisor of these settings: `supervisor_deg` and the horizon with Table 2's
+    /// P and D as the brake (docs/safety.md), or none — always none without a classical partner.
+    /// The one place that reads the settings: workers, evaluations and `ObservationSpec` use it.
+    pub fn supervisor(&self) -> Option<SafetySupervisor> {
+        self.controller.kind()?;
+        self.supervisor_deg.map(|d| SafetySupervisor {
+            threshold_rad: d * DEG,
+            horizon_s: self.supervisor_horizon_ms * 1e-3,
+            ..SafetySupervisor::DEFAULT
+        })
     }
 }

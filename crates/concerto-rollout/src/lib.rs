@@ -7,12 +7,14 @@
 
 mod config;
 mod error;
+mod flight;
 mod observation;
 mod worker;
 
 pub use config::{RolloutConfig, TrainController};
 pub use error::RolloutError;
+pub use flight::Flight;
 pub use observation::ObservationBuilder;
 // One transition is concerto-policy's (a bench host builds them too); re-exported.
 pub use concerto_policy::Transition;
-pub use worker::{SlotReport, Worker, evaluate};
+pub use worker::{SlotReport, Worker, build_loop, evaluate};

@@ -2,17 +2,16 @@
 //! pair (policy slot → next policy slot) becomes a [`Transition`].
 
 use concerto_control::{
-    ClosedLoop, EpisodeStats, EpisodeSummary, Pid, SafetySupervisor, Schedule, SimBench, SlotOwner,
+    ClosedLoop, EpisodeStats, EpisodeSummary, Pid, Schedule, SimBench, SlotOwner,
 };
 use concerto_plant::{
-    BenchRealism, Condition, DEG, DT, PerWing, PlantParams, RealisticBench, Reference,
-    TandemWingPlant,
+    BenchRealism, Condition, DT, PerWing, PlantParams, RealisticBench, Reference, TandemWingPlant,
 };
 use concerto_policy::Policy;
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 
-use crate::{ObservationBuilder, RolloutConfig, RolloutError, Transition};
+use crate::{Flight, ObservationBuilder, RolloutConfig, RolloutError, Transition};
 
 /// What one step did, for the caller's running averages.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -53,8 +52,9 @@ pub struct Worker {
     overrides: u64,
 }
 
-/// Build the loop a worker (or an evaluation) runs.
-fn build_loop(
+/// Build the loop a worker (or an evaluation, or `simulate --policy`) runs: the bench under
+/// `cfg`'s schedule (interleaved with the classical partner and the supervisor, or the policy alone).
+pub fn build_loop(
     cfg: &RolloutConfig,
     condition: &Condition,
     params: &PlantParams,
@@ -66,12 +66,7 @@ fn build_loop(
     let (schedule, classical, supervisor) = match cfg.controller.kind() {
         Some(kind) => {
             let pid = Pid::new(kind.default_gains(), 2.0 * DT, cfg.classical_clamp)?;
-            let sup = cfg.supervisor_deg.map(|d| SafetySupervisor {
-                threshold_rad: d * DEG,
-                horizon_s: cfg.supervisor_horizon_ms * 1e-3,
-                ..SafetySupervisor::DEFAULT
-            });
-            (Schedule::Interleaved, Some(pid), sup)
+            (Schedule::Interleaved, Some(pid), cfg.supervisor())
         }
         None => (Schedule::PolicyOnly, None, None),
     };
@@ -220,20 +215,11 @@ pub fn evaluate(
     realism: &BenchRealism,
     steps: u64,
 ) -> Result<EpisodeSummary, RolloutError> {
-    let mut cl = build_loop(cfg, condition, params, realism)?;
-    let mut obs = ObservationBuilder::new(cfg.layout(), cl.reference(), cfg.torque_scale);
-    let mut buf = Vec::new();
+    let cl = build_loop(cfg, condition, params, realism)?;
+    let mut flight = Flight::new(cl, cfg.layout(), cfg.torque_scale, Some(policy));
     let mut stats = EpisodeStats::table3(steps);
     for _ in 0..steps {
-        let k = cl.step_index();
-        let mut torque = [0.0; 4];
-        if cl.next_owner() == SlotOwner::Policy {
-            obs.build(k, cl.reference(), &mut buf);
-            let a = policy.act(&buf, None::<&mut StdRng>);
-            torque = a.map(|v| f64::from(v) * cfg.torque_scale);
-        }
-        let o = cl.step(torque)?;
-        obs.record(o.torque, cl.measure().phi);
+        let o = flight.step()?;
         stats.record(&o);
         if o.terminated {
             break;

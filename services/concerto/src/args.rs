@@ -107,6 +107,10 @@ pub struct SpecArgs {
     /// drawdown guard of docs/composer.md). Default: the configuration's (faithful).
     #[arg(long, conflicts_with = "no_composer")]
     pub composer_mode: Option<ComposerChoice>,
+    /// TOML file of a distribution of benches (docs/robustness.md): every worker flies its own
+    /// draw, chosen by --seed and the worker's id (domain randomisation).
+    #[arg(long)]
+    pub realism: Option<PathBuf>,
 }
 
 impl SpecArgs {
@@ -118,6 +122,7 @@ impl SpecArgs {
         spec.preset = self.preset.clone();
         spec.seed = self.seed;
         spec.config_toml = ConditionArgs::read(&self.config)?;
+        spec.realism_toml = ConditionArgs::read(&self.realism)?;
         spec.composer = match (self.no_composer, self.composer_mode) {
             (true, _) => ComposerChoice::None,
             (false, Some(c)) => c,
@@ -129,12 +134,16 @@ impl SpecArgs {
     /// The spec, resolved; errors name the flag's file where there is one.
     pub fn resolve(&self, limits: &Limits) -> Result<ResolvedRun> {
         let spec = self.to_spec()?;
-        spec.resolve(limits).map_err(
-            |e| match (&self.config, e.field.starts_with("config_toml")) {
-                (Some(p), true) => anyhow::anyhow!("{}: {}", p.display(), e),
+        spec.resolve(limits)
+            .map_err(|e| match (&self.config, &self.realism) {
+                (Some(p), _) if e.field.starts_with("config_toml") => {
+                    anyhow::anyhow!("{}: {}", p.display(), e)
+                }
+                (_, Some(p)) if e.field == "realism_toml" => {
+                    anyhow::anyhow!("{}: {}", p.display(), e)
+                }
                 _ => self.condition.explain(e),
-            },
-        )
+            })
     }
 }
 

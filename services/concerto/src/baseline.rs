@@ -8,6 +8,7 @@ use concerto_plant::{BenchRealism, NamedCondition, PlantParams};
 use serde::Serialize;
 
 use concerto_experiment::{classical_episode, paper};
+use rayon::prelude::*;
 
 #[derive(Args, Debug)]
 pub struct BaselineArgs {
@@ -41,10 +42,12 @@ pub fn cells() -> Vec<(NamedCondition, ControllerKind, ClassicalRate)> {
     v
 }
 
+/// Every cell's episode; the 16 are independent, so rayon runs them over the cores (collected in
+/// cell order: the same table on any number of cores).
 pub fn rows(params: &PlantParams, steps: u64) -> Result<Vec<Row>> {
     let realism = BenchRealism::default();
     cells()
-        .into_iter()
+        .into_par_iter()
         .map(|(c, kind, rate)| {
             let condition = c.condition().expect("Table 1 condition");
             let s = classical_episode(&condition, params, &realism, kind, rate, steps)?;

@@ -1,17 +1,24 @@
-//! `concerto simulate`: one classical-controller episode, its scores and an optional CSV trace.
+//! `concerto simulate`: one episode of a classical controller alone, or interleaved with a stored
+//! policy (`--policy`), its scores and an optional CSV trace that also records the observation of
+//! every step: the reference a bench host's observation builder and policy runtime are checked
+//! against (docs/bench-host.md).
 
 use std::io::{BufWriter, Write};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use clap::Args;
 use concerto_control::{
-    ClassicalRate, ControllerKind, EpisodeStats, EpisodeSummary, classical_loop,
+    ClassicalRate, ControllerKind, EpisodeStats, EpisodeSummary, SlotOwner, classical_loop,
 };
-use concerto_plant::{DEG, DT, Plant};
+use concerto_experiment::RunConfig;
+use concerto_plant::{DEG, DT, Measurement, Plant};
+use concerto_rollout::{Flight, RolloutConfig, build_loop};
+use concerto_sac::Policy;
 use serde::Serialize;
 
 use crate::args::ConditionArgs;
+use crate::policy::load_policy;
 
 #[derive(Args, Debug)]
 pub struct SimulateArgs {
@@ -27,9 +34,18 @@ pub struct SimulateArgs {
     #[arg(long, default_value_t = 4000)]
     pub steps: u64,
     /// Write one row per step k = 0..N: the state at t_k, the torque applied over [t_k, t_k+1)
-    /// (zero on the last row) and r at t_k.
+    /// (zero on the last row), r at t_k, the slot's owner and the observation (eqs 95–97) built at
+    /// the start of step k.
     #[arg(long)]
     pub trace: Option<PathBuf>,
+    /// Fly a stored policy (a run directory, a learner's experiment directory or a policy store)
+    /// in the odd slots, interleaved with --controller at 1000 Hz and the safety supervisor; the
+    /// rollout settings come from DIR/config.json when there is one.
+    #[arg(long)]
+    pub policy: Option<PathBuf>,
+    /// The stored version to fly (0 = the latest).
+    #[arg(long, default_value_t = 0, requires = "policy")]
+    pub version: u64,
     /// Print JSON instead of text.
     #[arg(long)]
     pub json: bool,
@@ -40,29 +56,81 @@ struct Report {
     condition: String,
     controller: ControllerKind,
     rate_hz: u32,
+    /// The stored policy version flown in the odd slots (`--policy`), if any.
+    policy_version: Option<u64>,
     #[serde(flatten)]
     summary: EpisodeSummary,
     max_abs_theta_deg: f64,
 }
 
+/// The rollout settings of a stored run: DIR/config.json's `rollout` if present, else the defaults
+/// with the policy's n and m; the partner is `controller` either way.
+fn rollout_of(dir: &Path, policy: &Policy, controller: ControllerKind) -> Result<RolloutConfig> {
+    let path = dir.join("config.json");
+    let mut cfg = if path.exists() {
+        let c: RunConfig = serde_json::from_slice(&std::fs::read(&path)?)
+            .with_context(|| format!("{} is not a run configuration", path.display()))?;
+        c.rollout
+    } else {
+        let l = policy.spec().layout;
+        RolloutConfig {
+            n_ref: l.n_ref,
+            m_hist: l.m_hist,
+            ..RolloutConfig::default()
+        }
+    };
+    cfg.controller = controller.as_str().parse().map_err(anyhow::Error::msg)?;
+    if cfg.layout() != policy.spec().layout {
+        bail!(
+            "{}: the rollout's observation ({:?}) is not the policy's ({:?})",
+            path.display(),
+            cfg.layout(),
+            policy.spec().layout
+        );
+    }
+    Ok(cfg)
+}
+
 pub fn run(a: SimulateArgs) -> Result<()> {
     let (condition, params, realism) = a.condition.resolve()?;
     let rate = ClassicalRate::from_hz(a.rate)?;
-    let mut cl = classical_loop(
-        &params,
-        &realism,
-        &condition,
-        a.controller,
-        None,
-        rate,
-        None,
-    )?;
+    let stored = match &a.policy {
+        Some(dir) => {
+            if rate != ClassicalRate::Hz1000 {
+                bail!("--policy interleaves with the classical controller at 1000 Hz; drop --rate");
+            }
+            Some(load_policy(dir, a.version)?)
+        }
+        None => None,
+    };
+    let mut flight = match (&stored, &a.policy) {
+        (Some(s), Some(dir)) => {
+            let cfg = rollout_of(dir, &s.policy, a.controller)?;
+            let cl = build_loop(&cfg, &condition, &params, &realism)?;
+            Flight::new(cl, cfg.layout(), cfg.torque_scale, Some(&s.policy))
+        }
+        _ => {
+            // Without a policy the observation is the default rollout's (what a default policy
+            // in the odd slots would see).
+            let cfg = RolloutConfig::default();
+            let cl = classical_loop(
+                &params,
+                &realism,
+                &condition,
+                a.controller,
+                None,
+                rate,
+                None,
+            )?;
+            Flight::new(cl, cfg.layout(), cfg.torque_scale, None)
+        }
+    };
     let mut trace = match &a.trace {
         Some(p) => {
             let f = std::fs::File::create(p)
                 .with_context(|| format!("cannot create {}", p.display()))?;
             let mut w = BufWriter::new(f);
-            writeln!(w, "{}", trace_header())?;
+            writeln!(w, "{}", trace_header(flight.observation().len()))?;
             Some(w)
         }
         None => None,
@@ -71,14 +139,30 @@ pub fn run(a: SimulateArgs) -> Result<()> {
     let mut max_theta = 0.0f64;
     let mut cost_now = 0.0;
     for _ in 0..a.steps {
-        let k = cl.step_index();
-        let state = *cl.plant().inner().state();
-        let out = cl.step([0.0; 4])?;
+        let k = flight.closed_loop().step_index();
+        let state = *flight.closed_loop().plant().inner().state();
+        let measured = flight.closed_loop().measure();
+        let obs = flight.observation().to_vec();
+        let out = flight.step()?;
         if let Some(w) = trace.as_mut() {
-            write_row(w, k, &state, &out.torque, cost_now)?;
+            let owner = if out.overridden {
+                "supervisor"
+            } else {
+                owner_name(out.owner)
+            };
+            let row = Row {
+                k,
+                state: &state,
+                torque: &out.torque,
+                cost: cost_now,
+                owner,
+                measured: &measured,
+                obs: &obs,
+            };
+            row.write(w)?;
         }
         cost_now = out.cost;
-        let s = cl.plant().inner().state();
+        let s = flight.closed_loop().plant().inner().state();
         max_theta = s[8..12].iter().fold(max_theta, |m, t| m.max(t.abs()));
         stats.record(&out);
         if out.terminated {
@@ -86,14 +170,25 @@ pub fn run(a: SimulateArgs) -> Result<()> {
         }
     }
     if let Some(mut w) = trace {
+        let cl = flight.closed_loop();
         let state = *cl.plant().inner().state();
-        write_row(&mut w, cl.plant().steps(), &state, &[0.0; 4], cost_now)?;
+        let row = Row {
+            k: cl.plant().steps(),
+            state: &state,
+            torque: &[0.0; 4],
+            cost: cost_now,
+            owner: owner_name(cl.next_owner()),
+            measured: &cl.measure(),
+            obs: flight.observation(),
+        };
+        row.write(&mut w)?;
         w.flush()?;
     }
     let report = Report {
         condition: condition.name.to_string(),
         controller: a.controller,
         rate_hz: a.rate,
+        policy_version: stored.as_ref().map(|s| s.version),
         summary: stats.summary(),
         max_abs_theta_deg: max_theta / DEG,
     };
@@ -107,8 +202,11 @@ pub fn run(a: SimulateArgs) -> Result<()> {
 
 fn print_text(r: &Report) {
     let s = &r.summary;
+    let policy = r.policy_version.map_or(String::new(), |v| {
+        format!(" interleaved with policy version {v}")
+    });
     println!(
-        "condition {}  controller {} at {} Hz  steps {}",
+        "condition {}  controller {} at {} Hz{policy}  steps {}",
         r.condition, r.controller, r.rate_hz, s.steps
     );
     match s.avg_reward {
@@ -131,27 +229,56 @@ fn print_text(r: &Report) {
     }
 }
 
-fn trace_header() -> String {
+fn trace_header(obs_dim: usize) -> String {
     let mut cols = vec!["step".to_string(), "t".to_string()];
     for name in ["phi", "phi_dot", "theta", "theta_dot", "torque"] {
         cols.extend((1..=4).map(|i| format!("{name}{i}")));
     }
     cols.push("reward".into());
+    cols.push("owner".into());
+    for name in ["meas_phi", "meas_phi_dot"] {
+        cols.extend((1..=4).map(|i| format!("{name}{i}")));
+    }
+    cols.extend((0..obs_dim).map(|i| format!("obs{i}")));
     cols.join(",")
 }
 
-fn write_row(
-    w: &mut impl Write,
-    k: u64,
-    state: &[f64; 16],
-    torque: &[f64; 4],
-    cost: f64,
-) -> Result<()> {
-    // `{}` prints the shortest decimal that parses back to the same f64.
-    write!(w, "{k},{}", k as f64 * DT)?;
-    for v in state.iter().chain(torque.iter()) {
-        write!(w, ",{v}")?;
+fn owner_name(o: SlotOwner) -> &'static str {
+    match o {
+        SlotOwner::Classical => "classical",
+        SlotOwner::Policy => "policy",
+        SlotOwner::Empty => "empty",
     }
-    writeln!(w, ",{cost}")?;
-    Ok(())
+}
+
+/// One trace row: the true state at t_k, the torque over [t_k, t_k+1), r at t_k, the slot's owner,
+/// what the bench measured at t_k (what the observation and the supervisor see; the true state
+/// but for `[realism]` noise and delay) and the observation built from it.
+struct Row<'a> {
+    k: u64,
+    state: &'a [f64; 16],
+    torque: &'a [f64; 4],
+    cost: f64,
+    owner: &'a str,
+    measured: &'a Measurement,
+    obs: &'a [f32],
+}
+
+impl Row<'_> {
+    fn write(&self, w: &mut impl Write) -> Result<()> {
+        // `{}` prints the shortest decimal that parses back to the same f64 (f32 for the observation).
+        write!(w, "{},{}", self.k, self.k as f64 * DT)?;
+        for v in self.state.iter().chain(self.torque.iter()) {
+            write!(w, ",{v}")?;
+        }
+        write!(w, ",{},{}", self.cost, self.owner)?;
+        for v in self.measured.phi.iter().chain(self.measured.phi_dot.iter()) {
+            write!(w, ",{v}")?;
+        }
+        for v in self.obs {
+            write!(w, ",{v}")?;
+        }
+        writeln!(w)?;
+        Ok(())
+    }
 }

@@ -70,15 +70,33 @@ fn trace_rows_parse_back_to_the_printed_floats() {
     let mut lines = text.lines();
     let header = lines.next().unwrap();
     assert!(header.starts_with("step,t,phi1,phi2,phi3,phi4,phi_dot1"));
-    assert!(header.ends_with("torque4,reward"));
+    let names: Vec<&str> = header.split(',').collect();
+    let owner = names.iter().position(|c| *c == "owner").unwrap();
+    assert_eq!(names[owner - 1], "reward");
+    assert_eq!(names[owner + 1], "meas_phi1");
+    assert_eq!(
+        names.last(),
+        Some(&"obs35"),
+        "the default observation: 36 values"
+    );
     let rows: Vec<&str> = lines.collect();
     assert_eq!(rows.len(), 51, "rows k = 0..N");
     for row in rows {
         let cols: Vec<&str> = row.split(',').collect();
-        assert_eq!(cols.len(), 23);
-        for c in &cols[1..] {
-            let v: f64 = c.parse().unwrap();
-            assert_eq!(format!("{v}"), *c, "round trip");
+        assert_eq!(cols.len(), names.len());
+        assert!(
+            ["classical", "empty"].contains(&cols[owner]),
+            "{}",
+            cols[owner]
+        );
+        for (name, c) in names.iter().zip(&cols).skip(1) {
+            if name.starts_with("obs") {
+                let v: f32 = c.parse().unwrap();
+                assert_eq!(format!("{v}"), *c, "round trip of {name}");
+            } else if *name != "owner" {
+                let v: f64 = c.parse().unwrap();
+                assert_eq!(format!("{v}"), *c, "round trip of {name}");
+            }
         }
     }
 }

@@ -4,6 +4,7 @@
 
 mod collect;
 mod plots;
+pub use plots::register_font;
 mod tables;
 
 use std::path::PathBuf;

@@ -15,7 +15,7 @@ pub struct Figure {
     pub path: PathBuf,
 }
 
-fn register_font(font: &Path) -> Result<()> {
+pub fn register_font(font: &Path) -> Result<()> {
     let bytes = std::fs::read(font).with_context(|| {
         format!(
             "cannot read font {} (install fonts-dejavu-core or pass --font)",

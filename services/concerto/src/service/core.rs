@@ -22,6 +22,7 @@ use concerto_experiment::{
 };
 use concerto_learner::Publication;
 use concerto_proto::v1;
+use concerto_sac::ActorSpec;
 use concerto_store::PolicyStore;
 use prost::Message;
 use tokio::sync::{OwnedSemaphorePermit, mpsc, oneshot, watch};
@@ -51,6 +52,8 @@ pub struct Experiment {
     pub run: ResolvedRun,
     pub run_config_json: String,
     pub actor_spec_json: String,
+    /// The actor's architecture (what `GetPolicy` in ONNX form is built from).
+    pub actor_spec: ActorSpec,
     pub obs_dim: usize,
     pub tx: mpsc::Sender<Cmd>,
     /// Refreshed by the thread before it answers a batch, so an acknowledged batch is visible.
@@ -526,6 +529,7 @@ pub fn start(
         id: id.to_string(),
         run_config_json: serde_json::to_string(&run.config)?,
         actor_spec_json: serde_json::to_string(&actor_spec)?,
+        actor_spec,
         obs_dim: layout.obs_dim(),
         run,
         tx,

@@ -128,6 +128,9 @@ impl LearnerService for Learners {
             condition: exp.run.spec.condition.to_string(),
             finished: status.finished,
             spec: Some(super::spec_proto::to_proto(&exp.run.spec)),
+            observation: Some(super::spec_proto::observation_proto(
+                &exp.run.host_contract(),
+            )),
         }))
     }
 

@@ -71,6 +71,7 @@ pub fn from_proto(p: &v1::ExperimentSpec) -> Result<RunSpec, SpecError> {
         plant_toml: p.plant_toml.clone(),
         max_env_steps: p.max_env_steps,
         worker_share: p.worker_share,
+        realism_toml: p.realism_toml.clone(),
     })
 }
 
@@ -94,6 +95,27 @@ pub fn to_proto(s: &RunSpec) -> v1::ExperimentSpec {
         plant_toml: s.plant_toml.clone(),
         max_env_steps: s.max_env_steps,
         worker_share: s.worker_share,
+        realism_toml: s.realism_toml.clone(),
+    }
+}
+
+/// [`HostContract`](concerto_experiment::HostContract) → `RegisterResponse.observation`.
+pub fn observation_proto(h: &concerto_experiment::HostContract) -> v1::ObservationSpec {
+    let sup = h.supervisor.as_ref();
+    v1::ObservationSpec {
+        n_ref: h.layout.n_ref as u32,
+        m_hist: h.layout.m_hist as u32,
+        wings: h.layout.wings as u32,
+        frequency_hz: h.frequency_hz,
+        amplitudes_rad: h.amplitudes_rad.to_vec(),
+        phases_rad: h.phases_rad.to_vec(),
+        dt_s: h.dt_s,
+        torque_scale: h.torque_scale,
+        controller: h.controller.as_str().to_string(),
+        supervisor_deg: sup.map(|s| s.threshold_rad / concerto_plant::DEG),
+        supervisor_horizon_s: sup.map_or(0.0, |s| s.horizon_s),
+        supervisor_kp: sup.map_or(0.0, |s| s.brake_p),
+        supervisor_kd: sup.map_or(0.0, |s| s.brake_d),
     }
 }
 

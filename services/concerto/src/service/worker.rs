@@ -271,7 +271,13 @@ async fn run_experiment(
             }
             _ => anyhow::anyhow!("the learner's experiment spec: {e}"),
         })?;
-    let (condition, params, realism) = (run.condition, run.params, run.realism);
+    // The worker's own draw when the experiment has a bench distribution (keyed by the durable
+    // worker id, so a restarted worker flies the same bench).
+    let realism = run.bench_for(u64::from(reg.worker_id));
+    if run.benches.is_some() {
+        tracing::info!(worker = reg.worker_id, bench = ?realism, "flying this worker's draw of the experiment's bench distribution");
+    }
+    let (condition, params) = (run.condition, run.params);
     if let Some(c) = a.condition
         && c != run.spec.condition
     {

@@ -1,7 +1,8 @@
 //! The embedded training loop: benches and the experiment's [`Session`] in one process, in a
 //! fixed order, so that one seed gives one run, bit for bit. Outputs: DIR/metrics.csv,
 //! DIR/policies (sled), DIR/summary.json, DIR/config.json (the resolved configuration),
-//! DIR/experiment.json (the run spec) and DIR/terminations.csv (the env step of every 90° event).
+//! DIR/experiment.json (the run spec), DIR/terminations.csv (the env step of every 90° event) and,
+//! with `--realism`, DIR/benches.json (the bench each worker drew).
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -99,15 +100,26 @@ pub fn run(a: TrainArgs) -> Result<()> {
     store.set_info("run_config", &run.config)?;
     store.set_info("run_spec", &run.spec)?;
     let target = paper::pid_rl_value(run.condition.name);
+    if run.benches.is_some() {
+        // Which bench each worker flies (its draw of the --realism distribution).
+        let drawn: Vec<_> = (0..a.workers)
+            .map(|id| serde_json::json!({ "worker": id, "realism": run.bench_for(u64::from(id)) }))
+            .collect();
+        std::fs::write(
+            a.out.join("benches.json"),
+            serde_json::to_vec_pretty(&drawn)?,
+        )?;
+    }
     let mut benches = (0..a.workers)
         .map(|id| {
             let c = &run.config;
+            // Each bench is its own draw when the spec has a distribution (`--realism`).
             Worker::new(
                 id,
                 &c.rollout,
                 &run.condition,
                 &run.params,
-                &run.realism,
+                &run.bench_for(u64::from(id)),
                 c.sac.seed,
             )
             .map(|worker| Bench {

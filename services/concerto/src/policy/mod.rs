@@ -1,15 +1,19 @@
 //! `concerto policy ...`: read a run's policy store — the lineage of every version, one version's
-//! metadata, and its weights as safetensors for use outside concerto.
+//! metadata, its actor as ONNX or safetensors for use outside concerto (`export.rs`), and the
+//! actions it gives for given observations, the reference any other implementation is checked
+//! against (`act.rs`).
 
-use std::collections::HashMap;
+mod act;
+mod evaluate;
+mod export;
+
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use concerto_learner::Lineage;
-use concerto_sac::ActorSpec;
+use concerto_sac::{ActorSpec, Policy};
 use concerto_store::PolicyStore;
-use safetensors::tensor::{Dtype, TensorView};
 
 #[derive(Subcommand, Debug)]
 pub enum PolicyCommand {
@@ -17,8 +21,12 @@ pub enum PolicyCommand {
     Log(LogArgs),
     /// Print one version's metadata.
     Show(ShowArgs),
-    /// Write one version's weights to a safetensors file.
-    Export(ExportArgs),
+    /// Write one version's actor to an ONNX model or a safetensors file (docs/bench-host.md).
+    Export(export::ExportArgs),
+    /// Print the actions one version gives for each observation row of a CSV file.
+    Act(act::ActArgs),
+    /// Score one version on benches drawn from a realism distribution, beside the PID baselines.
+    Evaluate(evaluate::EvaluateArgs),
 }
 
 #[derive(Args, Debug)]
@@ -37,13 +45,6 @@ pub struct ShowArgs {
     pub json: bool,
 }
 
-#[derive(Args, Debug)]
-pub struct ExportArgs {
-    pub dir: PathBuf,
-    pub version: u64,
-    pub file: PathBuf,
-}
-
 /// Open the store of a run directory (`DIR/policies`) or a store directory itself, never creating one.
 pub fn open_store(dir: &Path) -> Result<PolicyStore> {
     let candidate = dir.join("policies");
@@ -59,6 +60,41 @@ pub fn open_store(dir: &Path) -> Result<PolicyStore> {
         );
     }
     Ok(PolicyStore::open(&path)?)
+}
+
+/// One stored version of a store's actor: its number (0 asks for the latest), the policy and its lineage.
+pub struct StoredPolicy {
+    pub version: u64,
+    pub policy: Policy,
+    pub lineage: Option<Lineage>,
+}
+
+/// Loads version `version` (0 = the latest) of the actor stored under `dir`.
+pub fn load_policy(dir: &Path, version: u64) -> Result<StoredPolicy> {
+    let store = open_store(dir)?;
+    let version = if version == 0 {
+        store
+            .latest()?
+            .with_context(|| format!("{} has no published policy yet", dir.display()))?
+    } else {
+        version
+    };
+    let w = store
+        .weights(version)?
+        .with_context(|| format!("no version {version} in {}", dir.display()))?;
+    let spec: ActorSpec = store.info("actor_spec")?.with_context(|| {
+        format!(
+            "{} records no actor_spec (written by concerto train and the learner)",
+            dir.display()
+        )
+    })?;
+    let policy = Policy::from_weights(&spec, &w)
+        .with_context(|| format!("version {version} in {}", dir.display()))?;
+    Ok(StoredPolicy {
+        version,
+        policy,
+        lineage: store.meta(version)?,
+    })
 }
 
 fn opt(v: Option<f64>) -> String {
@@ -128,36 +164,8 @@ pub fn run(c: PolicyCommand) -> Result<()> {
             }
             Ok(())
         }
-        PolicyCommand::Export(a) => {
-            let store = open_store(&a.dir)?;
-            let w = store
-                .weights(a.version)?
-                .with_context(|| format!("no version {} in {}", a.version, a.dir.display()))?;
-            let l: Option<Lineage> = store.meta(a.version)?;
-            let spec: Option<ActorSpec> = store.info("actor_spec")?;
-            let bytes: Vec<u8> = w.iter().flat_map(|v| v.to_le_bytes()).collect();
-            let view = TensorView::new(Dtype::F32, vec![w.len()], &bytes)
-                .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-            let mut info = HashMap::new();
-            info.insert(
-                "format".to_string(),
-                "concerto flat actor weights (order: concerto-sac spec.rs)".to_string(),
-            );
-            if let Some(spec) = spec {
-                info.insert("actor_spec".to_string(), serde_json::to_string(&spec)?);
-            }
-            if let Some(l) = l {
-                info.insert("lineage".to_string(), serde_json::to_string(&l)?);
-            }
-            safetensors::serialize_to_file([("actor", view)], &Some(info), &a.file)
-                .map_err(|e| anyhow::anyhow!("{}: {e:?}", a.file.display()))?;
-            println!(
-                "wrote version {} ({} weights) to {}",
-                a.version,
-                w.len(),
-                a.file.display()
-            );
-            Ok(())
-        }
+        PolicyCommand::Export(a) => export::run(a),
+        PolicyCommand::Act(a) => act::run(a),
+        PolicyCommand::Evaluate(a) => evaluate::run(a),
     }
 }

@@ -1,0 +1,86 @@
+//! A policy scored on benches it may meet (docs/robustness.md): `benches` draws of a
+//! [`BenchDistribution`] under an evaluation seed, each flown by the deterministic policy, the
+//! 1000 Hz PID and the 2000 Hz PID alone, scored as Table 3 scores a run (from rest, the mean cost
+//! over steps 1000..`steps`). Benches are independent, so they are split over cores (rayon); the
+//! result is in bench order and the same on any number of cores.
+
+use concerto_control::{ClassicalRate, ControlError, ControllerKind, EpisodeSummary};
+use concerto_plant::{BenchDistribution, BenchRealism};
+use concerto_policy::Policy;
+use concerto_rollout::{RolloutError, evaluate};
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::{ResolvedRun, classical_episode};
+
+/// One bench's three scores.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct BenchScore {
+    /// The bench's identity in the distribution (0..benches).
+    pub index: u64,
+    pub realism: BenchRealism,
+    pub policy: EpisodeSummary,
+    pub pid_1000hz: EpisodeSummary,
+    pub pid_2000hz: EpisodeSummary,
+}
+
+impl BenchScore {
+    /// 1 − policy / PID 1000 Hz, in percent (how Table 3's improvement is stated); none if either
+    /// has no score.
+    pub fn improvement_pct(&self) -> Option<f64> {
+        match (self.policy.avg_reward, self.pid_1000hz.avg_reward) {
+            (Some(p), Some(b)) if b > 0.0 => Some(100.0 * (1.0 - p / b)),
+            _ => None,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum RobustnessError {
+    #[error(transparent)]
+    Rollout(#[from] RolloutError),
+    #[error(transparent)]
+    Control(#[from] ControlError),
+}
+
+/// Scores `policy` on benches `0..benches` of `dist` under `seed` (the run's condition, plant
+/// parameters and rollout settings; the distribution replaces the run's own realism).
+pub fn score_on_benches(
+    policy: &Policy,
+    run: &ResolvedRun,
+    dist: &BenchDistribution,
+    seed: u64,
+    benches: u64,
+    steps: u64,
+) -> Result<Vec<BenchScore>, RobustnessError> {
+    (0..benches)
+        .into_par_iter()
+        .map(|index| {
+            let realism = dist.draw(seed, index);
+            let classical = |rate| {
+                classical_episode(
+                    &run.condition,
+                    &run.params,
+                    &realism,
+                    ControllerKind::Pid,
+                    rate,
+                    steps,
+                )
+            };
+            Ok(BenchScore {
+                index,
+                policy: evaluate(
+                    policy,
+                    &run.config.rollout,
+                    &run.condition,
+                    &run.params,
+                    &realism,
+                    steps,
+                )?,
+                pid_1000hz: classical(ClassicalRate::Hz1000)?,
+                pid_2000hz: classical(ClassicalRate::Hz2000)?,
+                realism,
+            })
+        })
+        .collect()
+}

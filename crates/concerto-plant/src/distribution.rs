@@ -1,0 +1,189 @@
+//! A distribution of benches: the ranges a real bench's imperfections may take (docs/robustness.md).
+//! One draw is a [`BenchRealism`]; a draw is a pure function of a seed and an identity (a worker id,
+//! an evaluation bench's index), so every worker of an experiment flies its own bench, the same one
+//! after a restart, and an evaluation's benches are the same on every machine.
+
+use std::collections::BTreeMap;
+
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use serde::{Deserialize, Serialize};
+
+use crate::{BenchRealism, PlantError};
+
+/// `[lo, hi]`, drawn uniformly; a TOML number `x` is the range `[x, x]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(from = "RangeForm", into = "[f64; 2]")]
+pub struct Range {
+    pub lo: f64,
+    pub hi: f64,
+}
+
+#[derive(Deserialize)]
+#[serde(untagged)]
+enum RangeForm {
+    Fixed(f64),
+    Span([f64; 2]),
+}
+
+impl From<RangeForm> for Range {
+    fn from(f: RangeForm) -> Self {
+        match f {
+            RangeForm::Fixed(x) => Range { lo: x, hi: x },
+            RangeForm::Span([lo, hi]) => Range { lo, hi },
+        }
+    }
+}
+
+impl From<Range> for [f64; 2] {
+    fn from(r: Range) -> Self {
+        [r.lo, r.hi]
+    }
+}
+
+impl Range {
+    fn check(&self, field: &str, min: f64) -> Result<(), PlantError> {
+        for v in [self.lo, self.hi] {
+            if !(v.is_finite() && v >= min) {
+                return Err(PlantError::invalid(
+                    field,
+                    v,
+                    "must be a finite number >= its minimum",
+                ));
+            }
+        }
+        if self.lo > self.hi {
+            return Err(PlantError::invalid(
+                field,
+                self.lo,
+                "the range's low end is above its high end",
+            ));
+        }
+        Ok(())
+    }
+
+    fn draw(&self, rng: &mut StdRng) -> f64 {
+        if self.lo == self.hi {
+            self.lo
+        } else {
+            rng.random_range(self.lo..=self.hi)
+        }
+    }
+}
+
+/// The imperfections a bench is drawn with. Every field is optional: absent = ideal in that respect.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BenchDistribution {
+    /// σ of the Gaussian noise on each measured angle, degrees.
+    pub angle_noise_deg: Option<Range>,
+    /// Actuation delay in whole 0.5 ms steps (drawn uniformly among the integers of the range).
+    pub actuation_delay_steps: Option<[u32; 2]>,
+    /// Torque limit |u| ≤ this, N·m.
+    pub torque_limit: Option<Range>,
+    /// Parameter name → σ of its log-normal perturbation (each bench draws its own factors).
+    pub perturb: BTreeMap<String, f64>,
+}
+
+/// splitmix64: a seed and an identity into one well-mixed seed, so neighbouring identities give
+/// unrelated benches.
+fn mix(seed: u64, identity: u64) -> u64 {
+    let mut z = seed ^ identity.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ 0xbe9c_4d15_7b1d_0a5e;
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+impl BenchDistribution {
+    pub fn validate(&self) -> Result<(), PlantError> {
+        if let Some(r) = &self.angle_noise_deg {
+            r.check("angle_noise_deg", 0.0)?;
+        }
+        if let Some(r) = &self.torque_limit {
+            r.check("torque_limit", f64::MIN_POSITIVE)?;
+        }
+        if let Some([lo, hi]) = self.actuation_delay_steps
+            && lo > hi
+        {
+            return Err(PlantError::invalid(
+                "actuation_delay_steps",
+                f64::from(lo),
+                "the range's low end is above its high end",
+            ));
+        }
+        // The σs are checked by the BenchRealism every draw produces.
+        self.draw(0, 0).validate()
+    }
+
+    /// True when every draw is the ideal bench.
+    pub fn is_ideal(&self) -> bool {
+        self.angle_noise_deg.is_none_or(|r| r.hi == 0.0)
+            && self.actuation_delay_steps.is_none_or(|[_, hi]| hi == 0)
+            && self.torque_limit.is_none()
+            && self.perturb.is_empty()
+    }
+
+    /// The bench of `identity` under `seed`.
+    pub fn draw(&self, seed: u64, identity: u64) -> BenchRealism {
+        let mut rng = StdRng::seed_from_u64(mix(seed, identity));
+        let realism_seed = rng.random();
+        BenchRealism {
+            seed: realism_seed,
+            angle_noise_deg: self.angle_noise_deg.map_or(0.0, |r| r.draw(&mut rng)),
+            actuation_delay_steps: self
+                .actuation_delay_steps
+                .map_or(0, |[lo, hi]| rng.random_range(lo..=hi)),
+            torque_limit: self.torque_limit.map(|r| r.draw(&mut rng)),
+            perturb: self.perturb.clone(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    impl BenchDistribution {
+        fn from_toml(text: &str) -> Result<Self, String> {
+            let d: BenchDistribution = toml::from_str(text).map_err(|e| e.to_string())?;
+            d.validate().map_err(|e| e.to_string())?;
+            Ok(d)
+        }
+    }
+
+    const MIX: &str = "angle_noise_deg = [0.0, 0.2]\nactuation_delay_steps = [0, 1]\ntorque_limit = 0.5\n[perturb]\nj_motor = 0.1\nmu = 0.1\n";
+
+    #[test]
+    fn draws_are_a_function_of_seed_and_identity_within_the_ranges() {
+        let d = BenchDistribution::from_toml(MIX).unwrap();
+        assert_eq!(d.draw(7, 3), d.draw(7, 3));
+        assert_ne!(d.draw(7, 3), d.draw(7, 4));
+        assert_ne!(d.draw(7, 3), d.draw(8, 3));
+        let mut delays = [0; 2];
+        for i in 0..200 {
+            let b = d.draw(7, i);
+            assert!((0.0..=0.2).contains(&b.angle_noise_deg));
+            assert_eq!(b.torque_limit, Some(0.5));
+            delays[b.actuation_delay_steps as usize] += 1;
+            assert_eq!(b.perturb.len(), 2);
+        }
+        assert!(delays[0] > 50 && delays[1] > 50, "{delays:?}");
+        assert!(!d.is_ideal());
+        assert!(BenchDistribution::default().is_ideal());
+    }
+
+    #[test]
+    fn bad_distributions_say_what_is_wrong() {
+        for (text, needle) in [
+            ("angle_noise_deg = [0.3, 0.1]", "low end"),
+            ("angle_noise_deg = -1.0", "angle_noise_deg"),
+            ("torque_limit = 0.0", "torque_limit"),
+            ("actuation_delay_steps = [2, 1]", "actuation_delay_steps"),
+            ("[perturb]\nmu = -0.1", "perturb.mu"),
+            ("noise = 1", "unknown field"),
+        ] {
+            let e = BenchDistribution::from_toml(text).unwrap_err();
+            assert!(e.contains(needle), "{text}: {e}");
+        }
+    }
+}

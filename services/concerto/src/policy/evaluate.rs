@@ -1,0 +1,278 @@
+//! `concerto policy evaluate DIR [VERSION] --realism FILE --benches N --seed S`: a stored policy on
+//! N benches drawn from a realism distribution, beside the 1000 Hz and 2000 Hz PID on the same
+//! benches (docs/robustness.md): a table, `--json`, and a PNG of the cost distribution per controller.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use clap::Args;
+use concerto_experiment::{BenchScore, Limits, RunSpec, parse_benches, score_on_benches};
+use concerto_plant::BenchDistribution;
+use plotters::prelude::*;
+use serde::Serialize;
+
+use super::load_policy;
+
+#[derive(Args, Debug)]
+pub struct EvaluateArgs {
+    /// A run directory or a learner's experiment directory (with experiment.json and policies/).
+    pub dir: PathBuf,
+    /// The version (0 = the latest).
+    #[arg(default_value_t = 0)]
+    pub version: u64,
+    /// TOML distribution of benches (docs/robustness.md); without it, the one ideal bench.
+    #[arg(long)]
+    pub realism: Option<PathBuf>,
+    /// Benches to draw.
+    #[arg(long, default_value_t = 32)]
+    pub benches: u64,
+    /// Seed of the draws (a training run's workers draw under the experiment's seed; evaluate under
+    /// another one for benches the policy never saw).
+    #[arg(long, default_value_t = 1000)]
+    pub seed: u64,
+    /// Steps per episode; scored over steps 1000..N as Table 3.
+    #[arg(long, default_value_t = 4000)]
+    pub steps: u64,
+    /// Print JSON (every bench and the summary) instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// Write a PNG of the cost on every bench per controller.
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
+    /// TTF font for the figure's text.
+    #[arg(
+        long,
+        default_value = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf"
+    )]
+    pub font: PathBuf,
+}
+
+/// Median and worst over the benches.
+#[derive(Debug, Serialize)]
+struct Summary {
+    version: u64,
+    benches: u64,
+    seed: u64,
+    median_improvement_pct: Option<f64>,
+    worst_improvement_pct: Option<f64>,
+    median_cost: [Option<f64>; 3],
+    damage_events: u64,
+    peak_abs_error_deg: f64,
+}
+
+fn median(mut v: Vec<f64>) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    Some(if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    })
+}
+
+fn summarise(version: u64, seed: u64, scores: &[BenchScore]) -> Summary {
+    let imp: Vec<f64> = scores
+        .iter()
+        .filter_map(BenchScore::improvement_pct)
+        .collect();
+    let costs = |f: fn(&BenchScore) -> Option<f64>| median(scores.iter().filter_map(f).collect());
+    Summary {
+        version,
+        benches: scores.len() as u64,
+        seed,
+        median_improvement_pct: median(imp.clone()),
+        worst_improvement_pct: imp.iter().copied().reduce(f64::min),
+        median_cost: [
+            costs(|s| s.policy.avg_reward),
+            costs(|s| s.pid_1000hz.avg_reward),
+            costs(|s| s.pid_2000hz.avg_reward),
+        ],
+        damage_events: scores.iter().filter(|s| s.policy.terminated).count() as u64,
+        peak_abs_error_deg: scores
+            .iter()
+            .map(|s| s.policy.peak_abs_error_deg)
+            .fold(0.0, f64::max),
+    }
+}
+
+fn cost(v: Option<f64>) -> String {
+    v.map_or("-".into(), |x| format!("{x:.5}"))
+}
+
+fn print_table(scores: &[BenchScore], s: &Summary) {
+    println!(
+        "{:>5} {:>9} {:>5} {:>7} {:>10} {:>10} {:>10} {:>8} {:>8}",
+        "bench",
+        "noise°",
+        "delay",
+        "limit",
+        "policy",
+        "PID 1000",
+        "PID 2000",
+        "vs 1000",
+        "peak|E|°"
+    );
+    for b in scores {
+        println!(
+            "{:>5} {:>9.3} {:>5} {:>7} {:>10} {:>10} {:>10} {:>8} {:>8.1}",
+            b.index,
+            b.realism.angle_noise_deg,
+            b.realism.actuation_delay_steps,
+            b.realism
+                .torque_limit
+                .map_or("-".into(), |l| format!("{l:.3}")),
+            cost(b.policy.avg_reward),
+            cost(b.pid_1000hz.avg_reward),
+            cost(b.pid_2000hz.avg_reward),
+            b.improvement_pct()
+                .map_or("-".into(), |p| format!("{p:.1}%")),
+            b.policy.peak_abs_error_deg
+        );
+    }
+    let pct = |v: Option<f64>| v.map_or("-".into(), |p| format!("{p:.1} %"));
+    println!(
+        "version {} on {} benches (seed {}): improvement over the 1000 Hz PID median {}, worst {}; median cost policy {} / PID 1000 {} / PID 2000 {}; damage events {}; peak |E| {:.1}°",
+        s.version,
+        s.benches,
+        s.seed,
+        pct(s.median_improvement_pct),
+        pct(s.worst_improvement_pct),
+        cost(s.median_cost[0]),
+        cost(s.median_cost[1]),
+        cost(s.median_cost[2]),
+        s.damage_events,
+        s.peak_abs_error_deg
+    );
+}
+
+/// Cost per bench (log scale) for each controller, one column of dots each, the median marked.
+fn plot(scores: &[BenchScore], path: &Path, font: &Path, title: &str) -> Result<()> {
+    crate::report::register_font(font)?;
+    let series: [(&str, Vec<f64>, RGBColor); 3] = [
+        (
+            "policy",
+            scores.iter().filter_map(|s| s.policy.avg_reward).collect(),
+            RGBColor(31, 119, 180),
+        ),
+        (
+            "PID 1000 Hz",
+            scores
+                .iter()
+                .filter_map(|s| s.pid_1000hz.avg_reward)
+                .collect(),
+            RGBColor(214, 39, 40),
+        ),
+        (
+            "PID 2000 Hz",
+            scores
+                .iter()
+                .filter_map(|s| s.pid_2000hz.avg_reward)
+                .collect(),
+            RGBColor(255, 127, 14),
+        ),
+    ];
+    let all = series
+        .iter()
+        .flat_map(|s| s.1.iter().copied())
+        .filter(|v| *v > 0.0);
+    let (lo, hi) = all.fold((f64::INFINITY, 0.0f64), |(a, b), v| (a.min(v), b.max(v)));
+    let (lo, hi) = if lo.is_finite() {
+        (lo / 1.5, hi * 1.5)
+    } else {
+        (1e-4, 1.0)
+    };
+    let root = BitMapBackend::new(path, (900, 600)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 20))
+        .margin(15)
+        .x_label_area_size(40)
+        .y_label_area_size(70)
+        .build_cartesian_2d(-0.5f64..2.5f64, (lo..hi).log_scale())?;
+    chart
+        .configure_mesh()
+        .disable_x_mesh()
+        .x_labels(3)
+        .x_label_formatter(&|x| {
+            let i = x.round() as usize;
+            series.get(i).map_or(String::new(), |s| s.0.to_string())
+        })
+        .y_label_formatter(&|v| format!("{v:.3}"))
+        .y_desc("average cost over steps 1000..N (rad, lower is better)")
+        .draw()?;
+    for (i, (_, vals, color)) in series.iter().enumerate() {
+        let n = vals.len().max(1) as f64;
+        chart.draw_series(vals.iter().enumerate().map(|(j, v)| {
+            // Spread the dots of one column so that equal costs stay visible.
+            let x = i as f64 - 0.25 + 0.5 * (j as f64 + 0.5) / n;
+            Circle::new((x, *v), 4, color.filled())
+        }))?;
+        if let Some(m) = median(vals.clone()) {
+            chart.draw_series(LineSeries::new(
+                [(i as f64 - 0.35, m), (i as f64 + 0.35, m)],
+                BLACK.stroke_width(2),
+            ))?;
+        }
+    }
+    root.present()
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(())
+}
+
+pub fn run(a: EvaluateArgs) -> Result<()> {
+    let stored = load_policy(&a.dir, a.version)?;
+    let spec_path = a.dir.join("experiment.json");
+    let spec: RunSpec = serde_json::from_slice(
+        &std::fs::read(&spec_path)
+            .with_context(|| format!("cannot read {}", spec_path.display()))?,
+    )
+    .with_context(|| format!("{} is not an experiment spec", spec_path.display()))?;
+    let run = spec.resolve(&Limits::default())?;
+    let dist = match &a.realism {
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("cannot read {}", p.display()))?;
+            parse_benches(&text).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?
+        }
+        None => BenchDistribution::default(),
+    };
+    anyhow::ensure!(a.benches >= 1, "--benches must be at least 1");
+    let scores = {
+        let _span = tracing::info_span!("evaluate", benches = a.benches, seed = a.seed).entered();
+        score_on_benches(&stored.policy, &run, &dist, a.seed, a.benches, a.steps)?
+    };
+    let summary = summarise(stored.version, a.seed, &scores);
+    if let Some(p) = &a.plot {
+        let title = format!(
+            "{} v{} on {} benches (seed {})",
+            run.condition.name, stored.version, a.benches, a.seed
+        );
+        plot(&scores, p, &a.font, &title)?;
+    }
+    if a.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(
+                &serde_json::json!({ "summary": summary, "benches": scores })
+            )?
+        );
+    } else {
+        print_table(&scores, &summary);
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn median_of_odd_and_even_counts() {
+        assert_eq!(median(vec![]), None);
+        assert_eq!(median(vec![3.0, 1.0, 2.0]), Some(2.0));
+        assert_eq!(median(vec![4.0, 1.0, 2.0, 3.0]), Some(2.5));
+    }
+}

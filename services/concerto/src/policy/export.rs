@@ -1,0 +1,100 @@
+//! `concerto policy export DIR VERSION FILE`: one version's actor as a standard ONNX model (what a
+//! bench host in any language runs; concerto-onnx) or as safetensors (the flat weights and the spec).
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, ValueEnum};
+use safetensors::tensor::{Dtype, TensorView};
+
+use super::{StoredPolicy, load_policy};
+
+#[derive(Args, Debug)]
+pub struct ExportArgs {
+    /// A run directory, a learner's experiment directory (DATA/experiments/ID) or a policy store.
+    pub dir: PathBuf,
+    /// The version to export (0 = the latest).
+    pub version: u64,
+    /// The file to write; `.onnx` or `.safetensors` chooses the format unless --format does.
+    pub file: PathBuf,
+    #[arg(long, value_enum)]
+    pub format: Option<Format>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Format {
+    /// The deterministic actor as an ONNX model (input `obs`, outputs `action`, `mean`, `log_std`).
+    Onnx,
+    /// The flat weights (one f32 tensor `actor`) with the actor spec and lineage as metadata.
+    Safetensors,
+}
+
+fn format_of(file: &Path, chosen: Option<Format>) -> Result<Format> {
+    if let Some(f) = chosen {
+        return Ok(f);
+    }
+    match file.extension().and_then(|e| e.to_str()) {
+        Some("onnx") => Ok(Format::Onnx),
+        Some("safetensors") => Ok(Format::Safetensors),
+        _ => bail!(
+            "cannot tell the format of {} from its extension: name it .onnx or .safetensors, or pass --format onnx|safetensors",
+            file.display()
+        ),
+    }
+}
+
+pub fn run(a: ExportArgs) -> Result<()> {
+    let format = format_of(&a.file, a.format)?;
+    let stored = load_policy(&a.dir, a.version)?;
+    let bytes = match format {
+        Format::Onnx => onnx_bytes(&stored)?,
+        Format::Safetensors => safetensors_bytes(&stored)?,
+    };
+    std::fs::write(&a.file, &bytes)
+        .with_context(|| format!("cannot write {}", a.file.display()))?;
+    println!(
+        "wrote version {} ({} weights, {} bytes, {format:?}) to {}",
+        stored.version,
+        stored.policy.weights().len(),
+        bytes.len(),
+        a.file.display()
+    );
+    Ok(())
+}
+
+/// The ONNX model of a stored version; the same bytes the learner's `GetPolicy` serves in ONNX form
+/// for a learner's experiment (its metadata adds the experiment id).
+fn onnx_bytes(s: &StoredPolicy) -> Result<Vec<u8>> {
+    let lineage = match &s.lineage {
+        Some(l) => serde_json::to_string(l)?,
+        None => String::new(),
+    };
+    let meta = [("version", s.version.to_string()), ("lineage", lineage)];
+    Ok(concerto_onnx::actor_model_bytes(
+        s.policy.spec(),
+        s.policy.weights(),
+        &meta,
+    )?)
+}
+
+fn safetensors_bytes(s: &StoredPolicy) -> Result<Vec<u8>> {
+    let w = s.policy.weights();
+    let bytes: Vec<u8> = w.iter().flat_map(|v| v.to_le_bytes()).collect();
+    let view =
+        TensorView::new(Dtype::F32, vec![w.len()], &bytes).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let mut info = HashMap::new();
+    info.insert(
+        "format".to_string(),
+        "concerto flat actor weights (order: concerto-policy spec.rs; docs/bench-host.md)"
+            .to_string(),
+    );
+    info.insert(
+        "actor_spec".to_string(),
+        serde_json::to_string(s.policy.spec())?,
+    );
+    if let Some(l) = &s.lineage {
+        info.insert("lineage".to_string(), serde_json::to_string(l)?);
+    }
+    safetensors::serialize([("actor", view)], &Some(info)).map_err(|e| anyhow::anyhow!("{e:?}"))
+}
