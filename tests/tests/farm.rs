@@ -155,6 +155,13 @@ fn an_experiment_with_max_env_steps_finishes_by_itself() -> anyhow::Result<()> {
     let learner = learner_in(&dir)?;
     let url = learner.url.clone();
     let cfgs = cfg.display().to_string();
+    // A randomised experiment (docs/robustness.md): each worker flies its own draw.
+    let realism = dir.join("mix.toml");
+    std::fs::write(
+        &realism,
+        "angle_noise_deg = [0.0, 0.2]\nactuation_delay_steps = [0, 1]\n[perturb]\nj_motor = 0.1\n",
+    )?;
+    let realisms = realism.display().to_string();
     let t = std::time::Instant::now();
     loop {
         match cli(&[
@@ -170,6 +177,8 @@ fn an_experiment_with_max_env_steps_finishes_by_itself() -> anyhow::Result<()> {
             "40hz-standard",
             "--max-env-steps",
             "3000",
+            "--realism",
+            &realisms,
         ]) {
             Ok(_) => break,
             Err(e) if t.elapsed() > Duration::from_secs(30) => return Err(e),
@@ -216,6 +225,17 @@ fn an_experiment_with_max_env_steps_finishes_by_itself() -> anyhow::Result<()> {
         let st = read_json(&dir.join(format!("{n}.json")))?;
         assert_eq!(st["experiment_finished"], true, "{n}: {st}");
     }
+    let draw = |n: &str| -> anyhow::Result<String> {
+        let log = std::fs::read_to_string(dir.join(format!("{n}.log")))?;
+        Ok(log
+            .lines()
+            .find(|l| l.contains("draw of the experiment's bench distribution"))
+            .map(|l| l.split("bench=").nth(1).unwrap_or_default().to_string())
+            .unwrap_or_default())
+    };
+    let (d1, d2) = (draw("f1")?, draw("f2")?);
+    assert!(d1.contains("seed") && d2.contains("seed"), "{d1} / {d2}");
+    assert_ne!(d1, d2, "two workers, two benches");
     // A worker that joins later is told at once, and exits 0.
     let out = std::process::Command::new(binary())
         .args(named_worker(&url, "short", "late", 0, &dir))

@@ -471,3 +471,60 @@ impl ResolvedRun {
         .unwrap_or(u64::MAX)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use concerto_plant::NamedCondition;
+
+    use super::*;
+
+    const MIX: &str = "angle_noise_deg = [0.0, 0.25]\nactuation_delay_steps = [0, 1]\ntorque_limit = 0.5\n[perturb]\nj_motor = 0.1\n";
+
+    fn spec(realism_toml: &str, plant_toml: &str) -> RunSpec {
+        RunSpec {
+            realism_toml: realism_toml.into(),
+            plant_toml: plant_toml.into(),
+            ..RunSpec::new(NamedCondition::Hz40Standard)
+        }
+    }
+
+    #[test]
+    fn each_worker_draws_its_own_bench_from_the_seed() {
+        let r = spec(MIX, "").resolve(&Limits::default()).unwrap();
+        assert_eq!(
+            r.bench_for(3),
+            r.bench_for(3),
+            "a restarted worker flies the same bench"
+        );
+        assert_ne!(r.bench_for(3), r.bench_for(4));
+        assert_eq!(r.bench_for(3).torque_limit, Some(0.5));
+        let nominal = spec("", "").resolve(&Limits::default()).unwrap();
+        assert!(nominal.benches.is_none());
+        assert!(nominal.bench_for(3).is_ideal());
+    }
+
+    #[test]
+    fn a_bad_distribution_is_refused_naming_realism_toml() {
+        for (realism, plant, needle) in [
+            (MIX, "[realism]\nangle_noise_deg = 0.1\n", "not both"),
+            ("angle_noise = 1", "", "unknown field"),
+            (
+                "[perturb]\nno_such_parameter = 0.1",
+                "",
+                "no_such_parameter",
+            ),
+            (
+                "actuation_delay_steps = [0, 100000]",
+                "",
+                "actuation_delay_steps must be",
+            ),
+            ("torque_limit = [0.6, 0.4]", "", "low end"),
+        ] {
+            let e = spec(realism, plant)
+                .resolve(&Limits::default())
+                .unwrap_err();
+            assert_eq!(e.field, "realism_toml", "{realism}: {e}");
+            assert!(e.to_string().contains(needle), "{realism}: {e}");
+        }
+    }
+}

@@ -165,3 +165,96 @@ fn params_file_typos_are_rejected_with_the_key() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("rho"));
 }
+
+/// `train --workers K --realism` gives each worker its own bench (benches.json), and `policy
+/// evaluate` is a pure function of its seed: the same JSON twice, on one core or two.
+#[test]
+fn randomised_workers_and_a_reproducible_evaluation() {
+    let dir = tempfile::tempdir().unwrap();
+    let realism = dir.path().join("mix.toml");
+    std::fs::write(
+        &realism,
+        "angle_noise_deg = [0.0, 0.2]\nactuation_delay_steps = [0, 1]\ntorque_limit = 0.5\n[perturb]\nj_motor = 0.1\n",
+    )
+    .unwrap();
+    let run = dir.path().join("run");
+    let out = concerto(&[
+        "train",
+        "--steps",
+        "4000",
+        "--workers",
+        "3",
+        "--realism",
+        realism.to_str().unwrap(),
+        "--out",
+        run.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let benches: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(run.join("benches.json")).unwrap()).unwrap();
+    let drawn: Vec<&serde_json::Value> = benches
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|b| &b["realism"])
+        .collect();
+    assert_eq!(drawn.len(), 3);
+    assert!(drawn[0] != drawn[1] && drawn[1] != drawn[2], "{benches}");
+
+    let evaluate = |seed: &str, threads: &str| {
+        let out = Command::new(env!("CARGO_BIN_EXE_concerto"))
+            .env("RAYON_NUM_THREADS", threads)
+            .args([
+                "policy",
+                "evaluate",
+                run.to_str().unwrap(),
+                "--realism",
+                realism.to_str().unwrap(),
+                "--benches",
+                "4",
+                "--steps",
+                "1500",
+                "--seed",
+                seed,
+                "--json",
+            ])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        out.stdout
+    };
+    let one = evaluate("5", "1");
+    assert_eq!(
+        one,
+        evaluate("5", "2"),
+        "bit-reproducible on any number of cores"
+    );
+    assert_ne!(one, evaluate("6", "2"), "another seed, other benches");
+    let v: serde_json::Value = serde_json::from_slice(&one).unwrap();
+    let b = v["benches"].as_array().unwrap();
+    assert_eq!(b.len(), 4);
+    for bench in b {
+        assert!(bench["pid_1000hz"]["avg_reward"].as_f64().unwrap() > 0.0);
+        assert!(bench["policy"]["avg_reward"].as_f64().is_some());
+    }
+    assert_eq!(v["summary"]["benches"], 4);
+
+    let e = concerto(&[
+        "policy",
+        "evaluate",
+        run.to_str().unwrap(),
+        "--realism",
+        dir.path().join("missing.toml").to_str().unwrap(),
+    ]);
+    assert!(!e.status.success());
+    assert!(String::from_utf8_lossy(&e.stderr).contains("missing.toml"));
+}
