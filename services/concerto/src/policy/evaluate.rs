@@ -200,6 +200,7 @@ fn plot(scores: &[BenchScore], path: &Path, font: &Path, title: &str) -> Result<
             let i = x.round() as usize;
             series.get(i).map_or(String::new(), |s| s.0.to_string())
         })
+        .y_labels(12)
         .y_label_formatter(&|v| format!("{v:.3}"))
         .y_desc("average cost over steps 1000..N (rad, lower is better)")
         .draw()?;

@@ -1,0 +1,52 @@
+#!/usr/bin/env python3
+"""The tables of docs/robustness.md from the outputs of scripts/robustness.sh.
+
+    python3 scripts/robustness-table.py /tmp/robustness
+
+One row per run (randomised `dr` and nominal `nom`): the improvement over the 1000 Hz PID on the
+32 unseen imperfect benches (median, worst), damage events and peak |E| there, and on the nominal
+bench (the deterministic latest policy, `policy evaluate --benches 1`), with the run's best running
+average (what Table 3 reports) and its improvement over the nominal PID.
+"""
+
+import json
+import sys
+from pathlib import Path
+
+PID_NOMINAL = {}  # condition -> 1000 Hz PID cost on the ideal bench (from the nominal evaluations)
+
+
+def load(p: Path):
+    return json.loads(p.read_text()) if p.exists() else None
+
+
+def main() -> None:
+    out = Path(sys.argv[1] if len(sys.argv) > 1 else "/tmp/robustness")
+    rows = []
+    for ev in sorted(out.glob("*.eval.json")):
+        name = ev.name[: -len(".eval.json")]
+        kind, rest = name.split("-", 1)
+        cond, seed = rest.rsplit("-s", 1)
+        e = load(ev)["summary"]
+        nom = load(out / f"{name}.nominal.json")
+        train = load(out / f"{name}.train.json")
+        nb = nom["benches"][0] if nom else None
+        pid = nb["pid_1000hz"]["avg_reward"] if nb else None
+        best = train["best_avg_reward"] if train else None
+        rows.append((cond, kind, int(seed), e, nb, pid, best))
+    print("| condition | training | seed | unseen benches: median / worst vs PID 1000 | damage, peak \\|E\\| | nominal bench: policy vs PID 1000 | best running average (training benches) |")
+    print("|---|---|---|---|---|---|---|")
+    for cond, kind, seed, e, nb, pid, best in sorted(rows, key=lambda r: (r[0], r[1], r[2])):
+        nominal = "-"
+        if nb and pid:
+            nominal = f"{100 * (1 - nb['policy']['avg_reward'] / pid):.1f} % ({nb['policy']['avg_reward']:.5f})"
+        best_s = f"{best:.5f}" if best is not None else "-"
+        label = "randomised (8 workers)" if kind == "dr" else "nominal (1 worker)"
+        print(
+            f"| {cond} | {label} | {seed} | {e['median_improvement_pct']:.1f} % / {e['worst_improvement_pct']:.1f} % "
+            f"| {e['damage_events']}, {e['peak_abs_error_deg']:.1f}° | {nominal} | {best_s} |"
+        )
+
+
+if __name__ == "__main__":
+    main()
