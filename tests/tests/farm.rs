@@ -376,5 +376,14 @@ fn a_farm_file_is_applied_once_and_farm_workers_run_it_to_the_end() -> anyhow::R
             r["experiment_id"]
         );
     }
+    // A farm's runs end a batch past max_env_steps, differently per run: still one row per
+    // condition, both seeds in it.
+    for c in ["20hz-standard", "40hz-standard"] {
+        assert!(
+            md.lines()
+                .any(|l| l.starts_with(&format!("| {c} |")) && l.contains("n=2")),
+            "one Table 3 row for both seeds of {c}:\n{md}"
+        );
+    }
     Ok(())
 }

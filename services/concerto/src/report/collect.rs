@@ -49,6 +49,13 @@ pub fn preset_actor(preset: &str) -> String {
 }
 
 impl Run {
+    /// The run's length for grouping: env steps rounded down to a thousand. An embedded run stops
+    /// at exactly `--steps`; a farm experiment stops with the batch that crossed `max_env_steps`,
+    /// a few dozen steps later and differently per run — both are the same length in a table.
+    pub fn length_class(&self) -> u64 {
+        self.summary.env_steps / 1000 * 1000
+    }
+
     /// Ran the preset's own actor (not an `--actor` comparison run).
     pub fn preset_actor(&self) -> bool {
         self.actor == preset_actor(&self.preset)

@@ -181,8 +181,8 @@ pub fn render(runs: &[Run], rows: &[Row], dir: &Path, font: &Path) -> Result<Vec
         ];
         for (kind, what, mut sel) in groups {
             // One run length per figure: the longest (shorter runs of the same kind overlap it).
-            let longest = sel.iter().map(|r| r.summary.env_steps).max().unwrap_or(0);
-            sel.retain(|r| r.summary.env_steps == longest);
+            let longest = sel.iter().map(|r| r.length_class()).max().unwrap_or(0);
+            sel.retain(|r| r.length_class() == longest);
             if sel.is_empty() {
                 continue;
             }

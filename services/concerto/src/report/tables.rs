@@ -74,9 +74,9 @@ fn select<'a>(
         .collect()
 }
 
-/// Distinct run lengths, longest first.
+/// Distinct run lengths (`Run::length_class`), longest first.
 fn lengths(runs: &[Run]) -> Vec<u64> {
-    let mut v: Vec<u64> = runs.iter().map(|r| r.summary.env_steps).collect();
+    let mut v: Vec<u64> = runs.iter().map(Run::length_class).collect();
     v.sort_unstable_by(|a, b| b.cmp(a));
     v.dedup();
     v
@@ -104,7 +104,7 @@ fn improvement_table(out: &mut String, runs: &[Run], rows: &[Row], preset: &str,
     for (c, steps) in rows_of {
         let sel: Vec<&Run> = select(runs, c, preset, controller, "faithful")
             .into_iter()
-            .filter(|r| r.summary.env_steps == steps)
+            .filter(|r| r.length_class() == steps)
             .collect();
         if sel.is_empty() {
             continue;
@@ -190,7 +190,7 @@ fn ablation_table(out: &mut String, runs: &[Run]) {
                 for composer in ["faithful", "guarded", "off"] {
                     let sel: Vec<&Run> = select(runs, c, preset, "pid", composer)
                         .into_iter()
-                        .filter(|r| r.summary.env_steps == steps)
+                        .filter(|r| r.length_class() == steps)
                         .collect();
                     if sel.is_empty() {
                         continue;
@@ -241,7 +241,7 @@ fn actor_table(out: &mut String, runs: &[Run]) {
         };
         for con in of("concerto") {
             let Some(mlp) = of("mlp").into_iter().find(|m| {
-                m.summary.seed == con.summary.seed && m.summary.env_steps == con.summary.env_steps
+                m.summary.seed == con.summary.seed && m.length_class() == con.length_class()
             }) else {
                 continue;
             };
