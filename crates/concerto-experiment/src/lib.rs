@@ -29,7 +29,8 @@ pub use host::HostContract;
 pub use resolve::{Limits, ResolvedRun, RunConfig, parse_benches, replay_bytes, truncate};
 pub use robustness::{BenchScore, RobustnessError, score_on_benches};
 pub use session::{
-    Ack, BatchIn, Effects, Session, SessionBook, SessionError, SessionStatus, WorkerReport,
+    Ack, BatchIn, Effects, Session, SessionBook, SessionError, SessionStatus, Taken, WorkerReport,
+    train_together,
 };
 pub use spec::{ComposerChoice, RunSpec};
 pub use summary::{Aggregate, Summary};

@@ -52,6 +52,45 @@ pub struct Ack {
     pub finished: bool,
 }
 
+/// A batch after [`Session::take`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Taken {
+    /// Nothing to store (a duplicate, or the experiment is finished): the answer is ready.
+    Answered(Ack),
+    /// Stored in replay; its owed updates and the publish loop come next.
+    Stored {
+        worker: u32,
+        sequence: u64,
+        accepted: usize,
+    },
+}
+
+/// Runs the updates owed by every running session of `sessions` ([`Learner::train_together`]:
+/// agents of one shape step as one group update, each exactly as it would alone). A training
+/// failure fails every session of the group (their learners share the failed computation).
+pub fn train_together(sessions: &mut [&mut Session]) -> Result<(), SessionError> {
+    let _span = tracing::debug_span!("train", experiments = sessions.len()).entered();
+    let mut running: Vec<&mut Session> = sessions
+        .iter_mut()
+        .filter(|s| s.failed.is_none())
+        .map(|s| &mut **s)
+        .collect();
+    let result = {
+        let mut learners: Vec<&mut Learner> = running.iter_mut().map(|s| &mut s.learner).collect();
+        Learner::train_together(&mut learners)
+    };
+    match result {
+        Ok(()) => Ok(()),
+        Err(e) => {
+            let mut last = None;
+            for s in running {
+                last = Some(s.fail(format!("training: {e}")));
+            }
+            Err(last.unwrap_or_else(|| SessionError::Failed(format!("training: {e}"))))
+        }
+    }
+}
+
 /// The one error policy.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SessionError {
@@ -219,7 +258,9 @@ impl Session {
         }
     }
 
-    /// Take one batch: the whole of a worker's contribution, in the one order every run uses.
+    /// Take one batch: the whole of a worker's contribution, in the one order every run uses —
+    /// [`Session::take`], the owed updates ([`train_together`] with this session alone),
+    /// [`Session::finish`].
     pub fn step(&mut self, b: &BatchIn<'_>, fx: &mut impl Effects) -> Result<Ack, SessionError> {
         let _span = tracing::debug_span!(
             "step",
@@ -228,6 +269,18 @@ impl Session {
             n = b.flat.count
         )
         .entered();
+        let taken = self.take(b, fx)?;
+        if let Taken::Stored { .. } = taken {
+            train_together(&mut [self])?;
+        }
+        self.finish(taken, fx)
+    }
+
+    /// The first half of [`Session::step`]: admission (the ledger), validation, durability
+    /// ([`Effects::persist`]) and ingestion into replay. The owed updates and the publish loop
+    /// are left to [`train_together`] and [`Session::finish`], so that several sessions can
+    /// share one group update between the two.
+    pub fn take(&mut self, b: &BatchIn<'_>, fx: &mut impl Effects) -> Result<Taken, SessionError> {
         self.ensure_running()?;
         let reject = |reason: &str| SessionError::Rejected {
             worker: b.worker,
@@ -238,11 +291,11 @@ impl Session {
             return Err(reject("sequence numbers start at 1"));
         }
         if self.ledger.admit(b.worker, b.sequence) == Admission::Duplicate {
-            return Ok(self.ack(b.worker, b.sequence, 0, true));
+            return Ok(Taken::Answered(self.ack(b.worker, b.sequence, 0, true)));
         }
         if self.finished() {
             // Not an error: every worker of a finished experiment is told so on its next ack.
-            return Ok(self.ack(b.worker, b.sequence, 0, false));
+            return Ok(Taken::Answered(self.ack(b.worker, b.sequence, 0, false)));
         }
         if b.flat.count == 0 {
             return Err(reject(
@@ -259,14 +312,27 @@ impl Session {
         };
         self.ledger.record(b.worker, b.sequence, n);
         self.reports.insert(b.worker, b.report.clone());
-        {
-            let _span = tracing::debug_span!("train").entered();
-            if let Err(e) = self.learner.train() {
-                return Err(self.fail(format!("training: {e}")));
+        Ok(Taken::Stored {
+            worker: b.worker,
+            sequence: b.sequence,
+            accepted: n,
+        })
+    }
+
+    /// The last half of [`Session::step`]: the publish loop after a stored batch's updates,
+    /// and the answer.
+    pub fn finish(&mut self, taken: Taken, fx: &mut impl Effects) -> Result<Ack, SessionError> {
+        match taken {
+            Taken::Answered(ack) => Ok(ack),
+            Taken::Stored {
+                worker,
+                sequence,
+                accepted,
+            } => {
+                self.publish_loop(fx)?;
+                Ok(self.ack(worker, sequence, accepted, false))
             }
         }
-        self.publish_loop(fx)?;
-        Ok(self.ack(b.worker, b.sequence, n, false))
     }
 
     /// A bench's latest report without a batch (its steps after its last transition).

@@ -135,11 +135,31 @@ impl Learner {
 
     /// Run the gradient updates owed by the update-to-data ratio.
     pub fn train(&mut self) -> Result<Option<UpdateStats>, LearnerError> {
-        let s = self.sac.maybe_update()?;
-        if s.is_some() {
-            self.last_stats = s;
+        let before = self.sac.num_updates();
+        Learner::train_together(&mut [self])?;
+        Ok(self.last_stats.filter(|_| self.sac.num_updates() > before))
+    }
+
+    /// [`Learner::train`] for several learners: the agents of one shape
+    /// ([`Sac::same_shape`]) run their owed updates as group updates, each agent's result
+    /// exactly its solo one ([`Sac::maybe_update_group`]).
+    pub fn train_together(learners: &mut [&mut Learner]) -> Result<(), LearnerError> {
+        let mut pending: Vec<&mut Learner> = learners.iter_mut().map(|l| &mut **l).collect();
+        while let Some(first) = pending.pop() {
+            let (mut group, rest): (Vec<&mut Learner>, Vec<&mut Learner>) = pending
+                .into_iter()
+                .partition(|l| l.sac.same_shape(&first.sac));
+            pending = rest;
+            group.push(first);
+            let mut sacs: Vec<&mut Sac> = group.iter_mut().map(|l| &mut l.sac).collect();
+            let stats = Sac::maybe_update_group(&mut sacs)?;
+            for (l, s) in group.into_iter().zip(stats) {
+                if s.is_some() {
+                    l.last_stats = s;
+                }
+            }
         }
-        Ok(s)
+        Ok(())
     }
 
     /// The one publish step. The first call publishes the initial actor; afterwards, when a composer

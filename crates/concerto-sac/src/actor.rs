@@ -1,6 +1,7 @@
-//! The burn actor (training path): tanh-squashed Gaussian policy of SAC, two network kinds
-//! (§3.6). Its parameters are laid out exactly as [`ActorSpec`] documents, so the flat vector
-//! of `Sac::actor_weights` drives the plain-f32 [`Policy`](crate::Policy) too.
+//! The actor as a burn module with autodiff: tanh-squashed Gaussian policy of SAC, two network
+//! kinds (§3.6), laid out exactly as [`ActorSpec`] documents. Compiled for the tests only: it is
+//! the reference the written-out backward pass of the update (`pass/`) and the plain-f32
+//! [`Policy`](crate::Policy) are checked against.
 
 use burn::module::{Module, Param};
 use burn::nn::Linear;
@@ -9,10 +10,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 
 use crate::{ActorKind, ActorSpec};
 
-/// `½·ln(2π)`.
-pub(crate) const HALF_LN_2PI: f32 = 0.918_938_5;
-/// ε inside `log(1 − tanh²u + ε)` of the squashing correction.
-pub(crate) const TANH_EPS: f32 = 1e-6;
+pub(crate) use crate::pass::squash::{HALF_LN_2PI, TANH_EPS};
 
 /// Plain ReLU MLP on the raw observation.
 #[derive(Module, Debug)]

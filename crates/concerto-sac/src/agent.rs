@@ -2,19 +2,14 @@
 //! ConcertoRL §3.1–3.2: the PID owns the even 0.5 ms slots, this policy the odd ones; one
 //! transition spans two slots. Written top to bottom CleanRL-style in [`Sac::update`].
 
-use burn::module::Module;
-use burn::tensor::{Device, Tensor, TensorData};
-use rand::Rng;
-use rand_distr::StandardNormal;
+use burn::tensor::Device;
 
-use crate::actor::{Actor, Noise};
 use crate::config::SacConfig;
-use crate::critic::TwinCritic;
+use crate::critic::init_critic;
 use crate::error::check_slice;
-use crate::flat::{grads_flat, load_flat, to_flat};
 use crate::optim::FlatOptimizer;
 use crate::replay::{Batch, ReplayBuffer};
-use crate::rng::{STREAM_ACT, STREAM_ACTOR_INIT, STREAM_CRITIC_INIT, STREAM_UPDATE, stream_rng};
+use crate::rng::{STREAM_ACT, STREAM_ACTOR_INIT, STREAM_CRITIC_INIT, stream_rng};
 use crate::{ActorSpec, ObsLayout, Policy, ReplayExport, ReplayMark, ReplayRestore, SacError};
 
 /// Diagnostics of one [`Sac::update`].
@@ -34,71 +29,34 @@ pub struct UpdateStats {
 
 /// Online soft actor-critic on flat `f32` observations / actions in `[-1, 1]`.
 ///
-/// Parameters live twice: as flat host vectors (the source of truth, updated by the host-side
-/// [`FlatOptimizer`]) and as burn modules rebuilt from them after every step (forward and
-/// backward passes run in burn, flex backend, autodiff).
+/// The parameters live as flat host vectors only (the checkpoint format, stepped by the host-side
+/// [`FlatOptimizer`]); an update stacks them into burn tensors for its forward and backward
+/// passes (`pass/`, flex backend, gradients written out) and reads the gradients back.
 pub struct Sac {
-    cfg: SacConfig,
-    spec: ActorSpec,
-    obs_dim: usize,
-    act_dim: usize,
-    /// Plain device (inference copies, target critics, inputs).
-    device: Device,
-    /// Actor, autodiff device.
-    actor: Actor,
-    /// Twin critics, autodiff device.
-    critic: TwinCritic,
-    /// Target critics, plain device.
-    target: TwinCritic,
-    actor_w: Vec<f32>,
-    critic_w: Vec<f32>,
-    target_w: Vec<f32>,
-    actor_opt: FlatOptimizer,
-    critic_opt: FlatOptimizer,
-    alpha_opt: FlatOptimizer,
+    pub(crate) cfg: SacConfig,
+    pub(crate) spec: ActorSpec,
+    pub(crate) obs_dim: usize,
+    pub(crate) act_dim: usize,
+    /// Plain (non-autodiff) device of the update's tensors.
+    pub(crate) device: Device,
+    pub(crate) actor_w: Vec<f32>,
+    pub(crate) critic_w: Vec<f32>,
+    pub(crate) target_w: Vec<f32>,
+    pub(crate) actor_opt: FlatOptimizer,
+    pub(crate) critic_opt: FlatOptimizer,
+    pub(crate) alpha_opt: FlatOptimizer,
     /// `[log α]`.
-    log_alpha: Vec<f32>,
+    pub(crate) log_alpha: Vec<f32>,
     /// Plain-f32 copy of the actor for `act`, rebuilt lazily after weight changes.
-    policy: Option<Policy>,
-    replay: ReplayBuffer,
-    batch: Batch,
-    updates: u64,
+    pub(crate) policy: Option<Policy>,
+    pub(crate) replay: ReplayBuffer,
+    pub(crate) batch: Batch,
+    pub(crate) updates: u64,
     /// Updates abandoned because a loss or gradient was not finite (see [`Sac::update`]).
-    skipped: u64,
+    pub(crate) skipped: u64,
     acts: u64,
     pushes: u64,
     credit: f64,
-}
-
-fn tensor2(v: Vec<f32>, rows: usize, cols: usize, device: &Device) -> Tensor<2> {
-    Tensor::from_data(TensorData::new(v, [rows, cols]), device)
-}
-
-fn normals(rng: &mut impl Rng, n: usize) -> Vec<f32> {
-    (0..n)
-        .map(|_| rng.sample::<f32, _>(StandardNormal))
-        .collect()
-}
-
-fn scalar(t: Tensor<1>) -> Result<f32, SacError> {
-    t.without_autodiff()
-        .into_data()
-        .try_into_vec::<f32>()
-        .map_err(|e| SacError::Backend(format!("{e:?}")))?
-        .first()
-        .copied()
-        .ok_or_else(|| SacError::Backend("empty scalar".into()))
-}
-
-/// `Err(Diverged)` if `loss` or any gradient is not finite.
-fn diverged(what: &str, loss: f32, grads: &[f32]) -> Result<(), SacError> {
-    if loss.is_finite() && grads.iter().all(|g| g.is_finite()) {
-        Ok(())
-    } else {
-        Err(SacError::Diverged(format!(
-            "{what} loss {loss} or its gradient is not finite"
-        )))
-    }
 }
 
 const MAGIC: &[u8; 8] = b"CSAC\0\0\0\x03";
@@ -124,30 +82,22 @@ impl Sac {
         }
         let obs_dim = layout.obs_dim();
         let device = device.clone().without_autodiff();
-        let ad = device.clone().autodiff();
         let actor_w = spec.init_weights(&mut stream_rng(cfg.seed, STREAM_ACTOR_INIT, 0));
-        let actor = Actor::from_flat(&spec, &actor_w, &ad);
-        let critic = TwinCritic::new(
+        let critic_w = init_critic(
             obs_dim + act_dim,
             &cfg.critic_hidden,
             &mut stream_rng(cfg.seed, STREAM_CRITIC_INIT, 0),
-            &ad,
         );
-        let critic_w = to_flat(&critic)?;
-        // θ̄ ← θ at start.
-        let target = critic.valid();
         Ok(Self {
             spec,
             obs_dim,
             act_dim,
             device,
-            actor,
-            critic,
-            target,
             actor_opt: FlatOptimizer::new(cfg, cfg.lr_actor, actor_w.len()),
             critic_opt: FlatOptimizer::new(cfg, cfg.lr_critic, critic_w.len()),
             alpha_opt: FlatOptimizer::new(cfg, cfg.lr_alpha, 1),
             log_alpha: vec![cfg.alpha_init.ln() as f32],
+            // θ̄ ← θ at start.
             target_w: critic_w.clone(),
             actor_w,
             critic_w,
@@ -222,15 +172,7 @@ impl Sac {
     /// [`Sac::num_skipped`], not returned: online training goes on, and whoever publishes
     /// decides what to do with a policy that stopped improving (the composer's job).
     pub fn maybe_update(&mut self) -> Result<Option<UpdateStats>, SacError> {
-        let mut last = None;
-        for _ in 0..self.updates_due() {
-            match self.update() {
-                Ok(s) => last = Some(s),
-                Err(SacError::Diverged(_)) => {}
-                Err(e) => return Err(e),
-            }
-        }
-        Ok(last)
+        Ok(Sac::maybe_update_group(&mut [self])?.pop().flatten())
     }
 
     /// Updates skipped so far because a loss or gradient was not finite.
@@ -278,7 +220,7 @@ impl Sac {
     }
 
     /// One SAC gradient step: critics, actor, temperature, then Polyak averaging of the
-    /// target critics. Consumes one unit of update credit (if any).
+    /// target critics (`update.rs`). Consumes one unit of update credit (if any).
     ///
     /// A non-finite loss or gradient returns [`SacError::Diverged`] before the optimiser step
     /// it would poison: no weight changes if the critic loss is bad; if only the actor's is,
@@ -286,96 +228,106 @@ impl Sac {
     /// attempt consumes its credit and is counted in [`Sac::num_skipped`], so the next attempt
     /// draws a fresh minibatch.
     pub fn update(&mut self) -> Result<UpdateStats, SacError> {
-        if !self.ready() {
-            return Err(SacError::NotReady {
-                have: self.replay.len(),
-                need: self.min_transitions(),
-            });
-        }
-        let out = self.update_inner();
-        self.credit = (self.credit - 1.0).max(0.0);
-        match out {
-            Ok(_) => self.updates += 1,
-            Err(SacError::Diverged(_)) => self.skipped += 1,
-            Err(_) => {}
-        }
-        out
+        Sac::update_group(&mut [self])?
+            .pop()
+            .ok_or_else(|| SacError::Backend("empty group".into()))?
     }
 
-    fn update_inner(&mut self) -> Result<UpdateStats, SacError> {
-        let cfg = &self.cfg;
-        let (b, od, ad) = (cfg.batch_size, self.obs_dim, self.act_dim);
-        let dev = &self.device;
+    /// True if `self` and `other` can share a group update ([`Sac::update_group`]): same
+    /// observation layout, action size, actor and critic architecture, minibatch size.
+    /// Learning rates, γ, τ, α, seeds and replay may all differ.
+    pub fn same_shape(&self, other: &Sac) -> bool {
+        self.spec == other.spec
+            && self.act_dim == other.act_dim
+            && self.cfg.critic_hidden == other.cfg.critic_hidden
+            && self.cfg.batch_size == other.cfg.batch_size
+    }
 
-        // Minibatch B ~ D (uniform), and the two ε ~ N(0, I) of the reparameterisation trick,
-        // all from this update's own seeded stream.
-        let mut rng = stream_rng(cfg.seed, STREAM_UPDATE, self.updates + self.skipped);
-        self.replay.sample_into(b, &mut rng, &mut self.batch);
-        let eps_next = Noise::new(normals(&mut rng, b * ad), b, ad, dev);
-        let eps_pi = Noise::new(normals(&mut rng, b * ad), b, ad, dev);
-        let alpha = self.log_alpha[0].exp();
-        let gamma = cfg.gamma as f32;
-        let not_done_gamma: Vec<f32> = self.batch.done.iter().map(|d| gamma * (1.0 - d)).collect();
-
-        let obs = tensor2(self.batch.obs.clone(), b, od, dev);
-        let act = tensor2(self.batch.act.clone(), b, ad, dev);
-        let next_obs = tensor2(self.batch.next_obs.clone(), b, od, dev);
-        let rew = tensor2(self.batch.rew.clone(), b, 1, dev);
-        let not_done_gamma = tensor2(not_done_gamma, b, 1, dev);
-
-        // 1. Soft TD target, no gradient (plain-device copies of actor, target critics):
-        //    y = r + γ (1 − d) [ min_j Q̄_j(s', a') − α log π(a'|s') ],  a' ~ π(·|s').
-        let (next_a, next_logp) = self.actor.valid().sample(next_obs.clone(), eps_next);
-        let next_v = self.target.min_q(next_obs, next_a) - next_logp.mul_scalar(alpha);
-        let y = (rew + not_done_gamma * next_v).unsqueeze_dim::<3>(0);
-
-        // 2. Critic loss J_Q(θ) = Σ_j E[(Q_θj(s, a) − y)²] (both critics in one [2, B, 1]),
-        //    one optimiser step on θ.
-        let q = self.critic.forward(obs.clone(), act);
-        let critic_loss = (q - y).square().mean().mul_scalar(2.0);
-        let critic_loss_v = scalar(critic_loss.clone())?;
-        let grads = grads_flat(&self.critic, &critic_loss.backward())?;
-        diverged("critic", critic_loss_v, &grads)?;
-        self.critic_opt.step(&mut self.critic_w, &grads);
-        self.critic = load_flat(self.critic.clone(), &self.critic_w);
-
-        // 3. Actor loss J_π(φ) = E[α log π_φ(ã|s) − min_j Q_θj(s, ã)], ã = tanh(μ + σ ε),
-        //    through the just-updated critics held constant (plain-device copy: gradients flow
-        //    into ã only, not into θ), one optimiser step on φ.
-        let (pi, logp) = self.actor.sample(obs.clone(), eps_pi);
-        let q_pi = self.critic.valid().min_q(obs, pi);
-        let q_mean = scalar(q_pi.clone().mean())?;
-        let actor_loss = (logp.clone().mul_scalar(alpha) - q_pi).mean();
-        let actor_loss_v = scalar(actor_loss.clone())?;
-        let grads = grads_flat(&self.actor, &actor_loss.backward())?;
-        diverged("actor", actor_loss_v, &grads)?;
-        self.actor_opt.step(&mut self.actor_w, &grads);
-        self.actor = load_flat(self.actor.clone(), &self.actor_w);
-        self.policy = None;
-
-        // 4. Temperature J(α) = E[−α (log π(ã|s) + H̄)] (CleanRL form), on log α:
-        //    ∂J/∂log α = −α (E[log π] + H̄).
-        let mean_logp = scalar(logp.mean())?;
-        diverged("log π", mean_logp, &[])?;
-        if cfg.learn_alpha {
-            let g = -alpha * (mean_logp + cfg.target_entropy as f32);
-            self.alpha_opt.step(&mut self.log_alpha, &[g]);
+    /// One gradient step for every agent of `group` at once, as one graph with a leading
+    /// experiment axis (`update.rs`): each agent's result is what its own [`Sac::update`] would
+    /// give, bit for bit (`tests::group_update_equals_solo`). Per agent `Ok(stats)`,
+    /// `Err(NotReady)` (nothing done, no credit consumed) or `Err(Diverged)` (as
+    /// [`Sac::update`]). The outer error: agents of different shapes
+    /// ([`Sac::same_shape`]), or a backend failure.
+    pub fn update_group(
+        group: &mut [&mut Sac],
+    ) -> Result<Vec<Result<UpdateStats, SacError>>, SacError> {
+        if let Some((first, rest)) = group.split_first()
+            && let Some(other) = rest.iter().find(|s| !first.same_shape(s))
+        {
+            return Err(SacError::Config(format!(
+                "a group update needs agents of one shape; {:?} / critic {:?} / batch {} differs from {:?} / critic {:?} / batch {}",
+                first.spec.kind,
+                first.cfg.critic_hidden,
+                first.cfg.batch_size,
+                other.spec.kind,
+                other.cfg.critic_hidden,
+                other.cfg.batch_size
+            )));
         }
-
-        // 5. Polyak averaging θ̄ ← τ θ + (1 − τ) θ̄.
-        let tau = cfg.tau as f32;
-        for (t, c) in self.target_w.iter_mut().zip(&self.critic_w) {
-            *t = (1.0 - tau) * *t + tau * c;
+        let mut results: Vec<Option<Result<UpdateStats, SacError>>> = Vec::new();
+        let mut ready: Vec<&mut Sac> = Vec::new();
+        for s in group.iter_mut() {
+            if s.ready() {
+                results.push(None);
+                ready.push(&mut **s);
+            } else {
+                results.push(Some(Err(SacError::NotReady {
+                    have: s.replay.len(),
+                    need: s.min_transitions(),
+                })));
+            }
         }
-        self.target = load_flat(self.target.clone(), &self.target_w);
+        let mut stepped = if ready.is_empty() {
+            Vec::new()
+        } else {
+            crate::update::step(&mut ready)?
+        }
+        .into_iter();
+        for (s, slot) in ready
+            .iter_mut()
+            .zip(results.iter_mut().filter(|r| r.is_none()))
+        {
+            let out = stepped
+                .next()
+                .ok_or_else(|| SacError::Backend("missing group result".into()))?;
+            s.credit = (s.credit - 1.0).max(0.0);
+            match out {
+                Ok(_) => s.updates += 1,
+                Err(SacError::Diverged(_)) => s.skipped += 1,
+                Err(_) => {}
+            }
+            *slot = Some(out);
+        }
+        Ok(results.into_iter().flatten().collect())
+    }
 
-        Ok(UpdateStats {
-            critic_loss: critic_loss_v,
-            actor_loss: actor_loss_v,
-            alpha,
-            entropy: -mean_logp,
-            q_mean,
-        })
+    /// Runs every owed update ([`Sac::updates_due`]) of every agent of `group`, the agents
+    /// that owe an update stepping together; returns each agent's last successful stats (as
+    /// [`Sac::maybe_update`] would for each).
+    pub fn maybe_update_group(
+        group: &mut [&mut Sac],
+    ) -> Result<Vec<Option<UpdateStats>>, SacError> {
+        let due: Vec<usize> = group.iter().map(|s| s.updates_due()).collect();
+        let mut last = vec![None; group.len()];
+        for round in 0..due.iter().copied().max().unwrap_or(0) {
+            let mut members: Vec<&mut Sac> = Vec::new();
+            let mut index = Vec::new();
+            for (i, s) in group.iter_mut().enumerate() {
+                if due[i] > round {
+                    members.push(&mut **s);
+                    index.push(i);
+                }
+            }
+            for (i, out) in index.into_iter().zip(Sac::update_group(&mut members)?) {
+                match out {
+                    Ok(st) => last[i] = Some(st),
+                    Err(SacError::Diverged(_)) => {}
+                    Err(e) => return Err(e),
+                }
+            }
+        }
+        Ok(last)
     }
 
     fn policy(&mut self) -> Result<&Policy, SacError> {
@@ -418,7 +370,6 @@ impl Sac {
     pub fn set_actor_weights(&mut self, w: &[f32]) -> Result<(), SacError> {
         check_slice("weights", w, self.spec.num_params())?;
         self.actor_w.copy_from_slice(w);
-        self.actor = load_flat(self.actor.clone(), w);
         self.policy = None;
         Ok(())
     }
@@ -537,9 +488,6 @@ impl Sac {
         self.alpha_opt.t = u[7];
         self.credit = f64::from_bits(u[8]);
         self.skipped = u[9];
-        self.actor = load_flat(self.actor.clone(), &self.actor_w);
-        self.critic = load_flat(self.critic.clone(), &self.critic_w);
-        self.target = load_flat(self.target.clone(), &self.target_w);
         self.policy = None;
         Ok(())
     }

@@ -1,20 +1,47 @@
-//! Twin Q critics `Q_{θ1}, Q_{θ2}` (clipped double-Q of SAC / TD3) fused into one module:
-//! the first layer of both critics is one `[in, 2·h₀]` matrix (one GEMM on the shared input
-//! `[obs, action]`), the following layers hold the two critics' weights stacked as
-//! `[2, in, out]` (one batched GEMM for both). The target copies are the same module on the
-//! plain (non-autodiff) device, Polyak-averaged after every update.
+//! Twin Q critics `Q_{θ1}, Q_{θ2}` (clipped double-Q of SAC / TD3): ReLU MLPs on `[obs, action]`
+//! with a scalar output.
 //!
-//! Flat order (visit order): `w_first [in, 2h₀]` (columns `0..h₀` critic 1, `h₀..2h₀`
-//! critic 2), `b_first [2h₀]`, then every stacked weight `[2, in, out]`, then every stacked
-//! bias `[2, 1, out]`.
+//! Flat order (the checkpoint format): `w_first [in, 2h₀]` (columns `0..h₀` critic 1,
+//! `h₀..2h₀` critic 2), `b_first [2h₀]`, then every stacked weight `[2, in, out]`, then every
+//! stacked bias `[2, 1, out]`. [`init_critic`] makes fresh weights in that order; the update
+//! (`pass/`) stacks them per network. [`TwinCritic`], the same critics as a burn module with
+//! autodiff, is the tests' reference for the written-out backward pass.
 
+#[cfg(test)]
 use burn::module::{Module, Param};
+#[cfg(test)]
 use burn::tensor::activation::relu;
+#[cfg(test)]
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::Rng;
 use rand::distr::{Distribution, Uniform};
 
-/// Both Q networks: MLP on `[obs, action]` with ReLU hidden layers and a scalar output.
+/// Fresh twin critics in flat order (torch `nn.Linear` default init `U(±1/√in)`, independent per
+/// critic), drawn in the order `w_first, b_first`, then per layer its weight and bias.
+/// `hidden` must be non-empty (checked by `SacConfig::validate`).
+pub(crate) fn init_critic(in_dim: usize, hidden: &[usize], rng: &mut impl Rng) -> Vec<f32> {
+    let mut draw = |n: usize, fan_in: usize| -> Vec<f32> {
+        let u = uniform(fan_in);
+        (0..n).map(|_| u.sample(rng)).collect()
+    };
+    let h0 = hidden[0];
+    let mut flat = draw(in_dim * 2 * h0, in_dim);
+    flat.extend(draw(2 * h0, in_dim));
+    let mut dims = hidden.to_vec();
+    dims.push(1);
+    let mut biases = Vec::new();
+    for l in 0..dims.len() - 1 {
+        let (i, o) = (dims[l], dims[l + 1]);
+        flat.extend(draw(2 * i * o, i));
+        biases.extend(draw(2 * o, i));
+    }
+    flat.extend(biases);
+    flat
+}
+
+/// Both Q networks as one burn module (first layer one `[in, 2h₀]` GEMM, later layers `[2, in,
+/// out]` batched), autodiff: the reference of the tests.
+#[cfg(test)]
 #[derive(Module, Debug)]
 pub struct TwinCritic {
     w_first: Param<Tensor<2>>,
@@ -28,6 +55,7 @@ fn uniform(fan_in: usize) -> Uniform<f32> {
     Uniform::new_inclusive(-bound, bound).expect("finite bound")
 }
 
+#[cfg(test)]
 impl TwinCritic {
     /// Fresh critics (torch `nn.Linear` default init `U(±1/√in)`, independent per critic).
     /// `hidden` must be non-empty (checked by `SacConfig::validate`).

@@ -9,10 +9,14 @@
 //! * rewards are eq. 98's `−λ Σ|E_i|`, scaled by [`SacConfig::reward_scale`];
 //! * [`SacConfig`] holds every hyper-parameter ([`SacConfig::paper`] = §4.1,
 //!   [`SacConfig::default`] = what the prototype found to work);
-//! * [`Sac`] trains with burn 0.22 (flex CPU backend, autodiff) for every forward and
-//!   backward pass; the parameters' source of truth are flat host vectors stepped by a
-//!   host-side Adam / Lion (`optim.rs`, same formulas as `burn::optim`, ~14 % of an update
-//!   cheaper than burn's per-tensor `ModuleOptimizer`), with burn modules rebuilt from them;
+//! * [`Sac`] trains with burn 0.22 (flex CPU backend): an update stacks the flat host
+//!   parameters into tensors with a leading network axis and runs forward and written-out
+//!   backward passes on them (`pass/`; burn's autodiff is the tests' reference, not the training
+//!   path); the host-side Adam / Lion (`optim.rs`, same formulas as `burn::optim`) steps the
+//!   flat vectors, which stay the source of truth and the checkpoint format;
+//! * [`Sac::update_group`] updates several agents of one shape as one graph (each agent's
+//!   weights, optimiser state, α, replay and random streams its own, the result bit-identical
+//!   to its solo update): what `concerto train --seeds … --conditions …` runs;
 //! * [`Policy`] (from `concerto-policy`, re-exported) runs the trained actor with plain `f32`
 //!   loops for the 0.5 ms rollout slots (~2 µs at batch 1, versus several µs per burn op); the
 //!   flat actor-weight order it reads is [`ActorSpec`]'s, defined there too.
@@ -30,19 +34,25 @@
 //! freed memory (e.g. `GLIBC_TUNABLES=glibc.malloc.trim_threshold=1073741824:glibc.malloc.mmap_threshold=33554432:glibc.malloc.top_pad=67108864`
 //! or a `#[global_allocator]` such as mimalloc); this library sets no global state itself.
 
+#[cfg(test)]
 mod actor;
 mod agent;
 pub mod bench;
 mod config;
 mod critic;
 mod error;
+#[cfg(test)]
 mod flat;
 mod optim;
+mod pass;
 mod replay;
 mod rng;
+mod update;
 
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod tests_group;
 
 pub use agent::{Sac, UpdateStats};
 pub use bench::{BenchResult, bench_updates};

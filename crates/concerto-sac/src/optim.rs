@@ -71,15 +71,19 @@ impl FlatOptimizer {
                 let step = (self.lr / bc1) as f32;
                 let inv_sqrt_bc2 = (1.0 / bc2.sqrt()) as f32;
                 let eps = self.eps as f32;
-                for (((p, &g), m), v) in params
-                    .iter_mut()
-                    .zip(grads)
-                    .zip(self.m.iter_mut())
-                    .zip(self.v.iter_mut())
-                {
-                    *m = flush(fb1 * *m + (1.0 - fb1) * g);
-                    *v = flush(fb2 * *v + (1.0 - fb2) * g * g);
-                    *p -= step * *m / (v.sqrt() * inv_sqrt_bc2 + eps);
+                // Indexed over slices of one checked length: no bounds checks, so the loop
+                // vectorises (the flush is a compare-and-select).
+                let n = params
+                    .len()
+                    .min(grads.len())
+                    .min(self.m.len())
+                    .min(self.v.len());
+                let (p, g) = (&mut params[..n], &grads[..n]);
+                let (m, v) = (&mut self.m[..n], &mut self.v[..n]);
+                for i in 0..n {
+                    m[i] = flush(fb1 * m[i] + (1.0 - fb1) * g[i]);
+                    v[i] = flush(fb2 * v[i] + (1.0 - fb2) * g[i] * g[i]);
+                    p[i] -= step * m[i] / (v[i].sqrt() * inv_sqrt_bc2 + eps);
                 }
             }
             OptimizerKind::Lion => {

@@ -28,6 +28,9 @@ pub struct SacBench {
     /// Actor network to time instead of the preset's (`concerto` or `mlp`).
     #[arg(long)]
     pub actor: Option<concerto_sac::ActorKind>,
+    /// Experiments of this shape updated together as one group (a leading experiment axis).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=1024))]
+    pub experiments: u32,
     #[arg(long)]
     pub json: bool,
 }
@@ -55,19 +58,26 @@ fn sac(a: SacBench) -> Result<()> {
         cfg.actor = actor;
     }
     let layout = concerto_rollout::RolloutConfig::default().layout();
-    let r = concerto_sac::bench_updates(&cfg, layout, a.seconds)?;
+    let r = concerto_sac::bench_updates(&cfg, layout, a.seconds, a.experiments as usize)?;
     if a.json {
         println!(
             "{}",
-            serde_json::json!({ "updates_per_second": r.updates_per_second, "inference_us": r.inference_us })
+            serde_json::json!({
+                "experiments": r.experiments,
+                "updates_per_second": r.updates_per_second,
+                "total_updates_per_second": r.total_updates_per_second,
+                "inference_us": r.inference_us,
+            })
         );
     } else {
         println!(
-            "sac ({} preset, {:?} actor, batch {}): {:.0} updates/s; inference {:.2} µs deterministic, {:.2} µs stochastic (batch 1)",
+            "sac ({} preset, {:?} actor, batch {}, {} experiment(s) per group): {:.0} updates/s per experiment, {:.0} in total; inference {:.2} µs deterministic, {:.2} µs stochastic (batch 1)",
             a.preset,
             cfg.actor,
             cfg.batch_size,
+            r.experiments,
             r.updates_per_second,
+            r.total_updates_per_second,
             r.inference_us,
             r.inference_stochastic_us
         );

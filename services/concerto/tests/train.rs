@@ -15,15 +15,10 @@ fn train(dir: &std::path::Path, extra: &[&str]) -> serde_json::Value {
     } else {
         Some("7")
     };
-    let mut args = vec![
-        "train",
-        "--condition",
-        "20hz-standard",
-        "--steps",
-        "6000",
-        "--out",
-        dir.to_str().unwrap(),
-    ];
+    let mut args = vec!["train", "--steps", "6000", "--out", dir.to_str().unwrap()];
+    if !extra.contains(&"--condition") {
+        args.extend_from_slice(&["--condition", "20hz-standard"]);
+    }
     if let Some(seed) = seed {
         args.extend_from_slice(&["--seed", seed]);
     }
@@ -119,4 +114,74 @@ fn policy_log_lists_every_version_with_lineage() {
     assert!(std::fs::metadata(&f).unwrap().len() > 1000);
     let out = concerto(&["policy", "show", d.path().to_str().unwrap(), "999999"]);
     assert!(!out.status.success());
+}
+
+/// Issue 13: a matrix (`--seeds`, `--conditions`) runs its experiments as group updates in one
+/// process and writes one run directory per experiment, each exactly what its solo run writes.
+#[test]
+fn a_matrix_writes_what_its_solo_runs_write() {
+    let m = tempfile::tempdir().unwrap();
+    let out = concerto(&[
+        "train",
+        "--seeds",
+        "7,8",
+        "--conditions",
+        "20hz-standard,40hz-maneuvering",
+        "--steps",
+        "6000",
+        "--threads",
+        "1",
+        "--json",
+        "--out",
+        m.path().to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let all: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(
+        all.as_array().unwrap().len(),
+        4,
+        "one summary per experiment"
+    );
+    for (condition, seed) in [("20hz-standard", "7"), ("40hz-maneuvering", "8")] {
+        let solo = tempfile::tempdir().unwrap();
+        let s = train(solo.path(), &["--condition", condition, "--seed", seed]);
+        let dir = m.path().join(format!("{condition}-s{seed}"));
+        for file in [
+            "metrics.csv",
+            "terminations.csv",
+            "experiment.json",
+            "config.json",
+        ] {
+            assert_eq!(
+                std::fs::read_to_string(dir.join(file)).unwrap(),
+                std::fs::read_to_string(solo.path().join(file)).unwrap(),
+                "{condition} seed {seed}: {file} differs from the solo run's"
+            );
+        }
+        let g: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
+        for k in [
+            "best_avg_reward",
+            "eval_avg_reward",
+            "updates",
+            "env_steps",
+            "damage_events",
+        ] {
+            assert_eq!(g[k], s[k], "{condition} seed {seed}: {k}");
+        }
+    }
+    // A bad matrix is refused before anything runs.
+    let bad = concerto(&[
+        "train",
+        "--conditions",
+        "50hz",
+        "--out",
+        m.path().join("x").to_str().unwrap(),
+    ]);
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("unknown condition"));
 }

@@ -1,0 +1,319 @@
+//! The SAC gradient step (Haarnoja et al. 2018; ConcertoRL §3.1–3.2, §4.1), for a group of agents
+//! of one shape at once, written top to bottom CleanRL-style in [`step`]. Each agent keeps its own
+//! weights, optimiser state, temperature, replay and random streams; the group only shares the
+//! tensor ops (a leading experiment axis), so the per-op cost is paid once for the group. A solo
+//! [`Sac::update`] is a group of one.
+
+use burn::tensor::Device;
+use rand::Rng;
+use rand_distr::StandardNormal;
+
+use crate::agent::{Sac, UpdateStats};
+use crate::pass::mlp::StackedMlp;
+use crate::pass::squash::{LogStdRange, Squashed, squash, squash_backward};
+use crate::pass::stack::{CriticShape, stack_actor, tensor3, unstack_actor};
+use crate::pass::{ActorNet, host};
+use crate::rng::{STREAM_UPDATE, stream_rng};
+use crate::{ActorSpec, SacError};
+
+fn normals(rng: &mut impl Rng, n: usize) -> Vec<f32> {
+    (0..n)
+        .map(|_| rng.sample::<f32, _>(StandardNormal))
+        .collect()
+}
+
+/// `Err(Diverged)` if `loss` or any gradient is not finite.
+fn diverged(what: &str, loss: f32, grads: &[f32]) -> Result<(), SacError> {
+    if loss.is_finite() && grads.iter().all(|g| g.is_finite()) {
+        Ok(())
+    } else {
+        Err(SacError::Diverged(format!(
+            "{what} loss {loss} or its gradient is not finite"
+        )))
+    }
+}
+
+/// The twin critics' input `[s, a]` of every experiment, twice (critic 1 and 2 are networks
+/// `2e` and `2e + 1` of the stack): `[2E, B, obs + act]`.
+pub(crate) fn twin_input(obs: &[f32], act: &[f32], rows: usize, od: usize, ad: usize) -> Vec<f32> {
+    let e = obs.len() / (rows * od);
+    let mut x = Vec::with_capacity(2 * e * rows * (od + ad));
+    for k in 0..e {
+        for _twin in 0..2 {
+            for r in 0..rows {
+                let i = k * rows + r;
+                x.extend_from_slice(&obs[i * od..(i + 1) * od]);
+                x.extend_from_slice(&act[i * ad..(i + 1) * ad]);
+            }
+        }
+    }
+    x
+}
+
+/// What one agent draws for its update: minibatch (into its `batch`) and the two ε ~ N(0, I) of the
+/// reparameterisation trick, from this update's own seeded stream.
+struct Draw {
+    eps_next: Vec<f32>,
+    eps_pi: Vec<f32>,
+    alpha: f32,
+    /// `γ (1 − d)` per row.
+    not_done_gamma: Vec<f32>,
+}
+
+/// One gradient step for each agent of `group` (all ready, all of one shape: checked by the
+/// caller, [`Sac::update_group`]). Per agent: `Ok(stats)`, or `Err(Diverged)` if a loss or gradient
+/// was not finite (then nothing was stepped if it was the critics', the critics only if it was the
+/// actor's, as for a solo update).
+pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, SacError>>, SacError> {
+    let e = group.len();
+    let first = &group[0];
+    let (b, od, ad) = (first.cfg.batch_size, first.obs_dim, first.act_dim);
+    let device = first.device.clone();
+    let spec = first.spec.clone();
+    let critic_shape = CriticShape::new(od + ad, &first.cfg.critic_hidden);
+    let dims = Dims { b, od, ad };
+    let range = LogStdRange::of(&spec);
+
+    // Minibatch B ~ D (uniform) and the noise of every agent.
+    let draws: Vec<Draw> = group
+        .iter_mut()
+        .map(|s| {
+            let mut rng = stream_rng(s.cfg.seed, STREAM_UPDATE, s.updates + s.skipped);
+            s.replay.sample_into(b, &mut rng, &mut s.batch);
+            let eps_next = normals(&mut rng, b * ad);
+            let eps_pi = normals(&mut rng, b * ad);
+            let gamma = s.cfg.gamma as f32;
+            Draw {
+                eps_next,
+                eps_pi,
+                alpha: s.log_alpha[0].exp(),
+                not_done_gamma: s.batch.done.iter().map(|d| gamma * (1.0 - d)).collect(),
+            }
+        })
+        .collect();
+    let obs: Vec<f32> = group
+        .iter()
+        .flat_map(|s| s.batch.obs.iter().copied())
+        .collect();
+    let act: Vec<f32> = group
+        .iter()
+        .flat_map(|s| s.batch.act.iter().copied())
+        .collect();
+    let next_obs: Vec<f32> = group
+        .iter()
+        .flat_map(|s| s.batch.next_obs.iter().copied())
+        .collect();
+    let actor_w: Vec<&[f32]> = group.iter().map(|s| s.actor_w.as_slice()).collect();
+    let critic_w: Vec<&[f32]> = group.iter().map(|s| s.critic_w.as_slice()).collect();
+    let target_w: Vec<&[f32]> = group.iter().map(|s| s.target_w.as_slice()).collect();
+    let actor = stack_actor(&spec, &actor_w, &device);
+    let critic = critic_shape.stack(&critic_w, &device);
+    let target = critic_shape.stack(&target_w, &device);
+
+    // 1. Soft TD target, no gradient:
+    //    y = r + γ (1 − d) [ min_j Q̄_j(s', a') − α log π(a'|s') ],  a' ~ π(·|s').
+    let (out_next, _) = actor.forward(tensor3(next_obs.clone(), [e, b, od], &device));
+    let out_next = host(out_next)?;
+    let next: Vec<Squashed> = out_next
+        .chunks_exact(b * 2 * ad)
+        .zip(&draws)
+        .map(|(o, d)| squash(o, &d.eps_next, ad, range))
+        .collect();
+    let next_a: Vec<f32> = next.iter().flat_map(|s| s.action.iter().copied()).collect();
+    let x_next = twin_input(&next_obs, &next_a, b, od, ad);
+    let (q_next, _) = target.forward(tensor3(x_next, [2 * e, b, od + ad], &device));
+    let q_next = host(q_next)?;
+    let y: Vec<Vec<f32>> = (0..e)
+        .map(|k| {
+            let d = &draws[k];
+            (0..b)
+                .map(|r| {
+                    let min_q = q_next[2 * k * b + r].min(q_next[(2 * k + 1) * b + r]);
+                    let next_v = min_q - d.alpha * next[k].logp[r];
+                    group[k].batch.rew[r] + d.not_done_gamma[r] * next_v
+                })
+                .collect()
+        })
+        .collect();
+
+    // 2. Critic loss J_Q(θ) = Σ_j E[(Q_θj(s, a) − y)²]; one optimiser step on θ per agent.
+    let x = twin_input(&obs, &act, b, od, ad);
+    let (critic_loss, grads) = critic_gradients(&critic, &critic_shape, x, &y, &dims, &device)?;
+    let mut out: Vec<Result<UpdateStats, SacError>> = Vec::with_capacity(e);
+    for (k, s) in group.iter_mut().enumerate() {
+        let ok = diverged("critic", critic_loss[k], &grads[k]);
+        if ok.is_ok() {
+            s.critic_opt.step(&mut s.critic_w, &grads[k]);
+        }
+        out.push(ok.map(|_| UpdateStats::default()));
+    }
+
+    // 3. Actor loss J_π(φ) = E[α log π_φ(ã|s) − min_j Q_θj(s, ã)], ã = tanh(μ + σ ε), through the
+    //    just-updated critics held constant; one optimiser step on φ per agent.
+    let critic_w: Vec<&[f32]> = group.iter().map(|s| s.critic_w.as_slice()).collect();
+    let critic = critic_shape.stack(&critic_w, &device);
+    let eps_pi: Vec<&[f32]> = draws.iter().map(|d| d.eps_pi.as_slice()).collect();
+    let alphas: Vec<f32> = draws.iter().map(|d| d.alpha).collect();
+    let ap = actor_gradients(
+        &spec, &actor, &critic, &obs, &eps_pi, &alphas, &dims, &device,
+    )?;
+
+    for (k, s) in group.iter_mut().enumerate() {
+        if out[k].is_err() {
+            continue;
+        }
+        let alpha = draws[k].alpha;
+        out[k] = (|| {
+            diverged("actor", ap.loss[k], &ap.grads[k])?;
+            s.actor_opt.step(&mut s.actor_w, &ap.grads[k]);
+            s.policy = None;
+
+            // 4. Temperature J(α) = E[−α (log π(ã|s) + H̄)] (CleanRL form), on log α:
+            //    ∂J/∂log α = −α (E[log π] + H̄).
+            let mean_logp = ap.pi[k].logp.iter().sum::<f32>() / b as f32;
+            diverged("log π", mean_logp, &[])?;
+            if s.cfg.learn_alpha {
+                let g = -alpha * (mean_logp + s.cfg.target_entropy as f32);
+                s.alpha_opt.step(&mut s.log_alpha, &[g]);
+            }
+
+            // 5. Polyak averaging θ̄ ← τ θ + (1 − τ) θ̄.
+            let tau = s.cfg.tau as f32;
+            for (t, c) in s.target_w.iter_mut().zip(&s.critic_w) {
+                *t = (1.0 - tau) * *t + tau * c;
+            }
+            Ok(UpdateStats {
+                critic_loss: critic_loss[k],
+                actor_loss: ap.loss[k],
+                alpha,
+                entropy: -mean_logp,
+                q_mean: ap.q_mean[k],
+            })
+        })();
+    }
+    Ok(out)
+}
+
+/// Minibatch size, observation and action widths of a group.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Dims {
+    pub(crate) b: usize,
+    pub(crate) od: usize,
+    pub(crate) ad: usize,
+}
+
+/// Per agent: the critic loss `J_Q = Σ_j E[(Q_j(s, a) − y)²]` of the stacked twin critics on
+/// `x = [s, a]` (`[2E, B, in]`, [`twin_input`]) against the targets `y`, and its gradient in
+/// the flat critic order (`∂J_Q/∂Q_j = 2(Q_j − y)/B`, then the written-out backward pass).
+pub(crate) fn critic_gradients(
+    critic: &StackedMlp,
+    shape: &CriticShape,
+    x: Vec<f32>,
+    y: &[Vec<f32>],
+    dims: &Dims,
+    device: &Device,
+) -> Result<(Vec<f32>, Vec<Vec<f32>>), SacError> {
+    let (e, b, width) = (y.len(), dims.b, dims.od + dims.ad);
+    let (q, tape) = critic.forward(tensor3(x, [2 * e, b, width], device));
+    let q = host(q)?;
+    let mut loss = vec![0.0f32; e];
+    let mut dq = vec![0.0f32; 2 * e * b];
+    for (k, y) in y.iter().enumerate() {
+        for j in 0..2 {
+            for (r, y) in y.iter().enumerate() {
+                let i = (2 * k + j) * b + r;
+                let diff = q[i] - y;
+                loss[k] += diff * diff;
+                dq[i] = 2.0 * diff / b as f32;
+            }
+        }
+        loss[k] /= b as f32;
+    }
+    let (grads, _) = critic.backward(&tape, tensor3(dq, [2 * e, b, 1], device), true, None);
+    let grads = grads.ok_or_else(|| SacError::Backend("no critic gradients".into()))?;
+    Ok((loss, shape.unstack(grads, e)?))
+}
+
+/// What the actor's half of an update computed, per agent.
+pub(crate) struct ActorPass {
+    /// `J_π = E[α log π(ã|s) − min_j Q_j(s, ã)]`.
+    pub(crate) loss: Vec<f32>,
+    /// `E[min_j Q_j(s, ã)]`.
+    pub(crate) q_mean: Vec<f32>,
+    /// The reparameterised samples `ã` with their `log π`.
+    pub(crate) pi: Vec<Squashed>,
+    /// `∂J_π/∂φ` in the flat actor order.
+    pub(crate) grads: Vec<Vec<f32>>,
+}
+
+/// The actor loss and its gradient for every agent: `ã = tanh(μ + σ ε)` from the stacked actors
+/// on `obs` (`[E, B, obs]` row-major) with each agent's `ε`, scored by the stacked `critic`
+/// held constant. `∂J_π/∂ã` comes from the critic's backward pass into its action columns (the
+/// smaller twin takes the gradient of the min), then through the head (`squash.rs`) and the
+/// actor's backward pass.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn actor_gradients(
+    spec: &ActorSpec,
+    actor: &ActorNet,
+    critic: &StackedMlp,
+    obs: &[f32],
+    eps: &[&[f32]],
+    alpha: &[f32],
+    dims: &Dims,
+    device: &Device,
+) -> Result<ActorPass, SacError> {
+    let Dims { b, od, ad } = *dims;
+    let e = eps.len();
+    let range = LogStdRange::of(&spec);
+    let (out, actor_tape) = actor.forward(tensor3(obs.to_vec(), [e, b, od], device));
+    let out = host(out)?;
+    let pi: Vec<Squashed> = out
+        .chunks_exact(b * 2 * ad)
+        .zip(eps)
+        .map(|(o, eps)| squash(o, eps, ad, range))
+        .collect();
+    let pi_a: Vec<f32> = pi.iter().flat_map(|s| s.action.iter().copied()).collect();
+    let x = twin_input(obs, &pi_a, b, od, ad);
+    let (q, critic_tape) = critic.forward(tensor3(x, [2 * e, b, od + ad], device));
+    let q = host(q)?;
+    let (mut loss, mut q_mean) = (vec![0.0f32; e], vec![0.0f32; e]);
+    let mut dq = vec![0.0f32; 2 * e * b];
+    for k in 0..e {
+        for r in 0..b {
+            let (i1, i2) = (2 * k * b + r, (2 * k + 1) * b + r);
+            let (min_q, at) = if q[i1] <= q[i2] {
+                (q[i1], i1)
+            } else {
+                (q[i2], i2)
+            };
+            q_mean[k] += min_q;
+            loss[k] += alpha[k] * pi[k].logp[r] - min_q;
+            dq[at] = -1.0 / b as f32;
+        }
+        q_mean[k] /= b as f32;
+        loss[k] /= b as f32;
+    }
+    let (_, d_x) = critic.backward(
+        &critic_tape,
+        tensor3(dq, [2 * e, b, 1], device),
+        false,
+        Some((od, ad)),
+    );
+    let d_x = host(d_x.ok_or_else(|| SacError::Backend("no action gradient".into()))?)?;
+    let n = b * ad;
+    let mut d_out = Vec::with_capacity(e * b * 2 * ad);
+    for k in 0..e {
+        let d_a: Vec<f32> = (0..n)
+            .map(|i| d_x[2 * k * n + i] + d_x[(2 * k + 1) * n + i])
+            .collect();
+        let d_logp = alpha[k] / b as f32;
+        d_out.extend(squash_backward(&pi[k], eps[k], &d_a, d_logp, ad, range));
+    }
+    let grads = actor.backward(&actor_tape, tensor3(d_out, [e, b, 2 * ad], device))?;
+    Ok(ActorPass {
+        loss,
+        q_mean,
+        pi,
+        grads: unstack_actor(spec, grads, e)?,
+    })
+}
