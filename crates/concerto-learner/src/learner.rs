@@ -1,5 +1,7 @@
 //! The learner: replay + SAC + the publish step.
 
+use std::collections::VecDeque;
+
 use concerto_composer::{Composer, ComposerConfig, RewardWindow};
 use concerto_policy::Transition;
 use concerto_sac::{Device, ObsLayout, Sac, SacConfig, UpdateStats};
@@ -32,6 +34,12 @@ pub struct Publication {
     pub weights: Vec<f32>,
     pub lineage: Lineage,
 }
+
+/// Most agents in one group update. A group shares each tensor op; past two experiments its
+/// activations outgrow the core's cache and the update gets slower per experiment
+/// (`concerto bench sac --experiments E`, one core: E = 2 gave 1.16× the total updates/s of
+/// E = 1, E = 3 0.97×, E = 12 0.83×; docs/performance.md).
+pub const GROUP_LIMIT: usize = 2;
 
 /// The learner role.
 pub struct Learner {
@@ -141,16 +149,23 @@ impl Learner {
     }
 
     /// [`Learner::train`] for several learners: the agents of one shape
-    /// ([`Sac::same_shape`]) run their owed updates as group updates, each agent's result
-    /// exactly its solo one ([`Sac::maybe_update_group`]).
+    /// ([`Sac::same_shape`]) run their owed updates as group updates of at most
+    /// [`GROUP_LIMIT`] agents, each agent's result exactly its solo one
+    /// ([`Sac::maybe_update_group`]).
     pub fn train_together(learners: &mut [&mut Learner]) -> Result<(), LearnerError> {
-        let mut pending: Vec<&mut Learner> = learners.iter_mut().map(|l| &mut **l).collect();
-        while let Some(first) = pending.pop() {
-            let (mut group, rest): (Vec<&mut Learner>, Vec<&mut Learner>) = pending
-                .into_iter()
-                .partition(|l| l.sac.same_shape(&first.sac));
+        let mut pending: VecDeque<&mut Learner> = learners.iter_mut().map(|l| &mut **l).collect();
+        while let Some(first) = pending.pop_front() {
+            // The first learners (in the caller's order) of the first's shape join it.
+            let mut group = vec![first];
+            let mut rest = VecDeque::with_capacity(pending.len());
+            while let Some(l) = pending.pop_front() {
+                if group.len() < GROUP_LIMIT && l.sac.same_shape(&group[0].sac) {
+                    group.push(l);
+                } else {
+                    rest.push_back(l);
+                }
+            }
             pending = rest;
-            group.push(first);
             let mut sacs: Vec<&mut Sac> = group.iter_mut().map(|l| &mut l.sac).collect();
             let stats = Sac::maybe_update_group(&mut sacs)?;
             for (l, s) in group.into_iter().zip(stats) {

@@ -3,6 +3,7 @@
 #![allow(clippy::needless_range_loop)]
 
 use burn::tensor::{Device, Tensor, TensorData};
+use burn::module::Module;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use rand_distr::StandardNormal;
