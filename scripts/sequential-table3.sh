@@ -1,13 +1,14 @@
 #!/usr/bin/env bash
 # The same 12 runs as deploy/farms/table3.toml, one `concerto train` after the other in one process
 # each (4 conditions x seeds 0-2, 450,000 env steps, default preset): the embedded baseline of the
-# farm's wall time. Prints each run's wall time, the total, and `concerto report` of the runs.
+# farm's wall time and of the one-process matrix (scripts/matrix-table3.sh). Prints each run's wall
+# time, the total, and `concerto report` of the runs. BIN=path/to/concerto chooses the binary.
 # Usage: scripts/sequential-table3.sh [OUT=/tmp/seq-table3] [STEPS=450000]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:-/tmp/seq-table3}
 STEPS=${2:-450000}
-BIN="${CARGO_TARGET_DIR:-target}/release/concerto"
+BIN=${BIN:-"${CARGO_TARGET_DIR:-target}/release/concerto"}
 [ -x "$BIN" ] || cargo build --release -p concerto --locked
 mkdir -p "$OUT"
 t0=$(date +%s)

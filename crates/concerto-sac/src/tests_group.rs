@@ -2,8 +2,8 @@
 //! a group update against the solo updates of its members.
 #![allow(clippy::needless_range_loop)]
 
-use burn::tensor::{Device, Tensor, TensorData};
 use burn::module::Module;
+use burn::tensor::{Device, Tensor, TensorData};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use rand_distr::StandardNormal;

@@ -101,43 +101,52 @@ fn experiments(a: &TrainArgs) -> Result<Vec<(ResolvedRun, PathBuf)>> {
     Ok(out)
 }
 
-/// Runs `group` in lockstep for `steps` env steps each; returns their summaries.
-fn lockstep(mut group: Vec<Embedded>, steps: u64, bar: &ProgressBar) -> Result<Vec<Summary>> {
+/// Runs `group` in lockstep for `steps` env steps each; returns their summaries. `solo`: the
+/// command's only experiment (the bar shows its figures).
+fn lockstep(
+    mut group: Vec<Embedded>,
+    steps: u64,
+    bar: &ProgressBar,
+    solo: bool,
+) -> Result<Vec<Summary>> {
     let start = Instant::now();
+    let at = |x: &Embedded| x.out.display().to_string();
     for step in 0..steps {
         for x in group.iter_mut() {
-            x.fly(step)?;
+            x.fly(step).with_context(|| at(x))?;
         }
         // Every transition is its own batch; the learners train after each.
         loop {
             let mut took = Vec::new();
             for (i, x) in group.iter_mut().enumerate() {
-                if x.take_next()? {
+                if x.take_next().with_context(|| at(x))? {
                     took.push(i);
                 }
             }
             if took.is_empty() {
                 break;
             }
+            let names: Vec<String> = took.iter().map(|&i| at(&group[i])).collect();
             let mut sessions: Vec<&mut Session> = group
                 .iter_mut()
                 .enumerate()
                 .filter(|(i, _)| took.contains(i))
                 .map(|(_, x)| x.session_mut())
                 .collect();
-            train_together(&mut sessions)?;
+            train_together(&mut sessions).with_context(|| names.join(", "))?;
             for &i in &took {
-                group[i].finish_taken()?;
+                let x = &mut group[i];
+                x.finish_taken().with_context(|| at(x))?;
             }
         }
         for x in group.iter_mut() {
-            x.maybe_row(step)?;
+            x.maybe_row(step).with_context(|| at(x))?;
         }
         if (step + 1) % ROW_EVERY == 0 {
             bar.inc(ROW_EVERY * group.len() as u64);
         }
         if (step + 1) % (10 * ROW_EVERY) == 0 || step + 1 == steps {
-            if group.len() == 1 {
+            if solo {
                 let st = group[0].session().status();
                 let agg = &st.aggregate;
                 let secs = start.elapsed().as_secs_f64();
@@ -200,7 +209,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
                 let span = span.clone();
                 scope.spawn(move || {
                     let _enter = span.enter();
-                    lockstep(share, a.steps, &bar)
+                    lockstep(share, a.steps, &bar, n == 1)
                 })
             })
             .collect();
