@@ -33,7 +33,7 @@ for r in $(seq "$ROUNDS"); do
     done
     if [ -f "$ANCHOR" ]; then
         pin "$VENV/bin/python" "$ANCHOR" --obs-dim 36 --updates 3000 --scan 100 --json "$OUT/jax$r.json" > /dev/null 2>&1
-        v=$(python3 -c "import json; d=json.load(open('$OUT/jax$r.json')); print(json.dumps({'updates_per_second': d['updates_per_second'], 'scan_updates_per_second': d['scan_updates_per_second']}))")
+        v=$(python3 -c "import json; d=json.load(open('$OUT/jax$r.json'))['results']; print(json.dumps({'updates_per_second': d['updates_per_s']['median'], 'scan_updates_per_second': d['scan_updates_per_s']}))")
         echo "{\"round\":$r,\"load\":$load,\"what\":\"jax\",\"result\":$v}" | tee -a "$OUT/all.jsonl"
     fi
 done

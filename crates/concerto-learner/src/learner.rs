@@ -35,10 +35,10 @@ pub struct Publication {
     pub lineage: Lineage,
 }
 
-/// Most agents in one group update. A group shares each tensor op; past two experiments its
-/// activations outgrow the core's cache and the update gets slower per experiment
-/// (`concerto bench sac --experiments E`, one core: E = 2 gave 1.16× the total updates/s of
-/// E = 1, E = 3 0.97×, E = 12 0.83×; docs/performance.md).
+/// Most agents in one group update. A group shares each tensor op's dispatch; past three
+/// experiments its activations outgrow the core's L2 cache and the update gets slower per
+/// experiment (`concerto bench sac --experiments E`, one core, three interleaved rounds: total
+/// updates/s at E = 2 1.01× E = 1, E = 3 1.01×, E = 12 0.80×; docs/performance.md).
 pub const GROUP_LIMIT: usize = 2;
 
 /// The learner role.

@@ -264,7 +264,7 @@ pub(crate) fn actor_gradients(
 ) -> Result<ActorPass, SacError> {
     let Dims { b, od, ad } = *dims;
     let e = eps.len();
-    let range = LogStdRange::of(&spec);
+    let range = LogStdRange::of(spec);
     let (out, actor_tape) = actor.forward(tensor3(obs.to_vec(), [e, b, od], device));
     let out = host(out)?;
     let pi: Vec<Squashed> = out

@@ -25,17 +25,17 @@ pub(crate) fn host<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>, SacError> {
         .map_err(|e| SacError::Backend(format!("{e:?}")))
 }
 
-/// Stacked actors of either kind.
+/// Stacked actors of either kind (boxed: a tensor handle is large, the Concerto net holds seven).
 #[derive(Clone)]
 pub(crate) enum ActorNet {
-    Mlp(StackedMlp),
-    Concerto(StackedConcerto),
+    Mlp(Box<StackedMlp>),
+    Concerto(Box<StackedConcerto>),
 }
 
 /// The tape of an [`ActorNet`] forward pass.
 pub(crate) enum ActorTape {
-    Mlp(MlpTape),
-    Concerto(ConcertoTape),
+    Mlp(Box<MlpTape>),
+    Concerto(Box<ConcertoTape>),
 }
 
 impl ActorNet {
@@ -44,11 +44,11 @@ impl ActorNet {
         match self {
             ActorNet::Mlp(m) => {
                 let (out, tape) = m.forward(obs);
-                (out, ActorTape::Mlp(tape))
+                (out, ActorTape::Mlp(Box::new(tape)))
             }
             ActorNet::Concerto(c) => {
                 let (out, tape) = c.forward(obs);
-                (out, ActorTape::Concerto(tape))
+                (out, ActorTape::Concerto(Box::new(tape)))
             }
         }
     }

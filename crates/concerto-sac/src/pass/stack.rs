@@ -146,7 +146,7 @@ pub(crate) fn stack_actor(spec: &ActorSpec, flats: &[&[f32]], device: &Device) -
         b.push(tensor3(bl, [e, 1, o], device));
     }
     match spec.kind {
-        ActorKind::Mlp => ActorNet::Mlp(StackedMlp { w, b }),
+        ActorKind::Mlp => ActorNet::Mlp(Box::new(StackedMlp { w, b })),
         ActorKind::Concerto => {
             let (d, f) = (spec.layout.obs_dim(), spec.layout.feature_dim());
             let m = concerto_policy::feature_matrix(&spec.layout);
@@ -155,12 +155,12 @@ pub(crate) fn stack_actor(spec: &ActorSpec, flats: &[&[f32]], device: &Device) -
                 let mut next = || it.next().expect("Concerto actor has three layers");
                 [next(), next(), next()]
             };
-            ActorNet::Concerto(StackedConcerto {
+            ActorNet::Concerto(Box::new(StackedConcerto {
                 features: tensor3(m, [1, d, f], device),
                 w: take3(w),
                 b: take3(b),
                 hidden: spec.concerto_hidden,
-            })
+            }))
         }
     }
 }

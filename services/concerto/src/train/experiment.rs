@@ -234,7 +234,7 @@ impl Embedded {
 
     /// A metrics.csv row after env step `step` (0-based) if one is due.
     pub fn maybe_row(&mut self, step: u64) -> Result<()> {
-        if (step + 1) % ROW_EVERY != 0 {
+        if !(step + 1).is_multiple_of(ROW_EVERY) {
             return Ok(());
         }
         let workers = self.benches.len() as f64;

@@ -142,27 +142,25 @@ fn lockstep(
         for x in group.iter_mut() {
             x.maybe_row(step).with_context(|| at(x))?;
         }
-        if (step + 1) % ROW_EVERY == 0 {
+        if (step + 1).is_multiple_of(ROW_EVERY) {
             bar.inc(ROW_EVERY * group.len() as u64);
         }
-        if (step + 1) % (10 * ROW_EVERY) == 0 || step + 1 == steps {
-            if solo {
-                let st = group[0].session().status();
-                let agg = &st.aggregate;
-                let secs = start.elapsed().as_secs_f64();
-                bar.set_message(format!(
-                    "{:.0} steps/s  {:.0} upd/s  avg {:.4}  best {:.4}  term {}{}",
-                    (step + 1) as f64 / secs,
-                    st.updates as f64 / secs,
-                    agg.current_avg_reward.unwrap_or(f64::NAN),
-                    agg.best_avg_reward.unwrap_or(f64::NAN),
-                    agg.terminations,
-                    match st.skipped_updates {
-                        0 => String::new(),
-                        n => format!("  skipped {n}"),
-                    }
-                ));
-            }
+        if solo && ((step + 1).is_multiple_of(10 * ROW_EVERY) || step + 1 == steps) {
+            let st = group[0].session().status();
+            let agg = &st.aggregate;
+            let secs = start.elapsed().as_secs_f64();
+            bar.set_message(format!(
+                "{:.0} steps/s  {:.0} upd/s  avg {:.4}  best {:.4}  term {}{}",
+                (step + 1) as f64 / secs,
+                st.updates as f64 / secs,
+                agg.current_avg_reward.unwrap_or(f64::NAN),
+                agg.best_avg_reward.unwrap_or(f64::NAN),
+                agg.terminations,
+                match st.skipped_updates {
+                    0 => String::new(),
+                    n => format!("  skipped {n}"),
+                }
+            ));
         }
     }
     let wall = start.elapsed().as_secs_f64();
