@@ -73,3 +73,57 @@ fn first_publication_is_the_initial_actor_and_versions_grow() {
     }
     assert!(last > 2, "periodic and composer publications happened");
 }
+
+fn learner_of(cfg: SacConfig) -> Learner {
+    let layout = RolloutConfig::default().layout();
+    Learner::new(
+        LearnerConfig::default(),
+        &cfg,
+        layout,
+        &concerto_sac::cpu_device(),
+    )
+    .unwrap()
+}
+
+/// `train_together` over learners of two shapes (grouped by shape, at most GROUP_LIMIT per group)
+/// leaves each exactly where its own `train` would.
+#[test]
+fn training_together_equals_training_alone() {
+    let configs = || {
+        let small = |seed, actor| SacConfig {
+            seed,
+            actor,
+            batch_size: 16,
+            learning_starts: 32,
+            replay_capacity: 1000,
+            ..SacConfig::default()
+        };
+        use concerto_sac::ActorKind::{Concerto, Mlp};
+        vec![
+            small(1, Mlp),
+            small(2, Concerto),
+            small(3, Mlp),
+            small(4, Mlp),
+        ]
+    };
+    let mut alone: Vec<Learner> = configs().into_iter().map(learner_of).collect();
+    let mut together: Vec<Learner> = configs().into_iter().map(learner_of).collect();
+    let dim = RolloutConfig::default().layout().obs_dim();
+    for i in 0..60 {
+        let t = [transition(dim, -0.01 * (i % 5) as f32)];
+        for l in alone.iter_mut() {
+            l.ingest(&t).unwrap();
+            l.train().unwrap();
+        }
+        for l in together.iter_mut() {
+            l.ingest(&t).unwrap();
+        }
+        let mut refs: Vec<&mut Learner> = together.iter_mut().collect();
+        Learner::train_together(&mut refs).unwrap();
+    }
+    for (a, t) in alone.iter().zip(&together) {
+        assert!(a.sac().num_updates() > 0);
+        assert_eq!(a.sac().state_bytes(), t.sac().state_bytes());
+        assert_eq!(a.last_stats(), t.last_stats());
+    }
+}
