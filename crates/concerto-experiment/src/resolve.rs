@@ -3,7 +3,9 @@
 //! can refuse a spec before anything of it exists on disk.
 
 use concerto_learner::LearnerConfig;
-use concerto_plant::{BenchDistribution, BenchRealism, Condition, PlantFile, PlantParams};
+use concerto_plant::{
+    BenchDistribution, BenchPlan, BenchRealism, Condition, PlantFile, PlantParams,
+};
 use concerto_rollout::RolloutConfig;
 use concerto_sac::SacConfig;
 use serde::{Deserialize, Serialize};
@@ -459,6 +461,15 @@ impl ResolvedRun {
         match &self.benches {
             Some(d) => d.draw(self.spec.seed, identity),
             None => self.realism.clone(),
+        }
+    }
+
+    /// Every bench worker `identity` flies: [`ResolvedRun::bench_for`] first, then the
+    /// distribution's redraws (`redraw_every_steps`) if it has them.
+    pub fn bench_plan(&self, identity: u64) -> BenchPlan {
+        match &self.benches {
+            Some(d) => BenchPlan::drawn(d, self.spec.seed, identity),
+            None => BenchPlan::fixed(self.realism.clone()),
         }
     }
 

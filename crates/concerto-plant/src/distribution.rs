@@ -83,7 +83,14 @@ pub struct BenchDistribution {
     pub torque_limit: Option<Range>,
     /// Parameter name → σ of its log-normal perturbation (each bench draws its own factors).
     pub perturb: BTreeMap<String, f64>,
+    /// A worker flies a new draw every this many of its env steps, each from rest (a new episode);
+    /// absent = one bench for the whole run. An interleaved episode almost never ends by itself
+    /// (0 terminations in docs/robustness.md's runs), so the schedule counts env steps, not episodes.
+    pub redraw_every_steps: Option<u64>,
 }
+
+/// The shortest redraw period: the 2000-step running average of eq (99) needs a whole window.
+pub const MIN_REDRAW_STEPS: u64 = 2000;
 
 /// splitmix64: a seed and an identity into one well-mixed seed, so neighbouring identities give
 /// unrelated benches.
@@ -111,6 +118,15 @@ impl BenchDistribution {
                 "the range's low end is above its high end",
             ));
         }
+        if let Some(n) = self.redraw_every_steps
+            && n < MIN_REDRAW_STEPS
+        {
+            return Err(PlantError::invalid(
+                "redraw_every_steps",
+                n as f64,
+                "must be at least 2000 env steps (the running average's window)",
+            ));
+        }
         // The σs are checked by the BenchRealism every draw produces.
         self.draw(0, 0).validate()
     }
@@ -125,7 +141,20 @@ impl BenchDistribution {
 
     /// The bench of `identity` under `seed`.
     pub fn draw(&self, seed: u64, identity: u64) -> BenchRealism {
-        let mut rng = StdRng::seed_from_u64(mix(seed, identity));
+        self.draw_from(mix(seed, identity))
+    }
+
+    /// Draw `k` of `identity` under `seed` (`k` = 0 is [`BenchDistribution::draw`]); later draws
+    /// are unrelated to each other and to every identity's first draw.
+    pub fn redraw(&self, seed: u64, identity: u64, k: u64) -> BenchRealism {
+        match k {
+            0 => self.draw(seed, identity),
+            _ => self.draw_from(mix(mix(seed, identity), k)),
+        }
+    }
+
+    fn draw_from(&self, stream: u64) -> BenchRealism {
+        let mut rng = StdRng::seed_from_u64(stream);
         let realism_seed = rng.random();
         BenchRealism {
             seed: realism_seed,
@@ -136,6 +165,46 @@ impl BenchDistribution {
             torque_limit: self.torque_limit.map(|r| r.draw(&mut rng)),
             perturb: self.perturb.clone(),
         }
+    }
+}
+
+/// The benches one worker flies over a run: its first draw and, when the distribution says
+/// `redraw_every_steps = N`, draw `k` of its identity from env step `k·N` on.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BenchPlan {
+    first: BenchRealism,
+    redraws: Option<(BenchDistribution, u64, u64, u64)>,
+}
+
+impl BenchPlan {
+    /// One bench for the whole run.
+    pub fn fixed(bench: BenchRealism) -> BenchPlan {
+        BenchPlan {
+            first: bench,
+            redraws: None,
+        }
+    }
+
+    /// `identity`'s draws of `dist` under `seed`.
+    pub fn drawn(dist: &BenchDistribution, seed: u64, identity: u64) -> BenchPlan {
+        BenchPlan {
+            first: dist.draw(seed, identity),
+            redraws: dist
+                .redraw_every_steps
+                .map(|every| (dist.clone(), seed, identity, every.max(1))),
+        }
+    }
+
+    /// The bench the run starts on.
+    pub fn first(&self) -> &BenchRealism {
+        &self.first
+    }
+
+    /// The bench to fly from `env_steps` on, when a redraw falls exactly there.
+    pub fn redraw_at(&self, env_steps: u64) -> Option<BenchRealism> {
+        let (dist, seed, identity, every) = self.redraws.as_ref()?;
+        (env_steps > 0 && env_steps.is_multiple_of(*every))
+            .then(|| dist.redraw(*seed, *identity, env_steps / every))
     }
 }
 
@@ -173,6 +242,34 @@ mod tests {
     }
 
     #[test]
+    fn a_plan_redraws_on_its_period_only_and_reproducibly() {
+        let mut d = BenchDistribution::from_toml(MIX).unwrap();
+        let fixed = BenchPlan::drawn(&d, 7, 3);
+        assert_eq!(fixed.first(), &d.draw(7, 3));
+        assert!((0..50_000).all(|n| fixed.redraw_at(n).is_none()));
+        d.redraw_every_steps = Some(5000);
+        let plan = BenchPlan::drawn(&d, 7, 3);
+        assert_eq!(
+            plan.first(),
+            &d.draw(7, 3),
+            "the first draw is the fixed plan's"
+        );
+        let at: Vec<u64> = (0..20_001)
+            .filter(|&n| plan.redraw_at(n).is_some())
+            .collect();
+        assert_eq!(at, [5000, 10_000, 15_000, 20_000]);
+        let second = plan.redraw_at(5000).unwrap();
+        assert_eq!(
+            Some(second.clone()),
+            BenchPlan::drawn(&d, 7, 3).redraw_at(5000)
+        );
+        assert_ne!(&second, plan.first());
+        assert_ne!(second, plan.redraw_at(10_000).unwrap());
+        // Another identity's first draw is not a later draw of this one.
+        assert!((0..64).all(|i| d.draw(7, i) != second));
+    }
+
+    #[test]
     fn bad_distributions_say_what_is_wrong() {
         for (text, needle) in [
             ("angle_noise_deg = [0.3, 0.1]", "low end"),
@@ -181,6 +278,7 @@ mod tests {
             ("actuation_delay_steps = [2, 1]", "actuation_delay_steps"),
             ("[perturb]\nmu = -0.1", "perturb.mu"),
             ("noise = 1", "unknown field"),
+            ("redraw_every_steps = 100", "redraw_every_steps"),
         ] {
             let e = BenchDistribution::from_toml(text).unwrap_err();
             assert!(e.contains(needle), "{text}: {e}");

@@ -26,7 +26,7 @@ pub use aero::{AddedMass, AeroTorques, single_wing_aero};
 pub use bench::{BenchRealism, RealisticBench};
 pub use condition::{Condition, NamedCondition};
 pub use derived::Derived;
-pub use distribution::{BenchDistribution, Range};
+pub use distribution::{BenchDistribution, BenchPlan, MIN_REDRAW_STEPS, Range};
 pub use dynamics::{Dynamics, WingLoads};
 pub use error::PlantError;
 pub use membrane::MembraneTerms;

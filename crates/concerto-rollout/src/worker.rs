@@ -5,7 +5,8 @@ use concerto_control::{
     ClosedLoop, EpisodeStats, EpisodeSummary, Pid, Schedule, SimBench, SlotOwner,
 };
 use concerto_plant::{
-    BenchRealism, Condition, DT, PerWing, PlantParams, RealisticBench, Reference, TandemWingPlant,
+    BenchPlan, BenchRealism, Condition, DT, PerWing, PlantParams, RealisticBench, Reference,
+    TandemWingPlant,
 };
 use concerto_policy::Policy;
 use rand::SeedableRng;
@@ -24,6 +25,8 @@ pub struct SlotReport {
     pub cost: f64,
     pub errors: PerWing,
     pub terminated: bool,
+    /// This step was the first on a new draw of the worker's bench plan (flown from rest).
+    pub redrawn: bool,
 }
 
 /// A policy slot whose transition is not complete yet.
@@ -41,6 +44,10 @@ struct Pending {
 pub struct Worker {
     id: u32,
     cfg: RolloutConfig,
+    condition: Condition,
+    params: PlantParams,
+    plan: BenchPlan,
+    bench: BenchRealism,
     cl: ClosedLoop<SimBench>,
     obs: ObservationBuilder,
     policy: Option<(Policy, u64)>,
@@ -81,7 +88,7 @@ impl Worker {
         cfg: &RolloutConfig,
         condition: &Condition,
         params: &PlantParams,
-        realism: &BenchRealism,
+        plan: &BenchPlan,
         seed: u64,
     ) -> Result<Self, RolloutError> {
         if !(cfg.torque_scale.is_finite() && cfg.torque_scale > 0.0) {
@@ -90,11 +97,15 @@ impl Worker {
                 reason: format!("must be positive, got {}", cfg.torque_scale),
             });
         }
-        let cl = build_loop(cfg, condition, params, realism)?;
+        let cl = build_loop(cfg, condition, params, plan.first())?;
         let obs = ObservationBuilder::new(cfg.layout(), cl.reference(), cfg.torque_scale);
         Ok(Worker {
             id,
             cfg: cfg.clone(),
+            condition: condition.clone(),
+            params: params.clone(),
+            plan: plan.clone(),
+            bench: plan.first().clone(),
             cl,
             obs,
             policy: None,
@@ -109,6 +120,11 @@ impl Worker {
 
     pub fn id(&self) -> u32 {
         self.id
+    }
+
+    /// The bench this worker flies now (its plan's latest draw).
+    pub fn bench(&self) -> &BenchRealism {
+        &self.bench
     }
 
     /// Swap the local actor (between slots, never during one).
@@ -137,6 +153,12 @@ impl Worker {
     /// One 0.5 ms step. Completed transitions are appended to `out`. Without a policy the classical
     /// controller still runs and the policy slot applies zero torque (no transition is recorded).
     pub fn step(&mut self, out: &mut Vec<Transition>) -> Result<SlotReport, RolloutError> {
+        // A redraw falls before the step it starts, so a run never ends on an unflown draw.
+        let redraw = self.plan.redraw_at(self.env_steps);
+        let redrawn = redraw.is_some();
+        if let Some(bench) = redraw {
+            self.fly_on(bench)?;
+        }
         let k = self.cl.step_index();
         let mut torque = [0.0; 4];
         if self.cl.next_owner() == SlotOwner::Policy {
@@ -189,7 +211,28 @@ impl Worker {
             cost: o.cost,
             errors: o.errors,
             terminated: o.terminated,
+            redrawn,
         })
+    }
+
+    /// The next episode starts from rest on `bench`. The policy slot in flight is dropped: its
+    /// next observation would come from another bench (a truncation, not a terminal state).
+    fn fly_on(&mut self, bench: BenchRealism) -> Result<(), RolloutError> {
+        tracing::info!(
+            worker = self.id,
+            env_step = self.env_steps,
+            ?bench,
+            "bench redrawn"
+        );
+        self.cl = build_loop(&self.cfg, &self.condition, &self.params, &bench)?;
+        self.obs = ObservationBuilder::new(
+            self.cfg.layout(),
+            self.cl.reference(),
+            self.cfg.torque_scale,
+        );
+        self.pending = None;
+        self.bench = bench;
+        Ok(())
     }
 }
 

@@ -166,6 +166,70 @@ fn params_file_typos_are_rejected_with_the_key() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("rho"));
 }
 
+/// `redraw_every_steps`: every worker flies a new draw every N of its env steps (benches.json
+/// lists each with the step it starts at), and the run is still one function of its seed.
+#[test]
+fn workers_redraw_their_benches_on_schedule_reproducibly() {
+    let dir = tempfile::tempdir().unwrap();
+    let realism = dir.path().join("mix.toml");
+    std::fs::write(
+        &realism,
+        "angle_noise_deg = [0.0, 0.2]\nactuation_delay_steps = [0, 1]\nredraw_every_steps = 2000\n[perturb]\nj_motor = 0.1\n",
+    )
+    .unwrap();
+    let train = |name: &str| {
+        let run = dir.path().join(name);
+        let out = concerto(&[
+            "train",
+            "--steps",
+            "12000",
+            "--workers",
+            "2",
+            "--realism",
+            realism.to_str().unwrap(),
+            "--out",
+            run.to_str().unwrap(),
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        run
+    };
+    let (a, b) = (train("a"), train("b"));
+    let benches: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(a.join("benches.json")).unwrap()).unwrap();
+    let entries = benches.as_array().unwrap();
+    // 6,000 steps per worker: draws from steps 0, 2000 and 4000 (none at the end of the run).
+    let mut starts: Vec<(u64, u64)> = entries
+        .iter()
+        .map(|e| {
+            (
+                e["worker"].as_u64().unwrap(),
+                e["from_step"].as_u64().unwrap(),
+            )
+        })
+        .collect();
+    starts.sort();
+    assert_eq!(
+        starts,
+        [(0, 0), (0, 2000), (0, 4000), (1, 0), (1, 2000), (1, 4000)]
+    );
+    for (i, x) in entries.iter().enumerate() {
+        for y in &entries[i + 1..] {
+            assert_ne!(x["realism"], y["realism"], "{benches}");
+        }
+    }
+    for f in ["metrics.csv", "benches.json"] {
+        assert_eq!(
+            std::fs::read(a.join(f)).unwrap(),
+            std::fs::read(b.join(f)).unwrap(),
+            "{f} differs between two runs of one seed"
+        );
+    }
+}
+
 /// `train --workers K --realism` gives each worker its own bench (benches.json), and `policy
 /// evaluate` is a pure function of its seed: the same JSON twice, on one core or two.
 #[test]

@@ -273,9 +273,9 @@ async fn run_experiment(
         })?;
     // The worker's own draw when the experiment has a bench distribution (keyed by the durable
     // worker id, so a restarted worker flies the same bench).
-    let realism = run.bench_for(u64::from(reg.worker_id));
+    let plan = run.bench_plan(u64::from(reg.worker_id));
     if run.benches.is_some() {
-        tracing::info!(worker = reg.worker_id, bench = ?realism, "flying this worker's draw of the experiment's bench distribution");
+        tracing::info!(worker = reg.worker_id, bench = ?plan.first(), "flying this worker's draw of the experiment's bench distribution");
     }
     let (condition, params) = (run.condition, run.params);
     if let Some(c) = a.condition
@@ -294,7 +294,7 @@ async fn run_experiment(
         &cfg.rollout,
         &condition,
         &params,
-        &realism,
+        &plan,
         cfg.sac.seed,
     )?;
     if worker_obs_dim(&cfg) != reg.obs_dim {
@@ -412,7 +412,7 @@ async fn run_experiment(
             .map_or(0, |s| s.learner_step);
         let eval = match client.fetch_policy(experiment, 0, &spec).await {
             Ok((_, p)) => {
-                evaluate(&p, &cfg.rollout, &condition, &params, &realism, 4000)?.avg_reward
+                evaluate(&p, &cfg.rollout, &condition, &params, plan.first(), 4000)?.avg_reward
             }
             Err(_) => None,
         };

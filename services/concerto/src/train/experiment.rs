@@ -70,6 +70,26 @@ pub struct Embedded {
     pending_bench: u32,
     /// The batch taken by [`Embedded::take_step`], finished by [`Embedded::finish_step`].
     taken: Option<Taken>,
+    /// benches.json's entries (with `--realism`).
+    drawn: Option<Vec<Drawn>>,
+}
+
+/// One entry of benches.json: worker `worker` flies `realism` from its env step `from_step` on.
+#[derive(serde::Serialize)]
+struct Drawn {
+    worker: u32,
+    from_step: u64,
+    realism: concerto_plant::BenchRealism,
+}
+
+impl Drawn {
+    fn of(w: &Worker) -> Drawn {
+        Drawn {
+            worker: w.id(),
+            from_step: w.env_steps(),
+            realism: w.bench().clone(),
+        }
+    }
 }
 
 fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
@@ -94,13 +114,6 @@ impl Embedded {
         store.set_info("actor_spec", &spec)?;
         store.set_info("run_config", &run.config)?;
         store.set_info("run_spec", &run.spec)?;
-        if run.benches.is_some() {
-            // Which bench each worker flies (its draw of the --realism distribution).
-            let drawn: Vec<_> = (0..workers)
-                .map(|id| serde_json::json!({ "worker": id, "realism": run.bench_for(u64::from(id)) }))
-                .collect();
-            write_json(&out.join("benches.json"), &drawn)?;
-        }
         let target = paper::pid_rl_value(run.condition.name);
         let benches = (0..workers)
             .map(|id| {
@@ -111,7 +124,7 @@ impl Embedded {
                     &c.rollout,
                     &run.condition,
                     &run.params,
-                    &run.bench_for(u64::from(id)),
+                    &run.bench_plan(u64::from(id)),
                     c.sac.seed,
                 )
                 .map(|worker| Bench {
@@ -121,6 +134,14 @@ impl Embedded {
                 })
             })
             .collect::<Result<Vec<_>, _>>()?;
+        // Which bench each worker flies (its draws of the --realism distribution), from which of
+        // its own env steps on; rewritten when a worker redraws.
+        let drawn = run.benches.as_ref().map(|_| {
+            benches
+                .iter()
+                .map(|b| Drawn::of(&b.worker))
+                .collect::<Vec<_>>()
+        });
         let mut csv = BufWriter::new(File::create(out.join("metrics.csv"))?);
         writeln!(
             csv,
@@ -140,7 +161,9 @@ impl Embedded {
             pending: Vec::new(),
             pending_bench: 0,
             taken: None,
+            drawn,
         };
+        x.write_benches()?;
         let mut fx = TrainEffects {
             store: &x.store,
             published: &mut x.published,
@@ -148,6 +171,13 @@ impl Embedded {
         x.session.publish_pending(0, &mut fx)?;
         x.hand_out()?;
         Ok(x)
+    }
+
+    fn write_benches(&self) -> Result<()> {
+        match &self.drawn {
+            Some(d) => write_json(&self.out.join("benches.json"), d),
+            None => Ok(()),
+        }
     }
 
     pub fn session(&self) -> &Session {
@@ -181,6 +211,12 @@ impl Embedded {
             .record(report.cost, &report.errors, report.terminated);
         if report.terminated {
             writeln!(self.term_log, "{},{}", step + 1, id)?;
+        }
+        if report.redrawn
+            && let Some(d) = self.drawn.as_mut()
+        {
+            d.push(Drawn::of(&b.worker));
+            self.write_benches()?;
         }
         self.pending.reverse();
         self.pending_bench = id;
