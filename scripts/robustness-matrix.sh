@@ -1,0 +1,34 @@
+#!/usr/bin/env bash
+# The robustness matrix of docs/robustness.md as two `concerto train` matrices side by side (one per
+# core): 4 conditions x seeds 0-2, 450k env steps, randomised (8 workers, REALISM, CONFIG) and nominal
+# (one worker, the ideal bench); then every run's latest policy on 32 unseen benches of
+# deploy/realism/imperfect-bench.toml (seed 1000) and on the nominal bench, as JSON named as
+# scripts/robustness.sh names them, so scripts/robustness-table.py reads either.
+# Usage: scripts/robustness-matrix.sh [OUT=/tmp/robustness-matrix]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+OUT=${1:-/tmp/robustness-matrix}
+REALISM=${REALISM:-deploy/realism/train-redraw.toml}
+CONFIG=${CONFIG:-deploy/realism/history8.toml}
+BIN="${BIN:-${CARGO_TARGET_DIR:-target}/release/concerto}"
+[ -x "$BIN" ] || cargo build --release -p concerto --locked
+mkdir -p "$OUT"
+matrix() {
+    local kind=$1; shift
+    local t; t=$(date +%s)
+    "$BIN" train --seeds 0,1,2 --conditions all --steps 450000 --threads 1 "$@" --out "$OUT/$kind" --json > "$OUT/$kind.train.json"
+    echo "== $kind matrix: $(( $(date +%s) - t )) s (load $(cut -d' ' -f1-3 /proc/loadavg))"
+}
+matrix dr --workers 8 --realism "$REALISM" --config "$CONFIG" &
+matrix nom &
+wait
+for kind in dr nom; do
+    for run in "$OUT/$kind"/*-s[0-9]*; do
+        name="$kind-$(basename "$run")"
+        ln -sfn "$run" "$OUT/$name"
+        cp "$run/summary.json" "$OUT/$name.train.json"
+        "$BIN" policy evaluate "$run" --realism deploy/realism/imperfect-bench.toml --benches 32 --seed 1000 --json > "$OUT/$name.eval.json"
+        "$BIN" policy evaluate "$run" --benches 1 --json > "$OUT/$name.nominal.json"
+    done
+done
+python3 scripts/robustness-table.py "$OUT"
