@@ -102,7 +102,7 @@ impl Worker {
         Ok(Worker {
             id,
             cfg: cfg.clone(),
-            condition: condition.clone(),
+            condition: *condition,
             params: params.clone(),
             plan: plan.clone(),
             bench: plan.first().clone(),
