@@ -48,6 +48,8 @@ pub struct Worker {
     params: PlantParams,
     plan: BenchPlan,
     bench: BenchRealism,
+    /// The worker's env step `bench` was first flown at.
+    bench_from: u64,
     cl: ClosedLoop<SimBench>,
     obs: ObservationBuilder,
     policy: Option<(Policy, u64)>,
@@ -106,6 +108,7 @@ impl Worker {
             params: params.clone(),
             plan: plan.clone(),
             bench: plan.first().clone(),
+            bench_from: 0,
             cl,
             obs,
             policy: None,
@@ -122,9 +125,10 @@ impl Worker {
         self.id
     }
 
-    /// The bench this worker flies now (its plan's latest draw).
-    pub fn bench(&self) -> &BenchRealism {
-        &self.bench
+    /// The bench this worker flies now (its plan's latest draw), and the env step of this worker
+    /// it was first flown at.
+    pub fn bench(&self) -> (&BenchRealism, u64) {
+        (&self.bench, self.bench_from)
     }
 
     /// Swap the local actor (between slots, never during one).
@@ -232,6 +236,7 @@ impl Worker {
         );
         self.pending = None;
         self.bench = bench;
+        self.bench_from = self.env_steps;
         Ok(())
     }
 }

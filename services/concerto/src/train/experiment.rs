@@ -84,10 +84,11 @@ struct Drawn {
 
 impl Drawn {
     fn of(w: &Worker) -> Drawn {
+        let (realism, from_step) = w.bench();
         Drawn {
             worker: w.id(),
-            from_step: w.env_steps(),
-            realism: w.bench().clone(),
+            from_step,
+            realism: realism.clone(),
         }
     }
 }
