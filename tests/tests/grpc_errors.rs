@@ -205,6 +205,10 @@ fn bad_batches_are_refused_with_the_right_code() -> anyhow::Result<()> {
         assert!((o.supervisor_deg.expect("a supervisor") - 60.0).abs() < 1e-9);
         assert_eq!((o.supervisor_kp, o.supervisor_kd), (0.48, 7e-4));
         assert_eq!(
+            o.angle_filter_slots, None,
+            "raw angles unless the experiment asks"
+        );
+        assert_eq!(
             p.get_policy(v1::GetPolicyRequest {
                 experiment_id: id.clone(),
                 version: 999,

@@ -11,7 +11,7 @@ stochastic actions, the safety supervisor, batches acknowledged, resent after a 
 The slot loop mirrors ``crates/concerto-rollout/src/worker.rs``: at policy slot k (odd k when
 interleaved) build the observation, finish the pending transition with it as next_obs, ask the
 current policy for an action (once one has arrived) unless the supervisor takes the slot, and
-keep it pending; after every step ``record(torque_k, phi_{k+1})`` and add r_{k+1} to the pending
+keep it pending; after every step ``record(torque_k, phi_{k+1}, E_{k+1})`` and add r_{k+1} to the pending
 transition's cost. A transition from slot k to slot k+2 gets reward = −mean(r_{k+1}, r_{k+2}).
 The trace is replayed from its start (a new episode: reset) as often as N transitions need; a
 transition pending at the end of the recording has no next observation and is counted in
@@ -173,9 +173,9 @@ class TraceBench:
                         self.c.onnx_versions_run.add(version)
                         pending = Pending(obs, a, version)
                 # The step: the recorded torque acted over [t_k, t_k+1); phi_{k+1} is measured.
-                self.builder.record(tr.torque[k], tr.phi[k + 1])
-                cost = float(tr.reward[k + 1])
                 errors = self.reference.errors(step + 1, tr.phi[k + 1])
+                self.builder.record(tr.torque[k], tr.phi[k + 1], errors)
+                cost = float(tr.reward[k + 1])
                 terminated = any(abs(e) > DAMAGE_LIMIT_RAD for e in errors)
                 self.uploader.record_step(cost, errors, terminated)
                 self.c.env_steps += 1

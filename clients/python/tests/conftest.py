@@ -85,6 +85,7 @@ def observation_spec_for(run_dir: Path, condition: str = "40hz-standard") -> Obs
         supervisor_horizon_s=float(ro["supervisor_horizon_ms"]) * 1e-3,
         supervisor_kp=0.48,
         supervisor_kd=7e-4,
+        angle_filter_slots=ro.get("angle_filter_slots"),
     )
 
 

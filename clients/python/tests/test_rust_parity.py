@@ -4,6 +4,7 @@ Needs CONCERTO_BIN."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Dict
 
@@ -93,3 +94,49 @@ def test_observation_builder_matches_rust(trained: Dict[str, Path], policy_trace
         != (trace.owner[k] == "supervisor")
     ]
     assert not disagree, f"supervisor decisions differ on rows {disagree[:10]}"
+
+
+def test_filtered_observation_builder_matches_rust(concerto_bin: Path, tmp_path: Path):
+    """The angle filter (docs/bench-host.md §3) on a noisy bench, where it changes every angle of
+    the history: the Python builder fed the recorded measurements and errors gives the Rust
+    observations."""
+    cfg = tmp_path / "filter.toml"
+    cfg.write_text("[rollout]\nangle_filter_slots = 4\n")
+    d = tmp_path / "run"
+    run(
+        concerto_bin, "train", "--condition", "40hz-standard", "--steps", "8000", "--seed", "0",
+        "--config", str(cfg), "--out", str(d),
+    )
+    noisy = tmp_path / "noisy.toml"
+    noisy.write_text("[realism]\nangle_noise_deg = 0.2\nseed = 3\n")
+    t = tmp_path / "t.csv"
+    run(
+        concerto_bin, "simulate", "--condition", "40hz-standard", "--steps", "2000",
+        "--trace", str(t), "--policy", str(d), "--params", str(noisy),
+    )
+    spec = observation_spec_for(d)
+    assert spec.angle_filter_slots == 4
+    trace = Trace.load(t)
+    assert trace.obs is not None
+    r = Reference(spec)
+    # The history starts at rest (zero angles), not at the first noisy measurement.
+    b = ObservationBuilder(spec)
+    raw = ObservationBuilder(replace(spec, angle_filter_slots=None))
+    worst, apart, compared = 0.0, 0.0, 0
+    for k in range(len(trace)):
+        ref = trace.obs[k]
+        if not np.isnan(ref).any():
+            o = b.build(int(trace.step[k])).astype(np.float64)
+            worst = max(worst, float(np.max(np.abs(o - ref))))
+            apart = max(apart, float(np.max(np.abs(raw.build(int(trace.step[k])) - ref))))
+            compared += 1
+        if k + 1 < len(trace):
+            phi = trace.phi[k + 1]
+            b.record(trace.torque[k], phi, r.errors(int(trace.step[k]) + 1, phi))
+            raw.record(trace.torque[k], phi)
+    print(f"compared {compared} filtered observations, max |Δ| = {worst:.3g}; raw apart {apart:.3g}")
+    assert compared >= len(trace) - 1
+    assert worst <= 1e-6, f"max |Δ| = {worst}"
+    assert apart > 1e-3, "the filter changed the observations"
+    with pytest.raises(ValueError, match="error_after"):
+        b.record(trace.torque[0], trace.phi[0])

@@ -538,4 +538,28 @@ mod tests {
             assert!(e.to_string().contains(needle), "{realism}: {e}");
         }
     }
+
+    /// The angle filter is part of the observation: the learner's actor, the host contract and
+    /// every worker read it from the one layout; a filter of 0 slots is refused naming its table.
+    #[test]
+    fn the_angle_filter_travels_in_the_layout() {
+        let mut s = spec("", "");
+        s.config_toml = "[rollout]\nangle_filter_slots = 4\n".into();
+        let r = s.resolve(&Limits::default()).unwrap();
+        assert_eq!(r.config.rollout.layout().angle_filter_slots, Some(4));
+        assert_eq!(r.host_contract().layout, r.config.rollout.layout());
+        assert_eq!(
+            spec("", "")
+                .resolve(&Limits::default())
+                .unwrap()
+                .host_contract()
+                .layout
+                .angle_filter_slots,
+            None
+        );
+        s.config_toml = "[rollout]\nangle_filter_slots = 0\n".into();
+        let e = s.resolve(&Limits::default()).unwrap_err();
+        assert_eq!(e.field, "config_toml [rollout]", "{e}");
+        assert!(e.to_string().contains("angle_filter_slots"), "{e}");
+    }
 }

@@ -11,12 +11,17 @@
 //! ```
 //!
 //! All values are normalised by the caller (angles ÷ amplitude, torques ÷ torque scale).
+//!
+//! **Angle filter** (beyond the paper; docs/robustness.md): with `angle_filter_slots = Some(N)` the
+//! `meas_j` blocks hold φ_ref − Ê instead of the raw measured φ of eq 97, where Ê is an exponential
+//! average of the measured tracking error, Ê_k = Ê_{k−1} + (E_k − Ê_{k−1})/N. The reference is
+//! known exactly, so only the small error is smoothed (and lags), never the large flapping motion.
 
 use serde::{Deserialize, Serialize};
 
 use crate::PolicyError;
 
-/// Shape of the flat observation vector (see the module doc for the order).
+/// Shape and encoding of the flat observation vector (see the module doc for the order).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ObsLayout {
     /// `n`: number of future reference angles per wing.
@@ -25,6 +30,10 @@ pub struct ObsLayout {
     pub m_hist: usize,
     /// Number of wings / motors (4 on the bench).
     pub wings: usize,
+    /// `N` of the angle filter (module doc): the measured angles enter the history through an
+    /// exponential average of the tracking error with weight 1/N. `None`: raw angles (eq 97).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub angle_filter_slots: Option<u32>,
 }
 
 impl ObsLayout {
@@ -34,6 +43,15 @@ impl ObsLayout {
             n_ref,
             m_hist,
             wings: 4,
+            angle_filter_slots: None,
+        }
+    }
+
+    /// The same shape with the angle filter of `n` slots (`None`: raw angles).
+    pub fn with_angle_filter(self, n: Option<u32>) -> Self {
+        Self {
+            angle_filter_slots: n,
+            ..self
         }
     }
 
@@ -65,6 +83,11 @@ impl ObsLayout {
             return Err(PolicyError::Config(format!(
                 "ObsLayout needs n_ref, m_hist, wings >= 1, got {self:?}"
             )));
+        }
+        if self.angle_filter_slots == Some(0) {
+            return Err(PolicyError::Config(
+                "angle_filter_slots must be >= 1 (1 = no smoothing), or absent".into(),
+            ));
         }
         Ok(())
     }

@@ -217,6 +217,7 @@ mod tests {
             n_ref: 2,
             m_hist: 2,
             wings: 1,
+            angle_filter_slots: None,
         };
         // ref0, ref1, meas0, meas1, tq0, tq1
         let obs = [1.0, 3.0, 0.5, 0.25, 0.1, 0.2];

@@ -60,6 +60,10 @@ pub struct RolloutConfig {
     pub m_hist: usize,
     /// Torque of a unit action, N·m (actions are in [−1, 1]).
     pub torque_scale: f64,
+    /// The observation's angle filter (`concerto_policy::ObsLayout::angle_filter_slots`): the
+    /// measured angles enter the history through an exponential average of the tracking error
+    /// with weight 1/N. Absent: raw angles, as eq 97 (docs/robustness.md).
+    pub angle_filter_slots: Option<u32>,
     /// Safety supervisor: on a policy slot where some |E|, or its prediction
     /// |E + Ė·`supervisor_horizon_ms`|, exceeds this many degrees, the supervisor's PD brake
     /// (Table 2's P and D) replaces the policy's torque (and no transition is recorded for that
@@ -78,6 +82,7 @@ impl Default for RolloutConfig {
             n_ref: 3,
             m_hist: 3,
             torque_scale: 0.5,
+            angle_filter_slots: None,
             supervisor_deg: Some(60.0),
             supervisor_horizon_ms: 2.0,
             classical_clamp: None,
@@ -88,6 +93,7 @@ impl Default for RolloutConfig {
 impl RolloutConfig {
     pub fn layout(&self) -> concerto_policy::ObsLayout {
         concerto_policy::ObsLayout::new(self.n_ref, self.m_hist)
+            .with_angle_filter(self.angle_filter_slots)
     }
 
     /// The safety supervisor of these settings: `supervisor_deg` and the horizon with Table 2's

@@ -64,7 +64,7 @@ impl<'p> Flight<'p> {
             torque = a.map(|v| f64::from(v) * self.torque_scale);
         }
         let o = self.cl.step(torque)?;
-        self.obs.record(o.torque, self.cl.measure().phi);
+        self.obs.record(o.torque, self.cl.measure().phi, o.errors);
         self.rebuild();
         Ok(o)
     }

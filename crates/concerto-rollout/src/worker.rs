@@ -188,7 +188,7 @@ impl Worker {
             self.overrides += 1;
             self.pending = None;
         }
-        self.obs.record(o.torque, self.cl.measure().phi);
+        self.obs.record(o.torque, self.cl.measure().phi, o.errors);
         if let Some(p) = self.pending.as_mut() {
             p.cost_sum += o.cost;
             p.steps += 1;

@@ -347,6 +347,7 @@ fn learns_a_bandit() {
         n_ref: 1,
         m_hist: 1,
         wings: 1,
+        angle_filter_slots: None,
     };
     let cfg = SacConfig {
         batch_size: 64,

@@ -76,6 +76,7 @@ fn rollout_of(dir: &Path, policy: &Policy, controller: ControllerKind) -> Result
         RolloutConfig {
             n_ref: l.n_ref,
             m_hist: l.m_hist,
+            angle_filter_slots: l.angle_filter_slots,
             ..RolloutConfig::default()
         }
     };

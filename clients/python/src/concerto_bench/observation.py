@@ -46,6 +46,9 @@ class ObservationSpec:
     supervisor_horizon_s: float
     supervisor_kp: float
     supervisor_kd: float
+    #: N of the angle filter (docs/bench-host.md §3): the angle history keeps φ_ref − Ê, Ê an
+    #: exponential average of the tracking error with weight 1/N. ``None``: raw angles.
+    angle_filter_slots: Optional[int] = None
 
     @property
     def obs_dim(self) -> int:
@@ -80,6 +83,8 @@ class ObservationSpec:
             problems.append(f"dt_s {self.dt_s} must be positive")
         if self.n_ref < 1 or self.m_hist < 1:
             problems.append(f"n_ref {self.n_ref} and m_hist {self.m_hist} must be >= 1")
+        if self.angle_filter_slots is not None and self.angle_filter_slots < 1:
+            problems.append(f"angle_filter_slots {self.angle_filter_slots} must be >= 1")
         if problems:
             raise ProtocolError("unusable ObservationSpec: " + "; ".join(problems))
 
@@ -109,6 +114,11 @@ class ObservationSpec:
             supervisor_horizon_s=float(m.supervisor_horizon_s),  # type: ignore[attr-defined]
             supervisor_kp=float(m.supervisor_kp),  # type: ignore[attr-defined]
             supervisor_kd=float(m.supervisor_kd),  # type: ignore[attr-defined]
+            angle_filter_slots=(
+                int(m.angle_filter_slots)  # type: ignore[attr-defined]
+                if m.HasField("angle_filter_slots")  # type: ignore[attr-defined]
+                else None
+            ),
         )
         spec.validate()
         return spec
@@ -154,6 +164,7 @@ class ObservationBuilder:
         self._abs_amplitudes: Tuple[float, ...] = tuple(abs(a) for a in spec.amplitudes_rad)
         self._angles: Deque[Tuple[float, ...]] = deque()
         self._torques: Deque[Tuple[float, ...]] = deque()
+        self._smoothed_error: Optional[Tuple[float, ...]] = None
         self.reset((0.0,) * spec.wings)
 
     def reset(self, phi0: Sequence[float]) -> None:
@@ -162,12 +173,37 @@ class ObservationBuilder:
         rest = self._per_wing(phi0, "phi0")
         self._angles = deque([rest] * m, maxlen=m)
         self._torques = deque([(0.0,) * self.spec.wings] * m, maxlen=m)
+        self._smoothed_error = None
 
-    def record(self, torque: Sequence[float], phi_after: Sequence[float]) -> None:
-        """A completed step: the torque that acted over it (N·m) and the angle measured after it
-        (rad). Both go to the front; the oldest falls off the back (``maxlen``)."""
+    def record(
+        self,
+        torque: Sequence[float],
+        phi_after: Sequence[float],
+        error_after: Optional[Sequence[float]] = None,
+    ) -> None:
+        """A completed step: the torque that acted over it (N·m), the angle measured after it
+        (rad) and, when the spec has an angle filter, the tracking error of that measurement
+        (``Reference.errors(step + 1, phi_after)``). Both go to the front; the oldest falls off
+        the back (``maxlen``).
+
+        With the filter of N slots the history keeps ``phi + (E - Ê)``, Ê ← Ê + (E − Ê)/N (Ê
+        starts at the episode's first E), in the Rust order of operations."""
         self._torques.appendleft(self._per_wing(torque, "torque"))
-        self._angles.appendleft(self._per_wing(phi_after, "phi_after"))
+        phi = self._per_wing(phi_after, "phi_after")
+        n = self.spec.angle_filter_slots
+        if n is not None:
+            if error_after is None:
+                raise ValueError(
+                    f"this spec filters the angles (angle_filter_slots = {n}): "
+                    "record needs error_after, the tracking error after the step"
+                )
+            e = self._per_wing(error_after, "error_after")
+            w = 1.0 / float(n)
+            h = self._smoothed_error
+            e_hat = e if h is None else tuple(h[i] + (e[i] - h[i]) * w for i in range(len(e)))
+            self._smoothed_error = e_hat
+            phi = tuple(phi[i] + (e[i] - e_hat[i]) for i in range(len(phi)))
+        self._angles.appendleft(phi)
 
     def build(self, step: int) -> np.ndarray:
         """The observation at the start of step ``step`` (float32, length 4·(n+2m)): references
