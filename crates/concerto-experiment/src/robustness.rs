@@ -4,6 +4,8 @@
 //! over steps 1000..`steps`). Benches are independent, so they are split over cores (rayon); the
 //! result is in bench order and the same on any number of cores.
 
+use std::collections::BTreeMap;
+
 use concerto_control::{ClassicalRate, ControlError, ControllerKind, EpisodeSummary};
 use concerto_plant::{BenchDistribution, BenchRealism};
 use concerto_policy::Policy;
@@ -19,6 +21,9 @@ pub struct BenchScore {
     /// The bench's identity in the distribution (0..benches).
     pub index: u64,
     pub realism: BenchRealism,
+    /// The factor each perturbed plant parameter of this bench is scaled by (the draw behind
+    /// `realism.perturb`'s σ), so a report can say which bench is hard and why.
+    pub factors: BTreeMap<String, f64>,
     pub policy: EpisodeSummary,
     pub pid_1000hz: EpisodeSummary,
     pub pid_2000hz: EpisodeSummary,
@@ -79,6 +84,7 @@ pub fn score_on_benches(
                 )?,
                 pid_1000hz: classical(ClassicalRate::Hz1000)?,
                 pid_2000hz: classical(ClassicalRate::Hz2000)?,
+                factors: realism.perturbation_factors(),
                 realism,
             })
         })

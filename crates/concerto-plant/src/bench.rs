@@ -77,8 +77,21 @@ impl BenchRealism {
         Ok(())
     }
 
-    /// Apply the multiplicative perturbation to `params` (names as in the `[plant]` table), drawing in
-    /// name order from a generator seeded with `seed`.
+    /// The factor exp(σ·z) each perturbed parameter is scaled by, drawn in name order from a
+    /// generator seeded with `seed` (what [`Self::perturb_params`] applies; reports show it).
+    pub fn perturbation_factors(&self) -> BTreeMap<String, f64> {
+        let mut rng = StdRng::seed_from_u64(self.seed ^ 0x9e37_79b9_7f4a_7c15);
+        self.perturb
+            .iter()
+            .map(|(name, sigma)| {
+                let z: f64 = StandardNormal.sample(&mut rng);
+                (name.clone(), (sigma * z).exp())
+            })
+            .collect()
+    }
+
+    /// Apply the multiplicative perturbation to `params` (names as in the `[plant]` table): each
+    /// named parameter times its [`Self::perturbation_factors`] factor.
     pub fn perturb_params(&self, params: &PlantParams) -> Result<PlantParams, PlantError> {
         self.validate()?;
         if self.perturb.is_empty() {
@@ -89,14 +102,12 @@ impl BenchRealism {
         let map = value
             .as_object_mut()
             .ok_or_else(|| PlantError::UnknownPerturbation(String::new()))?;
-        let mut rng = StdRng::seed_from_u64(self.seed ^ 0x9e37_79b9_7f4a_7c15);
-        for (name, sigma) in &self.perturb {
-            let v = map.get_mut(name).and_then(|v| v.as_f64().map(|x| (v, x)));
+        for (name, factor) in self.perturbation_factors() {
+            let v = map.get_mut(&name).and_then(|v| v.as_f64().map(|x| (v, x)));
             let Some((slot, x)) = v else {
-                return Err(PlantError::UnknownPerturbation(name.clone()));
+                return Err(PlantError::UnknownPerturbation(name));
             };
-            let z: f64 = StandardNormal.sample(&mut rng);
-            *slot = serde_json::json!(x * (sigma * z).exp());
+            *slot = serde_json::json!(x * factor);
         }
         let out: PlantParams = serde_json::from_value(value)
             .map_err(|_| PlantError::UnknownPerturbation(String::new()))?;
@@ -251,6 +262,14 @@ mod tests {
         let p = r.perturb_params(&PlantParams::default()).unwrap();
         assert_ne!(p.c_c1, PlantParams::default().c_c1);
         assert_eq!(p.rho, PlantParams::default().rho);
+        // The reported factor is the one applied, and the same for the same seed.
+        r.perturb.insert("mu".into(), 0.1);
+        let f = r.perturbation_factors();
+        let p = r.perturb_params(&PlantParams::default()).unwrap();
+        assert_eq!(p.c_c1, PlantParams::default().c_c1 * f["c_c1"]);
+        assert_eq!(p.mu, PlantParams::default().mu * f["mu"]);
+        assert_eq!(f, r.perturbation_factors());
+        r.perturb.remove("mu");
         r.perturb.insert("no_such".into(), 0.1);
         assert!(
             matches!(r.perturb_params(&PlantParams::default()), Err(PlantError::UnknownPerturbation(n)) if n == "no_such")

@@ -132,6 +132,18 @@ fn print_table(scores: &[BenchScore], s: &Summary) {
             b.policy.peak_abs_error_deg
         );
     }
+    let worst = scores.iter().min_by(|a, b| {
+        let key = |s: &BenchScore| s.improvement_pct().unwrap_or(f64::INFINITY);
+        key(a).total_cmp(&key(b))
+    });
+    if let Some(w) = worst.filter(|w| !w.factors.is_empty()) {
+        let f: Vec<String> = w
+            .factors
+            .iter()
+            .map(|(name, x)| format!("{name} ×{x:.3}"))
+            .collect();
+        println!("worst bench {}: {}", w.index, f.join(", "));
+    }
     let pct = |v: Option<f64>| v.map_or("-".into(), |p| format!("{p:.1} %"));
     println!(
         "version {} on {} benches (seed {}): improvement over the 1000 Hz PID median {}, worst {}; median cost policy {} / PID 1000 {} / PID 2000 {}; damage events {}; peak |E| {:.1}°",
