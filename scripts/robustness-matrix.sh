@@ -4,25 +4,35 @@
 # (one worker, the ideal bench); then every run's latest policy on 32 unseen benches of
 # deploy/realism/imperfect-bench.toml (seed 1000) and on the nominal bench, as JSON named as
 # scripts/robustness.sh names them, so scripts/robustness-table.py reads either.
-# Usage: scripts/robustness-matrix.sh [OUT=/tmp/robustness-matrix]
+# Usage: [REALISM=..] [CONFIG=..] [NAME=dr] [NOMINAL=1] scripts/robustness-matrix.sh [OUT=/tmp/robustness-matrix]
+# NAME labels the randomised runs (dr, or drf with the angle filter); NOMINAL=0 skips the nominal
+# matrix (its runs do not depend on REALISM or CONFIG) and gives the randomised one both cores.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:-/tmp/robustness-matrix}
 REALISM=${REALISM:-deploy/realism/train-redraw.toml}
 CONFIG=${CONFIG:-deploy/realism/history8.toml}
+NAME=${NAME:-dr}
+NOMINAL=${NOMINAL:-1}
 BIN="${BIN:-${CARGO_TARGET_DIR:-target}/release/concerto}"
 [ -x "$BIN" ] || cargo build --release -p concerto --locked
 mkdir -p "$OUT"
 matrix() {
-    local kind=$1; shift
+    local kind=$1 threads=$2; shift 2
     local t; t=$(date +%s)
-    "$BIN" train --seeds 0,1,2 --conditions all --steps 450000 --threads 1 "$@" --out "$OUT/$kind" --json > "$OUT/$kind.train.json"
+    "$BIN" train --seeds 0,1,2 --conditions all --steps 450000 --threads "$threads" "$@" --out "$OUT/$kind" --json > "$OUT/$kind.train.json"
     echo "== $kind matrix: $(( $(date +%s) - t )) s (load $(cut -d' ' -f1-3 /proc/loadavg))"
 }
-matrix dr --workers 8 --realism "$REALISM" --config "$CONFIG" &
-matrix nom &
+kinds="$NAME"
+if [ "$NOMINAL" = 1 ]; then
+    matrix "$NAME" 1 --workers 8 --realism "$REALISM" --config "$CONFIG" &
+    matrix nom 1 &
+    kinds="$NAME nom"
+else
+    matrix "$NAME" 2 --workers 8 --realism "$REALISM" --config "$CONFIG" &
+fi
 wait
-for kind in dr nom; do
+for kind in $kinds; do
     for run in "$OUT/$kind"/*-s[0-9]*; do
         name="$kind-$(basename "$run")"
         ln -sfn "$run" "$OUT/$name"

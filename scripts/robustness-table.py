@@ -13,6 +13,11 @@ import json
 import sys
 from pathlib import Path
 
+LABELS = {
+    "dr": "randomised (8 workers)",
+    "drf": "randomised + angle filter (8 workers)",
+    "nom": "nominal (1 worker)",
+}
 PID_NOMINAL = {}  # condition -> 1000 Hz PID cost on the ideal bench (from the nominal evaluations)
 
 
@@ -41,7 +46,7 @@ def main() -> None:
         if nb and pid:
             nominal = f"{100 * (1 - nb['policy']['avg_reward'] / pid):.1f} % ({nb['policy']['avg_reward']:.5f})"
         best_s = f"{best:.5f}" if best is not None else "-"
-        label = "randomised (8 workers)" if kind == "dr" else "nominal (1 worker)"
+        label = LABELS.get(kind, kind)
         print(
             f"| {cond} | {label} | {seed} | {e['median_improvement_pct']:.1f} % / {e['worst_improvement_pct']:.1f} % "
             f"| {e['damage_events']}, {e['peak_abs_error_deg']:.1f}° | {nominal} | {best_s} |"
