@@ -232,6 +232,54 @@ fn bad_batches_are_refused_with_the_right_code() -> anyhow::Result<()> {
         m.contains("concerto_batches_rejected_total{experiment=\"err\"} 4"),
         "{m}"
     );
+
+    // An experiment that filters the angles tells its hosts so; one that asks for a filter of
+    // 0 slots is refused naming the setting, and not created.
+    let filt = dir.join("filter.toml");
+    std::fs::write(
+        &filt,
+        "[sac]\nlearning_starts = 256\n\n[rollout]\nm_hist = 8\nangle_filter_slots = 4\n",
+    )?;
+    let fid = create_experiment(&learner.url, "filt", &filt, 3)?;
+    let bad = dir.join("bad-filter.toml");
+    std::fs::write(&bad, "[rollout]\nangle_filter_slots = 0\n")?;
+    let e = cli(&[
+        "experiment",
+        "create",
+        "--learner",
+        &learner.url,
+        "--id",
+        "bad-filter",
+        "--config",
+        &bad.display().to_string(),
+    ])
+    .expect_err("a filter of 0 slots is refused");
+    assert!(e.to_string().contains("angle_filter_slots"), "{e}");
+    let url = learner.url.clone();
+    rt.block_on(async move {
+        let mut c = LearnerServiceClient::connect(url).await?;
+        let reg = c
+            .register(v1::RegisterRequest {
+                experiment_id: fid,
+                worker_id: 1,
+                ..Default::default()
+            })
+            .await?
+            .into_inner();
+        let o = reg.observation.expect("RegisterResponse.observation");
+        assert_eq!((o.m_hist, o.angle_filter_slots), (8, Some(4)));
+        assert_eq!(reg.obs_dim, 4 * (3 + 2 * 8));
+        let missing = c
+            .register(v1::RegisterRequest {
+                experiment_id: "bad-filter".into(),
+                worker_id: 1,
+                ..Default::default()
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(missing.code(), Code::NotFound, "{}", missing.message());
+        anyhow::Ok(())
+    })?;
     learner.proc.sigterm();
     assert!(learner.proc.wait(Duration::from_secs(60))?);
     Ok(())
