@@ -98,6 +98,30 @@ fn summarise(version: u64, seed: u64, scores: &[BenchScore]) -> Summary {
     }
 }
 
+/// The 1-2-5 values of every decade inside `lo..=hi`: round tick labels on a log axis, where
+/// plotters' own key points can land two labels on one spot and none on a narrow range.
+fn one_two_five(lo: f64, hi: f64) -> Vec<f64> {
+    if !(lo.is_finite() && hi.is_finite() && lo > 0.0 && hi > lo) {
+        return Vec::new();
+    }
+    let first = lo.log10().floor() as i32;
+    let last = hi.log10().ceil() as i32;
+    (first..=last)
+        .flat_map(|d| [1.0, 2.0, 5.0].map(|m| m * 10f64.powi(d)))
+        .filter(|v| (lo..=hi).contains(v))
+        .collect()
+}
+
+/// A log axis' tick label with three significant digits: fixed decimals would print 0.0999 and
+/// 0.1 alike.
+fn three_significant(v: f64) -> String {
+    if !(v.is_finite() && v > 0.0) {
+        return format!("{v}");
+    }
+    let decimals = (2.0 - v.log10().floor()).max(0.0) as usize;
+    format!("{v:.decimals$}")
+}
+
 fn cost(v: Option<f64>) -> String {
     v.map_or("-".into(), |x| format!("{x:.5}"))
 }
@@ -203,7 +227,10 @@ fn plot(scores: &[BenchScore], path: &Path, font: &Path, title: &str) -> Result<
         .margin(15)
         .x_label_area_size(40)
         .y_label_area_size(70)
-        .build_cartesian_2d(-0.5f64..2.5f64, (lo..hi).log_scale())?;
+        .build_cartesian_2d(
+            -0.5f64..2.5f64,
+            (lo..hi).log_scale().with_key_points(one_two_five(lo, hi)),
+        )?;
     chart
         .configure_mesh()
         .disable_x_mesh()
@@ -213,7 +240,7 @@ fn plot(scores: &[BenchScore], path: &Path, font: &Path, title: &str) -> Result<
             series.get(i).map_or(String::new(), |s| s.0.to_string())
         })
         .y_labels(12)
-        .y_label_formatter(&|v| format!("{v:.3}"))
+        .y_label_formatter(&|v| three_significant(*v))
         .y_desc("average cost over steps 1000..N (rad, lower is better)")
         .draw()?;
     for (i, (_, vals, color)) in series.iter().enumerate() {
@@ -281,6 +308,18 @@ pub fn run(a: EvaluateArgs) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn tick_labels_keep_three_significant_digits() {
+        assert_eq!(three_significant(0.1), "0.100");
+        assert_eq!(three_significant(0.0999), "0.0999");
+        assert_eq!(three_significant(0.00342), "0.00342");
+        assert_eq!(three_significant(12.5), "12.5");
+        let ticks = one_two_five(0.004, 0.12);
+        assert_eq!(ticks.len(), 5, "{ticks:?}");
+        assert!((ticks[0] - 0.005).abs() < 1e-15 && (ticks[4] - 0.1).abs() < 1e-15);
+        assert!(one_two_five(0.0, 1.0).is_empty());
+    }
 
     #[test]
     fn median_of_odd_and_even_counts() {
