@@ -6,7 +6,9 @@
 One row per run (randomised `dr` and nominal `nom`): the improvement over the 1000 Hz PID on the
 32 unseen imperfect benches (median, worst), damage events and peak |E| there, and on the nominal
 bench (the deterministic latest policy, `policy evaluate --benches 1`), with the run's best running
-average (what Table 3 reports) and its improvement over the nominal PID.
+average (what Table 3 reports) and its improvement over the nominal PID. Where the 1000 Hz PID
+alone damages some benches (60 Hz), the median and worst are over the benches it survives, and the
+row says on how many.
 """
 
 import json
@@ -48,8 +50,11 @@ def main() -> None:
             nominal = f"{100 * (1 - nb['policy']['avg_reward'] / pid):.1f} % ({nb['policy']['avg_reward']:.5f})"
         best_s = f"{best:.5f}" if best is not None else "-"
         label = LABELS.get(kind, kind)
+        unseen = f"{e['median_improvement_pct']:.1f} % / {e['worst_improvement_pct']:.1f} %"
+        if e.get("pid_1000hz_damage_events"):
+            unseen += f" (on {e['scored_benches']}; the PID alone damages {e['pid_1000hz_damage_events']})"
         print(
-            f"| {cond} | {label} | {seed} | {e['median_improvement_pct']:.1f} % / {e['worst_improvement_pct']:.1f} % "
+            f"| {cond} | {label} | {seed} | {unseen} "
             f"| {e['damage_events']}, {e['peak_abs_error_deg']:.1f}° | {nominal} | {best_s} |"
         )
 

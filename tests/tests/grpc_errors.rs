@@ -205,8 +205,9 @@ fn bad_batches_are_refused_with_the_right_code() -> anyhow::Result<()> {
         assert!((o.supervisor_deg.expect("a supervisor") - 60.0).abs() < 1e-9);
         assert_eq!((o.supervisor_kp, o.supervisor_kd), (0.48, 7e-4));
         assert_eq!(
-            o.angle_filter_slots, None,
-            "raw angles unless the experiment asks"
+            (o.angle_filter_slots, o.classical_derivative_filter),
+            (None, None),
+            "raw angles and the plain PID unless the experiment asks"
         );
         assert_eq!(
             p.get_policy(v1::GetPolicyRequest {
@@ -233,12 +234,12 @@ fn bad_batches_are_refused_with_the_right_code() -> anyhow::Result<()> {
         "{m}"
     );
 
-    // An experiment that filters the angles tells its hosts so; one that asks for a filter of
-    // 0 slots is refused naming the setting, and not created.
+    // An experiment that filters the angles (and its partner's derivative) tells its hosts so;
+    // one that asks for a filter of 0 slots is refused naming the setting, and not created.
     let filt = dir.join("filter.toml");
     std::fs::write(
         &filt,
-        "[sac]\nlearning_starts = 256\n\n[rollout]\nm_hist = 8\nangle_filter_slots = 4\n",
+        "[sac]\nlearning_starts = 256\n\n[rollout]\nm_hist = 8\nangle_filter_slots = 4\nclassical_derivative_filter = 2\n",
     )?;
     let fid = create_experiment(&learner.url, "filt", &filt, 3)?;
     let bad = dir.join("bad-filter.toml");
@@ -268,6 +269,7 @@ fn bad_batches_are_refused_with_the_right_code() -> anyhow::Result<()> {
             .into_inner();
         let o = reg.observation.expect("RegisterResponse.observation");
         assert_eq!((o.m_hist, o.angle_filter_slots), (8, Some(4)));
+        assert_eq!(o.classical_derivative_filter, Some(2));
         assert_eq!(reg.obs_dim, 4 * (3 + 2 * 8));
         let missing = c
             .register(v1::RegisterRequest {

@@ -86,6 +86,7 @@ def observation_spec_for(run_dir: Path, condition: str = "40hz-standard") -> Obs
         supervisor_kp=0.48,
         supervisor_kd=7e-4,
         angle_filter_slots=ro.get("angle_filter_slots"),
+        classical_derivative_filter=ro.get("classical_derivative_filter"),
     )
 
 

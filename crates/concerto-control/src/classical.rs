@@ -4,7 +4,7 @@ use concerto_plant::{
     BenchRealism, Condition, DT, PlantParams, RealisticBench, Reference, TandemWingPlant,
 };
 
-use crate::{ClosedLoop, ControlError, ControllerKind, Pid, PidGains, Schedule};
+use crate::{ClosedLoop, ControlError, ControllerKind, Pid, Schedule};
 
 /// The rate of a classical-only loop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -45,20 +45,21 @@ impl ClassicalRate {
 /// The simulated bench (with optional realism) behind a loop.
 pub type SimBench = RealisticBench<TandemWingPlant>;
 
-/// A simulated bench under a classical controller alone. `gains` defaults to Table 2 for `kind`.
+/// A simulated bench under a classical controller alone, with Table 2's gains for `kind` and, if
+/// asked, a low-pass on its derivative term (`Pid::with_derivative_filter`, over its own updates).
 pub fn classical_loop(
     params: &PlantParams,
     realism: &BenchRealism,
     condition: &Condition,
     kind: ControllerKind,
-    gains: Option<PidGains>,
     rate: ClassicalRate,
-    clamp: Option<f64>,
+    derivative_filter: Option<u32>,
 ) -> Result<ClosedLoop<SimBench>, ControlError> {
     let params = realism.perturb_params(params)?;
     let plant = RealisticBench::new(TandemWingPlant::new(&params, condition)?, realism.clone())?;
     let schedule = rate.schedule();
     let dt_c = DT * schedule.classical_period_steps() as f64;
-    let pid = Pid::new(gains.unwrap_or(kind.default_gains()), dt_c, clamp)?;
+    let pid =
+        Pid::new(kind.default_gains(), dt_c, None)?.with_derivative_filter(derivative_filter)?;
     ClosedLoop::new(plant, Reference::new(condition), schedule, Some(pid), None)
 }

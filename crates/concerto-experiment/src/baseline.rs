@@ -9,16 +9,18 @@ use concerto_plant::{BenchRealism, Condition, PlantParams};
 
 use crate::ResolvedRun;
 
-/// One classical-only episode of `steps` steps (stops at a termination).
+/// One classical-only episode of `steps` steps (stops at a termination); `derivative_filter` as
+/// [`classical_loop`]'s (`None`: the paper's controller).
 pub fn classical_episode(
     condition: &Condition,
     params: &PlantParams,
     realism: &BenchRealism,
     kind: ControllerKind,
     rate: ClassicalRate,
+    derivative_filter: Option<u32>,
     steps: u64,
 ) -> Result<EpisodeSummary, ControlError> {
-    let mut cl = classical_loop(params, realism, condition, kind, None, rate, None)?;
+    let mut cl = classical_loop(params, realism, condition, kind, rate, derivative_filter)?;
     let mut stats = EpisodeStats::table3(steps);
     for _ in 0..steps {
         let out = cl.step([0.0; 4])?;
@@ -39,6 +41,7 @@ impl ResolvedRun {
             &self.realism,
             ControllerKind::Pid,
             ClassicalRate::Hz1000,
+            None,
             4000,
         )
         .ok()

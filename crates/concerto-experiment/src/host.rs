@@ -24,6 +24,9 @@ pub struct HostContract {
     /// N·m of a unit action; observed torques are divided by it.
     pub torque_scale: f64,
     pub controller: TrainController,
+    /// N of the classical partner's derivative filter (its D term acts on an exponential average
+    /// of de/dt with weight 1/N over its 1 kHz updates); `None`: Table 2's plain PID.
+    pub classical_derivative_filter: Option<u32>,
     /// The supervisor every policy slot passes (none without a classical partner).
     pub supervisor: Option<SafetySupervisor>,
 }
@@ -40,6 +43,7 @@ impl ResolvedRun {
             dt_s: DT,
             torque_scale: r.torque_scale,
             controller: r.controller,
+            classical_derivative_filter: r.classical_derivative_filter,
             supervisor: r.supervisor(),
         }
     }

@@ -390,6 +390,15 @@ fn check_config(c: &RunConfig, l: &Limits) -> Result<(), SpecError> {
         ro,
         "classical_clamp must be positive",
     )?;
+    check(
+        r.classical_derivative_filter
+            .is_none_or(|n| (1..=l.max_history as u32).contains(&n)),
+        ro,
+        format!(
+            "classical_derivative_filter must be 1..={} controller updates",
+            l.max_history
+        ),
+    )?;
     let s = &c.sac;
     for (name, widths) in [
         ("actor_hidden", &s.actor_hidden),
@@ -561,5 +570,21 @@ mod tests {
         let e = s.resolve(&Limits::default()).unwrap_err();
         assert_eq!(e.field, "config_toml [rollout]", "{e}");
         assert!(e.to_string().contains("angle_filter_slots"), "{e}");
+    }
+
+    /// The partner's derivative filter reaches the host contract; 0 updates (or more than the
+    /// history limit) is refused naming the setting.
+    #[test]
+    fn the_partner_derivative_filter_reaches_the_host() {
+        let mut s = spec("", "");
+        s.config_toml = "[rollout]\nclassical_derivative_filter = 3\n".into();
+        let r = s.resolve(&Limits::default()).unwrap();
+        assert_eq!(r.host_contract().classical_derivative_filter, Some(3));
+        for bad in [0, 65] {
+            s.config_toml = format!("[rollout]\nclassical_derivative_filter = {bad}\n");
+            let e = s.resolve(&Limits::default()).unwrap_err();
+            assert_eq!(e.field, "config_toml [rollout]", "{e}");
+            assert!(e.to_string().contains("classical_derivative_filter"), "{e}");
+        }
     }
 }

@@ -27,16 +27,37 @@ pub struct BenchScore {
     pub policy: EpisodeSummary,
     pub pid_1000hz: EpisodeSummary,
     pub pid_2000hz: EpisodeSummary,
+    /// The 1000 Hz PID alone with the run's partner's derivative filter, when the run has one
+    /// (`[rollout] classical_derivative_filter`): what the filter alone does for the PID. The
+    /// improvement stays measured against the paper's `pid_1000hz`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub pid_1000hz_filtered: Option<EpisodeSummary>,
 }
 
 impl BenchScore {
     /// 1 − policy / PID 1000 Hz, in percent (how Table 3's improvement is stated); none if either
-    /// has no score.
+    /// has no score — in particular when the PID alone passed 90° on this bench (see
+    /// [`BenchScore::pid_1000hz_damaged`]).
     pub fn improvement_pct(&self) -> Option<f64> {
-        match (self.policy.avg_reward, self.pid_1000hz.avg_reward) {
-            (Some(p), Some(b)) if b > 0.0 => Some(100.0 * (1.0 - p / b)),
-            _ => None,
-        }
+        improvement(&self.policy, &self.pid_1000hz)
+    }
+
+    /// 1 − policy / PID 2000 Hz, in percent (Table 3's second comparison).
+    pub fn improvement_vs_2000hz_pct(&self) -> Option<f64> {
+        improvement(&self.policy, &self.pid_2000hz)
+    }
+
+    /// The 1000 Hz PID alone damaged this bench (passed 90° before the scoring window ended), so
+    /// there is no improvement to state: the policy flew a bench its baseline breaks.
+    pub fn pid_1000hz_damaged(&self) -> bool {
+        self.pid_1000hz.terminated
+    }
+}
+
+fn improvement(policy: &EpisodeSummary, baseline: &EpisodeSummary) -> Option<f64> {
+    match (policy.avg_reward, baseline.avg_reward) {
+        (Some(p), Some(b)) if b > 0.0 => Some(100.0 * (1.0 - p / b)),
+        _ => None,
     }
 }
 
@@ -62,16 +83,18 @@ pub fn score_on_benches(
         .into_par_iter()
         .map(|index| {
             let realism = dist.draw(seed, index);
-            let classical = |rate| {
+            let classical = |rate, filter| {
                 classical_episode(
                     &run.condition,
                     &run.params,
                     &realism,
                     ControllerKind::Pid,
                     rate,
+                    filter,
                     steps,
                 )
             };
+            let filter = run.config.rollout.classical_derivative_filter;
             Ok(BenchScore {
                 index,
                 policy: evaluate(
@@ -82,8 +105,12 @@ pub fn score_on_benches(
                     &realism,
                     steps,
                 )?,
-                pid_1000hz: classical(ClassicalRate::Hz1000)?,
-                pid_2000hz: classical(ClassicalRate::Hz2000)?,
+                pid_1000hz: classical(ClassicalRate::Hz1000, None)?,
+                pid_2000hz: classical(ClassicalRate::Hz2000, None)?,
+                pid_1000hz_filtered: match filter {
+                    Some(_) => Some(classical(ClassicalRate::Hz1000, filter)?),
+                    None => None,
+                },
                 factors: realism.perturbation_factors(),
                 realism,
             })

@@ -73,6 +73,10 @@ pub struct RolloutConfig {
     pub supervisor_horizon_ms: f64,
     /// Torque clamp on the classical controller's output, N·m.
     pub classical_clamp: Option<f64>,
+    /// The classical partner's derivative filter (`concerto_control::Pid::with_derivative_filter`):
+    /// its D term acts on an exponential average of de/dt with weight 1/N over its own updates
+    /// (one per 1 ms). Absent: Table 2's PID as the paper runs it (docs/robustness.md).
+    pub classical_derivative_filter: Option<u32>,
 }
 
 impl Default for RolloutConfig {
@@ -86,6 +90,7 @@ impl Default for RolloutConfig {
             supervisor_deg: Some(60.0),
             supervisor_horizon_ms: 2.0,
             classical_clamp: None,
+            classical_derivative_filter: None,
         }
     }
 }

@@ -74,7 +74,8 @@ pub fn build_loop(
     let reference = Reference::new(condition);
     let (schedule, classical, supervisor) = match cfg.controller.kind() {
         Some(kind) => {
-            let pid = Pid::new(kind.default_gains(), 2.0 * DT, cfg.classical_clamp)?;
+            let pid = Pid::new(kind.default_gains(), 2.0 * DT, cfg.classical_clamp)?
+                .with_derivative_filter(cfg.classical_derivative_filter)?;
             (Schedule::Interleaved, Some(pid), cfg.supervisor())
         }
         None => (Schedule::PolicyOnly, None, None),

@@ -50,7 +50,7 @@ pub fn rows(params: &PlantParams, steps: u64) -> Result<Vec<Row>> {
         .into_par_iter()
         .map(|(c, kind, rate)| {
             let condition = c.condition().expect("Table 1 condition");
-            let s = classical_episode(&condition, params, &realism, kind, rate, steps)?;
+            let s = classical_episode(&condition, params, &realism, kind, rate, None, steps)?;
             Ok(Row {
                 condition: c.to_string(),
                 controller: kind,

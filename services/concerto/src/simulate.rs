@@ -30,6 +30,10 @@ pub struct SimulateArgs {
     /// 1000: update on even slots, zero torque on odd slots; 2000: update every slot.
     #[arg(long, default_value_t = 1000)]
     pub rate: u32,
+    /// Low-pass the classical controller's derivative term over N of its updates (weight 1/N;
+    /// docs/bench-host.md §2). Without --policy only: a flown policy's partner is its run's.
+    #[arg(long, value_name = "N", conflicts_with = "policy")]
+    pub derivative_filter: Option<u32>,
     /// Number of 0.5 ms steps.
     #[arg(long, default_value_t = 4000)]
     pub steps: u64,
@@ -119,9 +123,8 @@ pub fn run(a: SimulateArgs) -> Result<()> {
                 &realism,
                 &condition,
                 a.controller,
-                None,
                 rate,
-                None,
+                a.derivative_filter,
             )?;
             Flight::new(cl, cfg.layout(), cfg.torque_scale, None)
         }

@@ -9,6 +9,18 @@ fn concerto(args: &[&str]) -> std::process::Output {
         .expect("run concerto")
 }
 
+/// `concerto ARGS` that must succeed (its stderr is the failure message).
+fn concerto_ok(args: &[&str]) -> std::process::Output {
+    let out = concerto(args);
+    assert!(
+        out.status.success(),
+        "concerto {}: {}",
+        args.join(" "),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
 #[test]
 fn baseline_reproduces_the_spec_table_to_three_digits() {
     let out = concerto(&["baseline", "--json"]);
@@ -51,7 +63,7 @@ fn baseline_reproduces_the_spec_table_to_three_digits() {
 fn trace_rows_parse_back_to_the_printed_floats() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("t.csv");
-    let out = concerto(&[
+    concerto_ok(&[
         "simulate",
         "--condition",
         "20hz-standard",
@@ -61,11 +73,6 @@ fn trace_rows_parse_back_to_the_printed_floats() {
         path.to_str().unwrap(),
         "--json",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
     let text = std::fs::read_to_string(&path).unwrap();
     let mut lines = text.lines();
     let header = lines.next().unwrap();
@@ -321,4 +328,60 @@ fn randomised_workers_and_a_reproducible_evaluation() {
     ]);
     assert!(!e.status.success());
     assert!(String::from_utf8_lossy(&e.stderr).contains("missing.toml"));
+}
+
+/// On benches where the 1000 Hz PID alone passes 90° (60 Hz with a torque limit and a slot of
+/// delay), the evaluation says so instead of silently scoring fewer benches: the bench's PID cost
+/// is "damaged", no improvement is stated there, and the summary counts both.
+#[test]
+fn evaluate_counts_the_benches_the_pid_alone_damages() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run60");
+    concerto_ok(&[
+        "train",
+        "--condition",
+        "60hz-standard",
+        "--steps",
+        "2000",
+        "--out",
+        run.to_str().unwrap(),
+        "--json",
+    ]);
+    let realism = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../deploy/realism/imperfect-bench.toml"
+    );
+    let args = [
+        "policy",
+        "evaluate",
+        run.to_str().unwrap(),
+        "--realism",
+        realism,
+        "--benches",
+        "4",
+        "--steps",
+        "1500",
+        "--seed",
+        "1000",
+    ];
+    let json = concerto_ok(&[&args[..], &["--json"]].concat());
+    let v: serde_json::Value = serde_json::from_slice(&json.stdout).unwrap();
+    let b = v["benches"].as_array().unwrap();
+    let damaged = b
+        .iter()
+        .filter(|x| x["pid_1000hz"]["terminated"].as_bool().unwrap())
+        .count() as u64;
+    assert!(damaged >= 1, "this draw has PID-damaged benches: {v}");
+    let s = &v["summary"];
+    assert_eq!(s["pid_1000hz_damage_events"].as_u64(), Some(damaged));
+    assert_eq!(s["scored_benches"].as_u64(), Some(4 - damaged));
+    assert_eq!(s["damage_events"], 0, "the interleaved loop flies them all");
+    assert!(s["worst_improvement_vs_2000hz_pct"].as_f64().is_some());
+    let table = concerto_ok(&args);
+    let text = String::from_utf8_lossy(&table.stdout);
+    assert!(text.contains("damaged"), "{text}");
+    assert!(
+        text.contains(&format!("the PID alone damaged {damaged}")),
+        "{text}"
+    );
 }

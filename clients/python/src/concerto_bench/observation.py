@@ -49,6 +49,9 @@ class ObservationSpec:
     #: N of the angle filter (docs/bench-host.md §3): the angle history keeps φ_ref − Ê, Ê an
     #: exponential average of the tracking error with weight 1/N. ``None``: raw angles.
     angle_filter_slots: Optional[int] = None
+    #: N of the classical partner's derivative filter (docs/bench-host.md §2): the host's PID
+    #: acts with D on d ← d + (dE/dt − d)/N. ``None``: Table 2's plain PID.
+    classical_derivative_filter: Optional[int] = None
 
     @property
     def obs_dim(self) -> int:
@@ -85,6 +88,10 @@ class ObservationSpec:
             problems.append(f"n_ref {self.n_ref} and m_hist {self.m_hist} must be >= 1")
         if self.angle_filter_slots is not None and self.angle_filter_slots < 1:
             problems.append(f"angle_filter_slots {self.angle_filter_slots} must be >= 1")
+        if self.classical_derivative_filter is not None and self.classical_derivative_filter < 1:
+            problems.append(
+                f"classical_derivative_filter {self.classical_derivative_filter} must be >= 1"
+            )
         if problems:
             raise ProtocolError("unusable ObservationSpec: " + "; ".join(problems))
 
@@ -117,6 +124,11 @@ class ObservationSpec:
             angle_filter_slots=(
                 int(m.angle_filter_slots)  # type: ignore[attr-defined]
                 if m.HasField("angle_filter_slots")  # type: ignore[attr-defined]
+                else None
+            ),
+            classical_derivative_filter=(
+                int(m.classical_derivative_filter)  # type: ignore[attr-defined]
+                if m.HasField("classical_derivative_filter")  # type: ignore[attr-defined]
                 else None
             ),
         )

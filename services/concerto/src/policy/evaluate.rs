@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use clap::Args;
+use concerto_control::EpisodeSummary;
 use concerto_experiment::{BenchScore, Limits, RunSpec, parse_benches, score_on_benches};
 use concerto_plant::BenchDistribution;
 use plotters::prelude::*;
@@ -53,9 +54,20 @@ struct Summary {
     version: u64,
     benches: u64,
     seed: u64,
+    /// Over the `scored_benches` where both the policy and the 1000 Hz PID have a score.
     median_improvement_pct: Option<f64>,
     worst_improvement_pct: Option<f64>,
+    scored_benches: u64,
+    /// Benches the 1000 Hz PID alone damages (passes 90°): no improvement is stated there.
+    pid_1000hz_damage_events: u64,
+    /// Over the 2000 Hz PID (Table 3's second comparison), on the benches where both score.
+    median_improvement_vs_2000hz_pct: Option<f64>,
+    worst_improvement_vs_2000hz_pct: Option<f64>,
     median_cost: [Option<f64>; 3],
+    /// The median cost of the 1000 Hz PID alone with the run's partner derivative filter, when
+    /// the run has one (the improvement stays against the plain PID).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    median_cost_pid_1000hz_filtered: Option<f64>,
     damage_events: u64,
     peak_abs_error_deg: f64,
 }
@@ -78,6 +90,10 @@ fn summarise(version: u64, seed: u64, scores: &[BenchScore]) -> Summary {
         .iter()
         .filter_map(BenchScore::improvement_pct)
         .collect();
+    let imp2000: Vec<f64> = scores
+        .iter()
+        .filter_map(BenchScore::improvement_vs_2000hz_pct)
+        .collect();
     let costs = |f: fn(&BenchScore) -> Option<f64>| median(scores.iter().filter_map(f).collect());
     Summary {
         version,
@@ -85,11 +101,18 @@ fn summarise(version: u64, seed: u64, scores: &[BenchScore]) -> Summary {
         seed,
         median_improvement_pct: median(imp.clone()),
         worst_improvement_pct: imp.iter().copied().reduce(f64::min),
+        scored_benches: imp.len() as u64,
+        pid_1000hz_damage_events: scores.iter().filter(|s| s.pid_1000hz_damaged()).count() as u64,
+        median_improvement_vs_2000hz_pct: median(imp2000.clone()),
+        worst_improvement_vs_2000hz_pct: imp2000.iter().copied().reduce(f64::min),
         median_cost: [
             costs(|s| s.policy.avg_reward),
             costs(|s| s.pid_1000hz.avg_reward),
             costs(|s| s.pid_2000hz.avg_reward),
         ],
+        median_cost_pid_1000hz_filtered: costs(|s| {
+            s.pid_1000hz_filtered.as_ref().and_then(|p| p.avg_reward)
+        }),
         damage_events: scores.iter().filter(|s| s.policy.terminated).count() as u64,
         peak_abs_error_deg: scores
             .iter()
@@ -126,6 +149,15 @@ fn cost(v: Option<f64>) -> String {
     v.map_or("-".into(), |x| format!("{x:.5}"))
 }
 
+/// An episode's cost, or why it has none.
+fn scored(e: &EpisodeSummary) -> String {
+    if e.terminated {
+        "damaged".into()
+    } else {
+        cost(e.avg_reward)
+    }
+}
+
 fn print_table(scores: &[BenchScore], s: &Summary) {
     println!(
         "{:>5} {:>9} {:>5} {:>7} {:>10} {:>10} {:>10} {:>8} {:>8}",
@@ -148,9 +180,9 @@ fn print_table(scores: &[BenchScore], s: &Summary) {
             b.realism
                 .torque_limit
                 .map_or("-".into(), |l| format!("{l:.3}")),
-            cost(b.policy.avg_reward),
-            cost(b.pid_1000hz.avg_reward),
-            cost(b.pid_2000hz.avg_reward),
+            scored(&b.policy),
+            scored(&b.pid_1000hz),
+            scored(&b.pid_2000hz),
             b.improvement_pct()
                 .map_or("-".into(), |p| format!("{p:.1}%")),
             b.policy.peak_abs_error_deg
@@ -170,45 +202,47 @@ fn print_table(scores: &[BenchScore], s: &Summary) {
     }
     let pct = |v: Option<f64>| v.map_or("-".into(), |p| format!("{p:.1} %"));
     println!(
-        "version {} on {} benches (seed {}): improvement over the 1000 Hz PID median {}, worst {}; median cost policy {} / PID 1000 {} / PID 2000 {}; damage events {}; peak |E| {:.1}°",
+        "version {} on {} benches (seed {}): improvement over the 1000 Hz PID median {}, worst {} (on {} benches; the PID alone damaged {}); over the 2000 Hz PID median {}, worst {}; median cost policy {} / PID 1000 {} / PID 2000 {}; damage events {}; peak |E| {:.1}°",
         s.version,
         s.benches,
         s.seed,
         pct(s.median_improvement_pct),
         pct(s.worst_improvement_pct),
+        s.scored_benches,
+        s.pid_1000hz_damage_events,
+        pct(s.median_improvement_vs_2000hz_pct),
+        pct(s.worst_improvement_vs_2000hz_pct),
         cost(s.median_cost[0]),
         cost(s.median_cost[1]),
         cost(s.median_cost[2]),
         s.damage_events,
         s.peak_abs_error_deg
     );
+    if let Some(c) = s.median_cost_pid_1000hz_filtered {
+        println!(
+            "the 1000 Hz PID alone with this run's partner derivative filter: median cost {}",
+            cost(Some(c))
+        );
+    }
 }
 
 /// Cost per bench (log scale) for each controller, one column of dots each, the median marked.
 fn plot(scores: &[BenchScore], path: &Path, font: &Path, title: &str) -> Result<()> {
     crate::report::register_font(font)?;
-    let series: [(&str, Vec<f64>, RGBColor); 3] = [
-        (
-            "policy",
-            scores.iter().filter_map(|s| s.policy.avg_reward).collect(),
-            RGBColor(31, 119, 180),
-        ),
-        (
-            "PID 1000 Hz",
-            scores
-                .iter()
-                .filter_map(|s| s.pid_1000hz.avg_reward)
-                .collect(),
-            RGBColor(214, 39, 40),
-        ),
-        (
-            "PID 2000 Hz",
-            scores
-                .iter()
-                .filter_map(|s| s.pid_2000hz.avg_reward)
-                .collect(),
-            RGBColor(255, 127, 14),
-        ),
+    // A controller that damaged a bench has no cost there: its column says how many it lost.
+    let column = |name: &str, pick: fn(&BenchScore) -> &EpisodeSummary, color| {
+        let damaged = scores.iter().filter(|s| pick(s).terminated).count();
+        let label = match damaged {
+            0 => name.to_string(),
+            n => format!("{name} ({n} damaged)"),
+        };
+        let costs: Vec<f64> = scores.iter().filter_map(|s| pick(s).avg_reward).collect();
+        (label, costs, color)
+    };
+    let series: [(String, Vec<f64>, RGBColor); 3] = [
+        column("policy", |s| &s.policy, RGBColor(31, 119, 180)),
+        column("PID 1000 Hz", |s| &s.pid_1000hz, RGBColor(214, 39, 40)),
+        column("PID 2000 Hz", |s| &s.pid_2000hz, RGBColor(255, 127, 14)),
     ];
     let all = series
         .iter()
@@ -237,7 +271,7 @@ fn plot(scores: &[BenchScore], path: &Path, font: &Path, title: &str) -> Result<
         .x_labels(3)
         .x_label_formatter(&|x| {
             let i = x.round() as usize;
-            series.get(i).map_or(String::new(), |s| s.0.to_string())
+            series.get(i).map_or(String::new(), |s| s.0.clone())
         })
         .y_labels(12)
         .y_label_formatter(&|v| three_significant(*v))

@@ -117,6 +117,7 @@ pub fn observation_proto(h: &concerto_experiment::HostContract) -> v1::Observati
         supervisor_kp: sup.map_or(0.0, |s| s.brake_p),
         supervisor_kd: sup.map_or(0.0, |s| s.brake_d),
         angle_filter_slots: h.layout.angle_filter_slots,
+        classical_derivative_filter: h.classical_derivative_filter,
     }
 }
 
