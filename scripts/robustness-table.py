@@ -19,6 +19,7 @@ LABELS = {
     "dr": "randomised (8 workers)",
     "drf": "randomised + angle filter (8 workers)",
     "drw": "randomised, σ = 0.15 (8 workers)",
+    "dri": "randomised, σ = 0.15, ¼ ideal (8 workers)",
     "nom": "nominal (1 worker)",
 }
 PID_NOMINAL = {}  # condition -> 1000 Hz PID cost on the ideal bench (from the nominal evaluations)

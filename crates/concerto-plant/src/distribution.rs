@@ -87,6 +87,10 @@ pub struct BenchDistribution {
     /// absent = one bench for the whole run. An interleaved episode almost never ends by itself
     /// (0 terminations in docs/robustness.md's runs), so the schedule counts env steps, not episodes.
     pub redraw_every_steps: Option<u64>,
+    /// The share of draws that are the ideal bench (no noise, delay or limit, the nominal
+    /// parameters): with it, randomised training keeps flying the bench it is also scored on.
+    /// Absent = 0, and the draws are exactly those of a distribution without the key.
+    pub ideal_share: Option<f64>,
 }
 
 /// The shortest redraw period: the 2000-step running average of eq (99) needs a whole window.
@@ -127,13 +131,23 @@ impl BenchDistribution {
                 "must be at least 2000 env steps (the running average's window)",
             ));
         }
+        if let Some(p) = self.ideal_share
+            && !(0.0..=1.0).contains(&p)
+        {
+            return Err(PlantError::invalid(
+                "ideal_share",
+                p,
+                "must be a share of draws in [0, 1]",
+            ));
+        }
         // The σs are checked by the BenchRealism every draw produces.
         self.draw(0, 0).validate()
     }
 
     /// True when every draw is the ideal bench.
     pub fn is_ideal(&self) -> bool {
-        self.angle_noise_deg.is_none_or(|r| r.hi == 0.0)
+        self.ideal_share == Some(1.0)
+            || self.angle_noise_deg.is_none_or(|r| r.hi == 0.0)
             && self.actuation_delay_steps.is_none_or(|[_, hi]| hi == 0)
             && self.torque_limit.is_none()
             && self.perturb.is_empty()
@@ -156,6 +170,16 @@ impl BenchDistribution {
     fn draw_from(&self, stream: u64) -> BenchRealism {
         let mut rng = StdRng::seed_from_u64(stream);
         let realism_seed = rng.random();
+        // Only a distribution with an ideal share spends a draw on it, so the others' benches
+        // stay what they were.
+        if let Some(p) = self.ideal_share
+            && rng.random::<f64>() < p
+        {
+            return BenchRealism {
+                seed: realism_seed,
+                ..BenchRealism::default()
+            };
+        }
         BenchRealism {
             seed: realism_seed,
             angle_noise_deg: self.angle_noise_deg.map_or(0.0, |r| r.draw(&mut rng)),
@@ -269,6 +293,33 @@ mod tests {
         assert!((0..64).all(|i| d.draw(7, i) != second));
     }
 
+    /// An ideal share turns that share of draws into the ideal bench and leaves the rest in the
+    /// ranges; a share of 0 draws other benches than no share (it spends a draw), 1 only ideal ones.
+    #[test]
+    fn an_ideal_share_mixes_in_the_ideal_bench() {
+        let mut d = BenchDistribution::from_toml(MIX).unwrap();
+        let plain: Vec<BenchRealism> = (0..400).map(|i| d.draw(7, i)).collect();
+        d.ideal_share = Some(0.25);
+        let ideal = (0..400)
+            .map(|i| d.draw(7, i))
+            .filter(|b| {
+                let is = b.angle_noise_deg == 0.0
+                    && b.actuation_delay_steps == 0
+                    && b.torque_limit.is_none()
+                    && b.perturb.is_empty();
+                assert!(is || b.torque_limit == Some(0.5), "{b:?}");
+                is
+            })
+            .count();
+        assert!((70..=130).contains(&ideal), "{ideal} of 400 ideal");
+        assert_eq!(d.draw(7, 3), d.draw(7, 3));
+        d.ideal_share = None;
+        assert_eq!((0..400).map(|i| d.draw(7, i)).collect::<Vec<_>>(), plain);
+        d.ideal_share = Some(1.0);
+        assert!(d.is_ideal());
+        assert!((0..50).all(|i| d.draw(7, i).perturb.is_empty()));
+    }
+
     #[test]
     fn bad_distributions_say_what_is_wrong() {
         for (text, needle) in [
@@ -279,6 +330,7 @@ mod tests {
             ("[perturb]\nmu = -0.1", "perturb.mu"),
             ("noise = 1", "unknown field"),
             ("redraw_every_steps = 100", "redraw_every_steps"),
+            ("ideal_share = 1.5", "ideal_share"),
         ] {
             let e = BenchDistribution::from_toml(text).unwrap_err();
             assert!(e.contains(needle), "{text}: {e}");
