@@ -146,11 +146,11 @@ impl BenchDistribution {
 
     /// True when every draw is the ideal bench.
     pub fn is_ideal(&self) -> bool {
-        self.ideal_share == Some(1.0)
-            || self.angle_noise_deg.is_none_or(|r| r.hi == 0.0)
+        let no_imperfection = self.angle_noise_deg.is_none_or(|r| r.hi == 0.0)
             && self.actuation_delay_steps.is_none_or(|[_, hi]| hi == 0)
             && self.torque_limit.is_none()
-            && self.perturb.is_empty()
+            && self.perturb.is_empty();
+        no_imperfection || self.ideal_share == Some(1.0)
     }
 
     /// The bench of `identity` under `seed`.
