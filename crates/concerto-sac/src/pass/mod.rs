@@ -9,6 +9,7 @@
 
 pub(crate) mod concerto;
 pub(crate) mod mlp;
+pub(crate) mod smooth;
 pub(crate) mod squash;
 pub(crate) mod stack;
 
