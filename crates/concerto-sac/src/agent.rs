@@ -19,8 +19,6 @@ pub struct UpdateStats {
     pub critic_loss: f32,
     /// `J_π = E[α log π(ã|s) − min_j Q_j(s, ã)]`.
     pub actor_loss: f32,
-    /// The spatial smoothness penalty `L_S` added to `J_π` (0 when `smooth_weight` is 0).
-    pub smooth_loss: f32,
     /// Temperature α used in this update (before its own step).
     pub alpha: f32,
     /// Entropy estimate `−E[log π(ã|s)]` over the minibatch.

@@ -72,13 +72,6 @@ pub struct SacConfig {
     pub log_std_max: f64,
     /// Actor network kind.
     pub actor: ActorKind,
-    /// Weight λ_S of the spatial smoothness penalty added to the actor loss (beyond the paper;
-    /// CAPS, `pass/smooth.rs`): how much the deterministic action may move when the measured
-    /// angles carry sensor noise. 0 (the default) leaves SAC's update exactly as it was.
-    pub smooth_weight: f64,
-    /// σ of that penalty's perturbation of the measured angles, in observation units (angle ÷
-    /// the wing's amplitude: 0.2° of noise on a 60° amplitude is 0.0033).
-    pub smooth_sigma: f64,
     /// Seed of every random stream (weight init, replay sampling, policy noise).
     pub seed: u64,
 }
@@ -116,8 +109,6 @@ impl Default for SacConfig {
             log_std_min: -5.0,
             log_std_max: 2.0,
             actor: ActorKind::Concerto,
-            smooth_weight: 0.0,
-            smooth_sigma: 0.0,
             seed: 0,
         }
     }
@@ -158,8 +149,6 @@ impl SacConfig {
             self.log_std_min,
             self.log_std_max,
             self.adam_eps,
-            self.smooth_weight,
-            self.smooth_sigma,
         ];
         if finite.iter().any(|x| !x.is_finite()) {
             return bad("all numeric hyper-parameters must be finite");
@@ -196,14 +185,6 @@ impl SacConfig {
         }
         if self.concerto_hidden == 0 {
             return bad("concerto_hidden must be >= 1");
-        }
-        if self.smooth_weight < 0.0 || self.smooth_sigma < 0.0 {
-            return bad("smooth_weight and smooth_sigma must be >= 0");
-        }
-        if self.smooth_weight > 0.0 && self.smooth_sigma == 0.0 {
-            return bad(
-                "smooth_weight > 0 needs smooth_sigma > 0 (the perturbation of the measured angles)",
-            );
         }
         Ok(())
     }
@@ -267,20 +248,5 @@ mod tests {
         );
         let d = SacConfig::default();
         assert!((d.terminal_penalty + 157.079_632_679).abs() < 1e-6);
-    }
-
-    #[test]
-    fn the_smoothness_penalty_needs_a_perturbation() {
-        let with = |w: f64, s: f64| SacConfig {
-            smooth_weight: w,
-            smooth_sigma: s,
-            ..SacConfig::default()
-        };
-        with(0.5, 0.005).validate().unwrap();
-        with(0.0, 0.0).validate().unwrap();
-        let err = with(0.5, 0.0).validate().unwrap_err().to_string();
-        assert!(err.contains("smooth_sigma"), "{err}");
-        assert!(with(-1.0, 0.005).validate().is_err());
-        assert!(with(f64::NAN, 0.005).validate().is_err());
     }
 }

@@ -11,7 +11,6 @@ use rand_distr::StandardNormal;
 use crate::actor::{Actor, Noise};
 use crate::critic::{TwinCritic, init_critic};
 use crate::flat::{grads_flat, load_flat, to_flat};
-use crate::pass::smooth::Smoothing;
 use crate::pass::stack::{CriticShape, stack_actor};
 use crate::update::{Dims, actor_gradients, critic_gradients, twin_input};
 use crate::*;
@@ -84,7 +83,7 @@ fn written_out_gradients_match_autodiff() {
         let actor = stack_actor(&spec, &actor_w, &plain);
         let eps_refs: Vec<&[f32]> = eps.iter().map(Vec::as_slice).collect();
         let ap = actor_gradients(
-            &spec, &actor, &stacked, &obs, &eps_refs, &alpha, None, &dims, &plain,
+            &spec, &actor, &stacked, &obs, &eps_refs, &alpha, &dims, &plain,
         )
         .unwrap();
 
@@ -127,94 +126,9 @@ fn written_out_gradients_match_autodiff() {
     }
 }
 
-/// The actor gradient with the spatial smoothness penalty (`pass/smooth.rs`) against autodiff of
-/// `J_π + λ_S E[Σ_k (tanh μ_k(s) − tanh μ_k(s + δ))²]`, for an agent with the penalty on beside
-/// one with it off (which must get exactly its plain SAC gradient).
-#[test]
-fn smoothness_gradient_matches_autodiff() {
-    let layout = ObsLayout::new(2, 3);
-    let (od, ad, b) = (layout.obs_dim(), 4, 16);
-    let plain = Device::flex();
-    let ad_dev = plain.clone().autodiff();
-    for kind in [ActorKind::Mlp, ActorKind::Concerto] {
-        let cfg = SacConfig {
-            actor: kind,
-            critic_hidden: vec![12],
-            ..SacConfig::default()
-        };
-        let spec = cfg.actor_spec(layout, ad);
-        let shape = CriticShape::new(od + ad, &cfg.critic_hidden);
-        let mut rng = StdRng::seed_from_u64(21);
-        let critics: Vec<Vec<f32>> = (0..2)
-            .map(|_| init_critic(od + ad, &cfg.critic_hidden, &mut rng))
-            .collect();
-        let actors: Vec<Vec<f32>> = (0..2).map(|_| spec.init_weights(&mut rng)).collect();
-        let obs = uniform(&mut rng, 2 * b * od);
-        let eps: Vec<Vec<f32>> = (0..2)
-            .map(|_| (0..b * ad).map(|_| rng.sample(StandardNormal)).collect())
-            .collect();
-        let delta: Vec<f32> = (0..b * od)
-            .map(|_| 0.3 * rng.sample::<f32, _>(StandardNormal))
-            .collect();
-        let (alpha, weight) = ([0.1f32, 0.1], [0.7f32, 0.0]);
-        let dims = Dims { b, od, ad };
-        let critic_w: Vec<&[f32]> = critics.iter().map(Vec::as_slice).collect();
-        let stacked = shape.stack(&critic_w, &plain);
-        let actor_w: Vec<&[f32]> = actors.iter().map(Vec::as_slice).collect();
-        let actor = stack_actor(&spec, &actor_w, &plain);
-        let eps_refs: Vec<&[f32]> = eps.iter().map(Vec::as_slice).collect();
-        let smoothing = Smoothing {
-            weight: weight.to_vec(),
-            delta: vec![delta.clone(), Vec::new()],
-        };
-        let run = |sm: Option<&Smoothing>| {
-            actor_gradients(
-                &spec, &actor, &stacked, &obs, &eps_refs, &alpha, sm, &dims, &plain,
-            )
-            .unwrap()
-        };
-        let (with, without) = (run(Some(&smoothing)), run(None));
-        assert_eq!(with.grads[1], without.grads[1], "{kind:?}: penalty off");
-        assert_eq!(with.smooth_loss[1], 0.0);
-        assert!(with.smooth_loss[0] > 0.0, "{kind:?}: the penalty is felt");
-        assert_ne!(with.grads[0], without.grads[0]);
-
-        let template = TwinCritic::new(od + ad, &cfg.critic_hidden, &mut rng, &ad_dev);
-        let o = t2(obs[..b * od].to_vec(), b, od, &ad_dev);
-        let o_p = o.clone() + t2(delta, b, od, &ad_dev);
-        let critic = load_flat(template, &critics[0]);
-        let net = Actor::from_flat(&spec, &actors[0], &ad_dev);
-        let (pi, logp) = net.sample(o.clone(), Noise::new(eps[0].clone(), b, ad, &ad_dev));
-        let q = critic.valid().min_q(o.clone(), pi);
-        let j_pi = (logp.mul_scalar(alpha[0]) - q).mean();
-        let l_s = (net.mean_action(o) - net.mean_action(o_p))
-            .square()
-            .sum_dim(1)
-            .mean()
-            .mul_scalar(weight[0]);
-        let l_s_v = l_s.clone().into_data().try_into_vec::<f32>().unwrap()[0];
-        assert!(
-            (l_s_v - with.smooth_loss[0]).abs() <= 1e-4 * l_s_v.abs(),
-            "{kind:?}: L_S {} against autodiff {l_s_v}",
-            with.smooth_loss[0]
-        );
-        close(
-            "actor grad with L_S",
-            &with.grads[0],
-            &grads_flat(&net, &(j_pi + l_s).backward()).unwrap(),
-        );
-    }
-}
-
 fn agent(kind: ActorKind, seed: u64, lr_actor: f64) -> Sac {
-    agent_smoothed(kind, seed, lr_actor, 0.0)
-}
-
-fn agent_smoothed(kind: ActorKind, seed: u64, lr_actor: f64, smooth_weight: f64) -> Sac {
     let cfg = SacConfig {
         actor: kind,
-        smooth_weight,
-        smooth_sigma: 0.05,
         batch_size: 32,
         learning_starts: 64,
         replay_capacity: 1000,
@@ -234,8 +148,8 @@ fn agent_smoothed(kind: ActorKind, seed: u64, lr_actor: f64, smooth_weight: f64)
     sac
 }
 
-/// Three experiments (different seeds, replay and learning rates, one with the smoothness
-/// penalty) updated as one group give exactly, bit for bit, what each gives alone.
+/// Three experiments (different seeds, replay and learning rates) updated as one group give
+/// exactly, bit for bit, what each gives alone.
 #[test]
 fn group_update_equals_solo() {
     for kind in [ActorKind::Mlp, ActorKind::Concerto] {
@@ -243,7 +157,7 @@ fn group_update_equals_solo() {
             [
                 agent(kind, 1, 3e-4),
                 agent(kind, 2, 1e-3),
-                agent_smoothed(kind, 3, 3e-4, 0.5),
+                agent(kind, 3, 3e-4),
             ]
         };
         let mut solo = make();

@@ -10,7 +10,6 @@ use rand_distr::StandardNormal;
 
 use crate::agent::{Sac, UpdateStats};
 use crate::pass::mlp::StackedMlp;
-use crate::pass::smooth::{Smoothing, spatial_smoothness};
 use crate::pass::squash::{LogStdRange, Squashed, squash, squash_backward};
 use crate::pass::stack::{CriticShape, stack_actor, tensor3, unstack_actor};
 use crate::pass::{ActorNet, host};
@@ -59,23 +58,6 @@ struct Draw {
     alpha: f32,
     /// `γ (1 − d)` per row.
     not_done_gamma: Vec<f32>,
-    /// The smoothness penalty's perturbation of the measured angles (`pass/smooth.rs`), drawn
-    /// after everything else so that an agent without the penalty draws what it always drew.
-    smooth_delta: Vec<f32>,
-}
-
-/// `δ [B, obs]`: σ ε on the measured-angle entries of each row, zero elsewhere.
-fn measured_angle_noise(rng: &mut impl Rng, s: &Sac, rows: usize) -> Vec<f32> {
-    let sigma = s.cfg.smooth_sigma as f32;
-    let layout = s.spec.layout;
-    let (from, to) = (layout.meas_offset(), layout.torque_offset());
-    let mut delta = vec![0.0f32; rows * s.obs_dim];
-    for row in delta.chunks_exact_mut(s.obs_dim) {
-        for x in &mut row[from..to] {
-            *x = sigma * rng.sample::<f32, _>(StandardNormal);
-        }
-    }
-    delta
 }
 
 /// One gradient step for each agent of `group` (all ready, all of one shape: checked by the
@@ -100,18 +82,12 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
             s.replay.sample_into(b, &mut rng, &mut s.batch);
             let eps_next = normals(&mut rng, b * ad);
             let eps_pi = normals(&mut rng, b * ad);
-            let smooth_delta = if s.cfg.smooth_weight > 0.0 {
-                measured_angle_noise(&mut rng, s, b)
-            } else {
-                Vec::new()
-            };
             let gamma = s.cfg.gamma as f32;
             Draw {
                 eps_next,
                 eps_pi,
                 alpha: s.log_alpha[0].exp(),
                 not_done_gamma: s.batch.done.iter().map(|d| gamma * (1.0 - d)).collect(),
-                smooth_delta,
             }
         })
         .collect();
@@ -173,29 +149,13 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
     }
 
     // 3. Actor loss J_π(φ) = E[α log π_φ(ã|s) − min_j Q_θj(s, ã)], ã = tanh(μ + σ ε), through the
-    //    just-updated critics held constant, plus the spatial smoothness penalty L_S if asked
-    //    (`pass/smooth.rs`); one optimiser step on φ per agent.
+    //    just-updated critics held constant; one optimiser step on φ per agent.
     let critic_w: Vec<&[f32]> = group.iter().map(|s| s.critic_w.as_slice()).collect();
     let critic = critic_shape.stack(&critic_w, &device);
     let eps_pi: Vec<&[f32]> = draws.iter().map(|d| d.eps_pi.as_slice()).collect();
     let alphas: Vec<f32> = draws.iter().map(|d| d.alpha).collect();
-    let smoothing = group
-        .iter()
-        .any(|s| s.cfg.smooth_weight > 0.0)
-        .then(|| Smoothing {
-            weight: group.iter().map(|s| s.cfg.smooth_weight as f32).collect(),
-            delta: draws.iter().map(|d| d.smooth_delta.clone()).collect(),
-        });
     let ap = actor_gradients(
-        &spec,
-        &actor,
-        &critic,
-        &obs,
-        &eps_pi,
-        &alphas,
-        smoothing.as_ref(),
-        &dims,
-        &device,
+        &spec, &actor, &critic, &obs, &eps_pi, &alphas, &dims, &device,
     )?;
 
     for (k, s) in group.iter_mut().enumerate() {
@@ -225,7 +185,6 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
             Ok(UpdateStats {
                 critic_loss: critic_loss[k],
                 actor_loss: ap.loss[k],
-                smooth_loss: ap.smooth_loss[k],
                 alpha,
                 entropy: -mean_logp,
                 q_mean: ap.q_mean[k],
@@ -283,18 +242,15 @@ pub(crate) struct ActorPass {
     pub(crate) q_mean: Vec<f32>,
     /// The reparameterised samples `ã` with their `log π`.
     pub(crate) pi: Vec<Squashed>,
-    /// `∂(J_π + L_S)/∂φ` in the flat actor order.
+    /// `∂J_π/∂φ` in the flat actor order.
     pub(crate) grads: Vec<Vec<f32>>,
-    /// The smoothness penalty `L_S` (0 without it).
-    pub(crate) smooth_loss: Vec<f32>,
 }
 
 /// The actor loss and its gradient for every agent: `ã = tanh(μ + σ ε)` from the stacked actors
 /// on `obs` (`[E, B, obs]` row-major) with each agent's `ε`, scored by the stacked `critic`
 /// held constant. `∂J_π/∂ã` comes from the critic's backward pass into its action columns (the
 /// smaller twin takes the gradient of the min), then through the head (`squash.rs`) and the
-/// actor's backward pass. With `smoothing`, the spatial smoothness penalty's gradient is added
-/// (`pass/smooth.rs`).
+/// actor's backward pass.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn actor_gradients(
     spec: &ActorSpec,
@@ -303,7 +259,6 @@ pub(crate) fn actor_gradients(
     obs: &[f32],
     eps: &[&[f32]],
     alpha: &[f32],
-    smoothing: Option<&Smoothing>,
     dims: &Dims,
     device: &Device,
 ) -> Result<ActorPass, SacError> {
@@ -354,34 +309,11 @@ pub(crate) fn actor_gradients(
         let d_logp = alpha[k] / b as f32;
         d_out.extend(squash_backward(&pi[k], eps[k], &d_a, d_logp, ad, range));
     }
-    let smooth = smoothing
-        .map(|sm| spatial_smoothness(spec, actor, obs, &out, sm, dims, device))
-        .transpose()?;
-    if let (Some(sm), Some(on)) = (&smooth, smoothing) {
-        let per_agent = b * 2 * ad;
-        for (k, _) in on.weight.iter().enumerate().filter(|(_, w)| **w > 0.0) {
-            let span = k * per_agent..(k + 1) * per_agent;
-            for (d, s) in d_out[span.clone()].iter_mut().zip(&sm.d_out[span]) {
-                *d += s;
-            }
-        }
-    }
     let grads = actor.backward(&actor_tape, tensor3(d_out, [e, b, 2 * ad], device))?;
-    let mut grads = unstack_actor(spec, grads, e)?;
-    let mut smooth_loss = vec![0.0f32; e];
-    if let Some(sm) = smooth {
-        for (k, g_p) in sm.grads.iter().enumerate() {
-            for (g, p) in grads[k].iter_mut().zip(g_p) {
-                *g += p;
-            }
-            smooth_loss[k] = sm.loss[k];
-        }
-    }
     Ok(ActorPass {
         loss,
         q_mean,
         pi,
-        grads,
-        smooth_loss,
+        grads: unstack_actor(spec, grads, e)?,
     })
 }

@@ -9,7 +9,6 @@
 
 pub(crate) mod concerto;
 pub(crate) mod mlp;
-pub(crate) mod smooth;
 pub(crate) mod squash;
 pub(crate) mod stack;
 

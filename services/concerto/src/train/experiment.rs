@@ -146,7 +146,7 @@ impl Embedded {
         let mut csv = BufWriter::new(File::create(out.join("metrics.csv"))?);
         writeln!(
             csv,
-            "step,avg_reward,mean_abs_error_deg_1,mean_abs_error_deg_2,mean_abs_error_deg_3,mean_abs_error_deg_4,terminations,critic_loss,actor_loss,alpha,updates,policy_version,skipped_updates,supervisor_overrides,smooth_loss"
+            "step,avg_reward,mean_abs_error_deg_1,mean_abs_error_deg_2,mean_abs_error_deg_3,mean_abs_error_deg_4,terminations,critic_loss,actor_loss,alpha,updates,policy_version,skipped_updates,supervisor_overrides"
         )?;
         let mut term_log = BufWriter::new(File::create(out.join("terminations.csv"))?);
         writeln!(term_log, "env_step,worker")?;
@@ -290,7 +290,7 @@ impl Embedded {
         let f = |v: Option<f32>| v.map_or(String::new(), |x| x.to_string());
         writeln!(
             self.csv,
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             step + 1,
             agg.current_avg_reward.unwrap_or(f64::NAN),
             errors[0],
@@ -307,8 +307,7 @@ impl Embedded {
             self.benches
                 .iter()
                 .map(|b| b.worker.overrides())
-                .sum::<u64>(),
-            f(s.map(|s| s.smooth_loss)),
+                .sum::<u64>()
         )?;
         Ok(())
     }
