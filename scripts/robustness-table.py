@@ -20,6 +20,7 @@ LABELS = {
     "drf": "randomised + angle filter (8 workers)",
     "drw": "randomised, σ = 0.15 (8 workers)",
     "dri": "randomised, σ = 0.15, ¼ ideal (8 workers)",
+    "dru": "randomised, σ = 0.15, ¼ ideal, 2 updates per transition (8 workers)",
     "nom": "nominal (1 worker)",
 }
 PID_NOMINAL = {}  # condition -> 1000 Hz PID cost on the ideal bench (from the nominal evaluations)
