@@ -64,6 +64,9 @@ pub struct StepOutcome {
     pub errors: PerWing,
     /// r = ¼ Σ|E_i| after the step (eq 98 with λ = ¼; the paper's cost, lower is better).
     pub cost: f64,
+    /// The same cost on the bench's true angles ([`Plant::truth`]): what the wings did, free of
+    /// the sensor noise that `cost` carries on a noisy simulated bench (equal to `cost` otherwise).
+    pub true_cost: f64,
     /// Some |E_i| passed 90°: the episode ends (termination, not truncation).
     pub terminated: bool,
 }
@@ -183,6 +186,8 @@ impl<P: Plant> ClosedLoop<P> {
         let m = self.plant.measure();
         let errors: PerWing = std::array::from_fn(|i| r[i] - m.phi[i]);
         let cost = 0.25 * errors.iter().map(|v| v.abs()).sum::<f64>();
+        let truth = self.plant.truth().phi;
+        let true_cost = 0.25 * (0..4).map(|i| (r[i] - truth[i]).abs()).sum::<f64>();
         let terminated = errors.iter().any(|v| v.abs() > DAMAGE_LIMIT_RAD);
         if terminated {
             self.ended_at = Some(k + 1);
@@ -194,6 +199,7 @@ impl<P: Plant> ClosedLoop<P> {
             torque,
             errors,
             cost,
+            true_cost,
             terminated,
         })
     }

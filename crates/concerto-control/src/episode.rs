@@ -14,6 +14,7 @@ pub const TABLE3_WINDOW_START: u64 = 1000;
 pub struct EpisodeStats {
     window_start: u64,
     sum_cost: f64,
+    sum_true_cost: f64,
     sum_abs_error: PerWing,
     count: u64,
     steps: u64,
@@ -26,6 +27,10 @@ pub struct EpisodeStats {
 pub struct EpisodeSummary {
     /// Mean of r = ¼Σ|E_i| (rad) over the window: the paper's "average reward" (a cost).
     pub avg_reward: Option<f64>,
+    /// The same mean on the bench's true angles (`StepOutcome::true_cost`): equal to `avg_reward`
+    /// on a bench without sensor noise; on a noisy one, what the wings did rather than what the
+    /// sensors saw (`avg_reward` also holds the noise itself, about 0.8 σ per wing).
+    pub avg_true_cost: Option<f64>,
     /// Mean |E_i| per wing over the window, degrees.
     pub mean_abs_error_deg: Option<PerWing>,
     /// [first, last] step index of the window.
@@ -43,6 +48,7 @@ impl EpisodeStats {
         EpisodeStats {
             window_start,
             sum_cost: 0.0,
+            sum_true_cost: 0.0,
             sum_abs_error: [0.0; 4],
             count: 0,
             steps: 0,
@@ -72,6 +78,7 @@ impl EpisodeStats {
         if o.step >= self.window_start {
             self.count += 1;
             self.sum_cost += o.cost;
+            self.sum_true_cost += o.true_cost;
             for i in 0..4 {
                 self.sum_abs_error[i] += o.errors[i].abs();
             }
@@ -82,6 +89,7 @@ impl EpisodeStats {
         let n = self.count as f64;
         EpisodeSummary {
             avg_reward: (self.count > 0).then(|| self.sum_cost / n),
+            avg_true_cost: (self.count > 0).then(|| self.sum_true_cost / n),
             mean_abs_error_deg: (self.count > 0).then(|| self.sum_abs_error.map(|s| s / n / DEG)),
             window: [self.window_start, self.steps.saturating_sub(1)],
             steps: self.steps,

@@ -42,6 +42,18 @@ impl BenchScore {
         improvement(&self.policy, &self.pid_1000hz)
     }
 
+    /// The same improvement on the wings' true angles (`EpisodeSummary::avg_true_cost`): what the
+    /// policy does to the tracking error itself, without the sensor noise both costs carry on a
+    /// noisy bench (equal to [`BenchScore::improvement_pct`] on a bench without noise).
+    pub fn true_improvement_pct(&self) -> Option<f64> {
+        match (self.policy.avg_true_cost, self.pid_1000hz.avg_true_cost) {
+            (Some(p), Some(b)) if b > 0.0 && !self.pid_1000hz.terminated => {
+                Some(100.0 * (1.0 - p / b))
+            }
+            _ => None,
+        }
+    }
+
     /// 1 − policy / PID 2000 Hz, in percent (Table 3's second comparison).
     pub fn improvement_vs_2000hz_pct(&self) -> Option<f64> {
         improvement(&self.policy, &self.pid_2000hz)

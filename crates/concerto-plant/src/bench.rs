@@ -165,6 +165,10 @@ impl<P: Plant> Plant for RealisticBench<P> {
         self.measured
     }
 
+    fn truth(&self) -> Measurement {
+        self.inner.truth()
+    }
+
     fn apply_torque(&mut self, torque: PerWing) {
         let limited = match self.realism.torque_limit {
             Some(l) => torque.map(|u| u.clamp(-l, l)),
@@ -253,6 +257,11 @@ mod tests {
         b.advance().unwrap();
         assert_eq!(a.measure(), b.measure());
         assert_ne!(a.measure(), a.inner().measure());
+        // The truth is the noiseless plant, which the ideal simulator's truth equals.
+        let mut free = plant();
+        free.advance().unwrap();
+        assert_eq!(a.truth(), free.measure());
+        assert_eq!(free.truth(), free.measure());
     }
 
     #[test]

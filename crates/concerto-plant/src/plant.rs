@@ -15,6 +15,12 @@ pub struct Measurement {
 pub trait Plant {
     /// The latest measurement (after the last `advance`).
     fn measure(&self) -> Measurement;
+    /// The bench's true angles and rates, without sensor noise. Only a simulated bench knows them;
+    /// a real bench driver (and the ideal simulator) has nothing better than its measurement, the
+    /// default. Scoring uses it beside the measured error (docs/robustness.md); no controller sees it.
+    fn truth(&self) -> Measurement {
+        self.measure()
+    }
     /// Set the motor torques (N·m) that act during the next step.
     fn apply_torque(&mut self, torque: PerWing);
     /// Advance one environment step of [`DT`]. A non-finite state is an error and ends the episode.

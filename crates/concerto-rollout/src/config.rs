@@ -77,6 +77,12 @@ pub struct RolloutConfig {
     /// its D term acts on an exponential average of de/dt with weight 1/N over its own updates
     /// (one per 1 ms). Absent: Table 2's PID as the paper runs it (docs/robustness.md).
     pub classical_derivative_filter: Option<u32>,
+    /// Reward the policy on the bench's true angles (`concerto_plant::Plant::truth`) instead of the
+    /// measured ones: privileged training information only a simulated bench has (a real bench's
+    /// truth is its measurement, so there it changes nothing). The policy still sees only measured
+    /// angles. Under sensor noise the measured reward E|e + n| is nearly flat in the true error e
+    /// for |e| below the noise's σ; the true one is not (docs/robustness.md).
+    pub reward_from_truth: bool,
 }
 
 impl Default for RolloutConfig {
@@ -91,6 +97,7 @@ impl Default for RolloutConfig {
             supervisor_horizon_ms: 2.0,
             classical_clamp: None,
             classical_derivative_filter: None,
+            reward_from_truth: false,
         }
     }
 }

@@ -191,7 +191,11 @@ impl Worker {
         }
         self.obs.record(o.torque, self.cl.measure().phi, o.errors);
         if let Some(p) = self.pending.as_mut() {
-            p.cost_sum += o.cost;
+            p.cost_sum += if self.cfg.reward_from_truth {
+                o.true_cost
+            } else {
+                o.cost
+            };
             p.steps += 1;
         }
         if o.terminated {
@@ -275,4 +279,68 @@ pub fn evaluate(
         }
     }
     Ok(stats.summary())
+}
+
+#[cfg(test)]
+mod tests {
+    use concerto_plant::NamedCondition;
+    use concerto_policy::{ActorKind, ActorSpec};
+
+    use super::*;
+
+    /// The rewards of `steps` env steps on `bench` with a fixed random policy.
+    fn rewards(cfg: &RolloutConfig, bench: BenchRealism, steps: usize) -> Vec<f32> {
+        let condition = NamedCondition::Hz20Standard.condition().unwrap();
+        let params = PlantParams::default();
+        let plan = BenchPlan::fixed(bench);
+        let mut w = Worker::new(0, cfg, &condition, &params, &plan, 5).unwrap();
+        let spec = ActorSpec {
+            layout: cfg.layout(),
+            act_dim: 4,
+            kind: ActorKind::Mlp,
+            mlp_hidden: vec![8],
+            concerto_hidden: 4,
+            log_std_min: -5.0,
+            log_std_max: 2.0,
+        };
+        let weights = spec.init_weights(&mut StdRng::seed_from_u64(1));
+        w.set_policy(Policy::from_weights(&spec, &weights).unwrap(), 1);
+        let mut out = Vec::new();
+        for _ in 0..steps {
+            w.step(&mut out).unwrap();
+        }
+        out.iter().map(|t| t.reward).collect()
+    }
+
+    #[test]
+    fn reward_from_truth_leaves_out_only_the_sensor_noise() {
+        let truth = RolloutConfig {
+            reward_from_truth: true,
+            ..Default::default()
+        };
+        let measured = RolloutConfig::default();
+        // Without noise the truth is the measurement: the same transitions, bit for bit.
+        let ideal = BenchRealism::default();
+        let a = rewards(&measured, ideal.clone(), 400);
+        assert_eq!(a.len(), 199);
+        assert_eq!(a, rewards(&truth, ideal, 400));
+        // With noise the two differ by at most the noise: ||e + n| − |e|| ≤ |n| on every wing,
+        // whose mean is 0.8 σ.
+        let noisy = BenchRealism {
+            angle_noise_deg: 0.5,
+            seed: 3,
+            ..Default::default()
+        };
+        let m = rewards(&measured, noisy.clone(), 400);
+        let t = rewards(&truth, noisy, 400);
+        assert_eq!(m.len(), t.len());
+        let gap = m
+            .iter()
+            .zip(&t)
+            .map(|(a, b)| f64::from((a - b).abs()))
+            .sum::<f64>()
+            / m.len() as f64;
+        let sigma = 0.5 * concerto_plant::DEG;
+        assert!(gap > 0.0 && gap < 0.8 * sigma, "gap {gap}, σ {sigma}");
+    }
 }

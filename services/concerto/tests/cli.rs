@@ -277,8 +277,8 @@ fn randomised_workers_and_a_reproducible_evaluation() {
     assert_eq!(drawn.len(), 3);
     assert!(drawn[0] != drawn[1] && drawn[1] != drawn[2], "{benches}");
 
-    let evaluate = |seed: &str, threads: &str| {
-        let out = Command::new(env!("CARGO_BIN_EXE_concerto"))
+    let evaluate_with = |seed: &str, threads: &str, extra: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_concerto"))
             .env("RAYON_NUM_THREADS", threads)
             .args([
                 "policy",
@@ -294,8 +294,12 @@ fn randomised_workers_and_a_reproducible_evaluation() {
                 seed,
                 "--json",
             ])
+            .args(extra)
             .output()
-            .unwrap();
+            .unwrap()
+    };
+    let evaluate = |seed: &str, threads: &str| {
+        let out = evaluate_with(seed, threads, &[]);
         assert!(
             out.status.success(),
             "{}",
@@ -316,8 +320,37 @@ fn randomised_workers_and_a_reproducible_evaluation() {
     for bench in b {
         assert!(bench["pid_1000hz"]["avg_reward"].as_f64().unwrap() > 0.0);
         assert!(bench["policy"]["avg_reward"].as_f64().is_some());
+        // The true-angle score is the measured one exactly where the bench has no sensor noise.
+        for c in ["policy", "pid_1000hz", "pid_2000hz"] {
+            let (measured, truth) = (&bench[c]["avg_reward"], &bench[c]["avg_true_cost"]);
+            let noiseless = bench["realism"]["angle_noise_deg"].as_f64() == Some(0.0);
+            assert_eq!(noiseless, measured == truth, "{c}: {bench}");
+        }
     }
     assert_eq!(v["summary"]["benches"], 4);
+    assert!(
+        v["summary"]["median_true_improvement_pct"]
+            .as_f64()
+            .is_some()
+    );
+
+    // The mean of the last versions' weights: one version is the version itself, two are another
+    // actor, and an average that reaches before version 1 is refused with what was wrong.
+    let averaged = |n: &str| evaluate_with("5", "2", &["--average", n]);
+    assert_eq!(averaged("1").stdout, one);
+    let two: serde_json::Value = serde_json::from_slice(&averaged("2").stdout).unwrap();
+    let latest = v["summary"]["version"].as_u64().unwrap();
+    assert_eq!(two["summary"]["first_version"].as_u64(), Some(latest - 1));
+    assert_ne!(two["benches"], v["benches"]);
+    for bad in ["0", &(latest + 1).to_string()] {
+        let e = averaged(bad);
+        assert!(!e.status.success());
+        assert!(
+            String::from_utf8_lossy(&e.stderr).contains("--average"),
+            "{}",
+            String::from_utf8_lossy(&e.stderr)
+        );
+    }
 
     let e = concerto(&[
         "policy",

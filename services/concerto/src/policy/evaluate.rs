@@ -12,7 +12,7 @@ use concerto_plant::BenchDistribution;
 use plotters::prelude::*;
 use serde::Serialize;
 
-use super::load_policy;
+use super::load_policy_averaged;
 
 #[derive(Args, Debug)]
 pub struct EvaluateArgs {
@@ -21,6 +21,10 @@ pub struct EvaluateArgs {
     /// The version (0 = the latest).
     #[arg(default_value_t = 0)]
     pub version: u64,
+    /// Score the mean of the weights of this many versions ending at VERSION (stochastic weight
+    /// averaging, docs/robustness.md); 1 = the version itself.
+    #[arg(long, default_value_t = 1)]
+    pub average: u64,
     /// TOML distribution of benches (docs/robustness.md); without it, the one ideal bench.
     #[arg(long)]
     pub realism: Option<PathBuf>,
@@ -52,6 +56,8 @@ pub struct EvaluateArgs {
 #[derive(Debug, Serialize)]
 struct Summary {
     version: u64,
+    /// The first version averaged into the scored actor (= `version` without `--average`).
+    first_version: u64,
     benches: u64,
     seed: u64,
     /// Over the `scored_benches` where both the policy and the 1000 Hz PID have a score.
@@ -64,6 +70,12 @@ struct Summary {
     median_improvement_vs_2000hz_pct: Option<f64>,
     worst_improvement_vs_2000hz_pct: Option<f64>,
     median_cost: [Option<f64>; 3],
+    /// The improvement over the 1000 Hz PID on the wings' true angles rather than the measured
+    /// ones (the same benches; equal to the above without sensor noise): median and worst.
+    median_true_improvement_pct: Option<f64>,
+    worst_true_improvement_pct: Option<f64>,
+    /// Median true-angle cost of the policy and the 1000 Hz PID.
+    median_true_cost: [Option<f64>; 2],
     /// The median cost of the 1000 Hz PID alone with the run's partner derivative filter, when
     /// the run has one (the improvement stays against the plain PID).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -85,7 +97,7 @@ fn median(mut v: Vec<f64>) -> Option<f64> {
     })
 }
 
-fn summarise(version: u64, seed: u64, scores: &[BenchScore]) -> Summary {
+fn summarise(version: u64, first_version: u64, seed: u64, scores: &[BenchScore]) -> Summary {
     let imp: Vec<f64> = scores
         .iter()
         .filter_map(BenchScore::improvement_pct)
@@ -94,9 +106,14 @@ fn summarise(version: u64, seed: u64, scores: &[BenchScore]) -> Summary {
         .iter()
         .filter_map(BenchScore::improvement_vs_2000hz_pct)
         .collect();
+    let imp_true: Vec<f64> = scores
+        .iter()
+        .filter_map(BenchScore::true_improvement_pct)
+        .collect();
     let costs = |f: fn(&BenchScore) -> Option<f64>| median(scores.iter().filter_map(f).collect());
     Summary {
         version,
+        first_version,
         benches: scores.len() as u64,
         seed,
         median_improvement_pct: median(imp.clone()),
@@ -109,6 +126,12 @@ fn summarise(version: u64, seed: u64, scores: &[BenchScore]) -> Summary {
             costs(|s| s.policy.avg_reward),
             costs(|s| s.pid_1000hz.avg_reward),
             costs(|s| s.pid_2000hz.avg_reward),
+        ],
+        median_true_improvement_pct: median(imp_true.clone()),
+        worst_true_improvement_pct: imp_true.iter().copied().reduce(f64::min),
+        median_true_cost: [
+            costs(|s| s.policy.avg_true_cost),
+            costs(|s| s.pid_1000hz.avg_true_cost),
         ],
         median_cost_pid_1000hz_filtered: costs(|s| {
             s.pid_1000hz_filtered.as_ref().and_then(|p| p.avg_reward)
@@ -160,7 +183,7 @@ fn scored(e: &EpisodeSummary) -> String {
 
 fn print_table(scores: &[BenchScore], s: &Summary) {
     println!(
-        "{:>5} {:>9} {:>5} {:>7} {:>10} {:>10} {:>10} {:>8} {:>8}",
+        "{:>5} {:>9} {:>5} {:>7} {:>10} {:>10} {:>10} {:>8} {:>8} {:>8}",
         "bench",
         "noise°",
         "delay",
@@ -169,11 +192,12 @@ fn print_table(scores: &[BenchScore], s: &Summary) {
         "PID 1000",
         "PID 2000",
         "vs 1000",
+        "true",
         "peak|E|°"
     );
     for b in scores {
         println!(
-            "{:>5} {:>9.3} {:>5} {:>7} {:>10} {:>10} {:>10} {:>8} {:>8.1}",
+            "{:>5} {:>9.3} {:>5} {:>7} {:>10} {:>10} {:>10} {:>8} {:>8} {:>8.1}",
             b.index,
             b.realism.angle_noise_deg,
             b.realism.actuation_delay_steps,
@@ -184,6 +208,8 @@ fn print_table(scores: &[BenchScore], s: &Summary) {
             scored(&b.pid_1000hz),
             scored(&b.pid_2000hz),
             b.improvement_pct()
+                .map_or("-".into(), |p| format!("{p:.1}%")),
+            b.true_improvement_pct()
                 .map_or("-".into(), |p| format!("{p:.1}%")),
             b.policy.peak_abs_error_deg
         );
@@ -202,8 +228,12 @@ fn print_table(scores: &[BenchScore], s: &Summary) {
     }
     let pct = |v: Option<f64>| v.map_or("-".into(), |p| format!("{p:.1} %"));
     println!(
-        "version {} on {} benches (seed {}): improvement over the 1000 Hz PID median {}, worst {} (on {} benches; the PID alone damaged {}); over the 2000 Hz PID median {}, worst {}; median cost policy {} / PID 1000 {} / PID 2000 {}; damage events {}; peak |E| {:.1}°",
-        s.version,
+        "{} on {} benches (seed {}): improvement over the 1000 Hz PID median {}, worst {} (on {} benches; the PID alone damaged {}); over the 2000 Hz PID median {}, worst {}; median cost policy {} / PID 1000 {} / PID 2000 {}; damage events {}; peak |E| {:.1}°",
+        if s.first_version == s.version {
+            format!("version {}", s.version)
+        } else {
+            format!("the mean of versions {}..={}", s.first_version, s.version)
+        },
         s.benches,
         s.seed,
         pct(s.median_improvement_pct),
@@ -217,6 +247,13 @@ fn print_table(scores: &[BenchScore], s: &Summary) {
         cost(s.median_cost[2]),
         s.damage_events,
         s.peak_abs_error_deg
+    );
+    println!(
+        "on the wings' true angles (without the sensor noise): improvement over the 1000 Hz PID median {}, worst {}; median cost policy {} / PID 1000 {}",
+        pct(s.median_true_improvement_pct),
+        pct(s.worst_true_improvement_pct),
+        cost(s.median_true_cost[0]),
+        cost(s.median_true_cost[1]),
     );
     if let Some(c) = s.median_cost_pid_1000hz_filtered {
         println!(
@@ -297,7 +334,7 @@ fn plot(scores: &[BenchScore], path: &Path, font: &Path, title: &str) -> Result<
 }
 
 pub fn run(a: EvaluateArgs) -> Result<()> {
-    let stored = load_policy(&a.dir, a.version)?;
+    let stored = load_policy_averaged(&a.dir, a.version, a.average)?;
     let spec_path = a.dir.join("experiment.json");
     let spec: RunSpec = serde_json::from_slice(
         &std::fs::read(&spec_path)
@@ -318,11 +355,16 @@ pub fn run(a: EvaluateArgs) -> Result<()> {
         let _span = tracing::info_span!("evaluate", benches = a.benches, seed = a.seed).entered();
         score_on_benches(&stored.policy, &run, &dist, a.seed, a.benches, a.steps)?
     };
-    let summary = summarise(stored.version, a.seed, &scores);
+    let summary = summarise(stored.version, stored.first_version, a.seed, &scores);
     if let Some(p) = &a.plot {
+        let versions = if stored.first_version == stored.version {
+            format!("v{}", stored.version)
+        } else {
+            format!("mean of v{}..={}", stored.first_version, stored.version)
+        };
         let title = format!(
-            "{} v{} on {} benches (seed {})",
-            run.condition.name, stored.version, a.benches, a.seed
+            "{} {versions} on {} benches (seed {})",
+            run.condition.name, a.benches, a.seed
         );
         plot(&scores, p, &a.font, &title)?;
     }

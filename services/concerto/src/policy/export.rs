@@ -8,7 +8,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use safetensors::tensor::{Dtype, TensorView};
 
-use super::{StoredPolicy, load_policy};
+use super::{StoredPolicy, load_policy_averaged};
 
 #[derive(Args, Debug)]
 pub struct ExportArgs {
@@ -20,6 +20,10 @@ pub struct ExportArgs {
     pub file: PathBuf,
     #[arg(long, value_enum)]
     pub format: Option<Format>,
+    /// Export the mean of the weights of this many versions ending at VERSION (stochastic weight
+    /// averaging, docs/robustness.md); 1 = the version itself.
+    #[arg(long, default_value_t = 1)]
+    pub average: u64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -46,7 +50,7 @@ fn format_of(file: &Path, chosen: Option<Format>) -> Result<Format> {
 
 pub fn run(a: ExportArgs) -> Result<()> {
     let format = format_of(&a.file, a.format)?;
-    let stored = load_policy(&a.dir, a.version)?;
+    let stored = load_policy_averaged(&a.dir, a.version, a.average)?;
     let bytes = match format {
         Format::Onnx => onnx_bytes(&stored)?,
         Format::Safetensors => safetensors_bytes(&stored)?,
@@ -54,13 +58,22 @@ pub fn run(a: ExportArgs) -> Result<()> {
     std::fs::write(&a.file, &bytes)
         .with_context(|| format!("cannot write {}", a.file.display()))?;
     println!(
-        "wrote version {} ({} weights, {} bytes, {format:?}) to {}",
-        stored.version,
+        "wrote {} ({} weights, {} bytes, {format:?}) to {}",
+        versions(&stored),
         stored.policy.weights().len(),
         bytes.len(),
         a.file.display()
     );
     Ok(())
+}
+
+/// "version V", or "the mean of versions A..=V" for an averaged actor.
+fn versions(s: &StoredPolicy) -> String {
+    if s.first_version == s.version {
+        format!("version {}", s.version)
+    } else {
+        format!("the mean of versions {}..={}", s.first_version, s.version)
+    }
 }
 
 /// The ONNX model of a stored version; the same bytes the learner's `GetPolicy` serves in ONNX form
@@ -70,7 +83,10 @@ fn onnx_bytes(s: &StoredPolicy) -> Result<Vec<u8>> {
         Some(l) => serde_json::to_string(l)?,
         None => String::new(),
     };
-    let meta = [("version", s.version.to_string()), ("lineage", lineage)];
+    let mut meta = vec![("version", s.version.to_string()), ("lineage", lineage)];
+    if s.first_version != s.version {
+        meta.push(("averaged_from_version", s.first_version.to_string()));
+    }
     Ok(concerto_onnx::actor_model_bytes(
         s.policy.spec(),
         s.policy.weights(),
@@ -95,6 +111,12 @@ fn safetensors_bytes(s: &StoredPolicy) -> Result<Vec<u8>> {
     );
     if let Some(l) = &s.lineage {
         info.insert("lineage".to_string(), serde_json::to_string(l)?);
+    }
+    if s.first_version != s.version {
+        info.insert(
+            "averaged_versions".to_string(),
+            format!("{}..={}", s.first_version, s.version),
+        );
     }
     safetensors::serialize([("actor", view)], &Some(info)).map_err(|e| anyhow::anyhow!("{e:?}"))
 }

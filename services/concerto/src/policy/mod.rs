@@ -65,12 +65,23 @@ pub fn open_store(dir: &Path) -> Result<PolicyStore> {
 /// One stored version of a store's actor: its number (0 asks for the latest), the policy and its lineage.
 pub struct StoredPolicy {
     pub version: u64,
+    /// The first version averaged into `policy` (= `version` for a single version).
+    pub first_version: u64,
     pub policy: Policy,
     pub lineage: Option<Lineage>,
 }
 
 /// Loads version `version` (0 = the latest) of the actor stored under `dir`.
 pub fn load_policy(dir: &Path, version: u64) -> Result<StoredPolicy> {
+    load_policy_averaged(dir, version, 1)
+}
+
+/// The mean of the weights of the `average` versions ending at `version` (0 = the latest):
+/// stochastic weight averaging over the last published actors, which smooths out the
+/// version-to-version jitter of the final policy (docs/robustness.md). `average = 1` is the
+/// version itself, bit for bit.
+pub fn load_policy_averaged(dir: &Path, version: u64, average: u64) -> Result<StoredPolicy> {
+    anyhow::ensure!(average >= 1, "--average must be at least 1 version");
     let store = open_store(dir)?;
     let version = if version == 0 {
         store
@@ -79,9 +90,38 @@ pub fn load_policy(dir: &Path, version: u64) -> Result<StoredPolicy> {
     } else {
         version
     };
-    let w = store
-        .weights(version)?
-        .with_context(|| format!("no version {version} in {}", dir.display()))?;
+    anyhow::ensure!(
+        average <= version,
+        "--average {average} reaches before version 1 (the average ends at version {version})"
+    );
+    let first_version = version + 1 - average;
+    let load = |v: u64| {
+        store
+            .weights(v)?
+            .with_context(|| format!("no version {v} in {}", dir.display()))
+    };
+    let w = if average == 1 {
+        load(version)?
+    } else {
+        let mut sum: Vec<f64> = Vec::new();
+        for v in first_version..=version {
+            let w = load(v)?;
+            if sum.is_empty() {
+                sum = vec![0.0; w.len()];
+            }
+            anyhow::ensure!(
+                w.len() == sum.len(),
+                "version {v} in {} has {} weights, version {first_version} {}: not one network",
+                dir.display(),
+                w.len(),
+                sum.len()
+            );
+            for (s, x) in sum.iter_mut().zip(&w) {
+                *s += f64::from(*x);
+            }
+        }
+        sum.iter().map(|s| (s / average as f64) as f32).collect()
+    };
     let spec: ActorSpec = store.info("actor_spec")?.with_context(|| {
         format!(
             "{} records no actor_spec (written by concerto train and the learner)",
@@ -92,6 +132,7 @@ pub fn load_policy(dir: &Path, version: u64) -> Result<StoredPolicy> {
         .with_context(|| format!("version {version} in {}", dir.display()))?;
     Ok(StoredPolicy {
         version,
+        first_version,
         policy,
         lineage: store.meta(version)?,
     })
