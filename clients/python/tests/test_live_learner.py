@@ -158,6 +158,12 @@ def _scenario(bin_: Path, trace: Path, tmp: Path, procs: Procs) -> None:
     assert s["supervisor_disagreements"] == 0
 
     rust.send_signal(signal.SIGTERM)
-    rust.wait(30)
+    try:
+        rust.wait(30)
+    except subprocess.TimeoutExpired:
+        raise AssertionError(
+            "the Rust worker did not exit within 30 s of SIGTERM; its log ends:\n"
+            + (tmp / "rust-1.log").read_text()[-4000:]
+        ) from None
     learner.send_signal(signal.SIGTERM)
     learner.wait(60)

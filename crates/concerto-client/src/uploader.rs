@@ -212,14 +212,24 @@ impl Uploader {
             }
             self.attempt += 1;
             self.status.reconnects += 1;
-            let c = match self.connector.connect().await {
+            // A learner that accepts connections but does not answer holds a connect or a
+            // registration until its deadline: a stop must not wait for that.
+            let c = tokio::select! {
+                c = self.connector.connect() => c,
+                _ = stop.as_mut() => return Ok(false),
+            };
+            let c = match c {
                 Ok(c) => c,
                 Err(e) => {
                     tracing::info!("{e}");
                     continue;
                 }
             };
-            match c.register(&self.experiment, &self.who, self.lease).await {
+            let registered = tokio::select! {
+                r = c.register(&self.experiment, &self.who, self.lease) => r,
+                _ = stop.as_mut() => return Ok(false),
+            };
+            match registered {
                 Ok(r) if r.worker_id != self.worker_id => {
                     // The learner lost the name's id (its data directory was replaced): the
                     // numbering of this upload no longer matches anything there.
@@ -262,8 +272,9 @@ impl Uploader {
         }
     }
 
-    /// One push stream: resend what is unacknowledged, then stream new batches and match
-    /// acknowledgements to them in order.
+    /// One push stream: (re)send what is unacknowledged and new batches in order, at most the
+    /// in-flight window at a time, and match acknowledgements to them in order. A stop, even
+    /// while the stream is still opening, leaves [`UploadConfig::flush`] for the rest.
     async fn connected(
         &mut self,
         batches: &mut mpsc::Receiver<Batch>,
@@ -272,57 +283,73 @@ impl Uploader {
     ) -> Phase {
         let mut service = self.client.learner_service();
         let (otx, orx) = mpsc::channel::<v1::TransitionBatch>(64);
-        let call = tokio::spawn(async move {
+        let mut call = tokio::spawn(async move {
             service
                 .push_stream(tokio_stream::wrappers::ReceiverStream::new(orx))
                 .await
         });
-        let mut in_flight = 0usize;
-        for b in self.pending.iter().cloned() {
-            if otx.send(b).await.is_err() {
-                return Phase::Reconnect;
+        let (opened, stopped_at) = tokio::select! {
+            r = tokio::time::timeout(self.cfg.ack_deadline, &mut call) => (r, None),
+            _ = stop.as_mut() => {
+                let deadline = Instant::now() + self.cfg.flush;
+                (tokio::time::timeout_at(deadline.into(), &mut call).await, Some(deadline))
             }
-            in_flight += 1;
-        }
-        let mut acks = match tokio::time::timeout(self.cfg.ack_deadline, call).await {
-            Ok(Ok(Ok(r))) => r.into_inner(),
-            Ok(Ok(Err(s))) => {
-                tracing::info!("push stream refused: {}", s.message());
-                return Phase::Reconnect;
-            }
-            _ => return Phase::Reconnect,
         };
+        let mut acks = match opened {
+            Ok(Ok(Ok(r))) => r.into_inner(),
+            other => {
+                call.abort();
+                if let Ok(Ok(Err(s))) = other {
+                    tracing::info!("push stream refused: {}", s.message());
+                }
+                return if stopped_at.is_some() {
+                    Phase::Stopped
+                } else {
+                    Phase::Reconnect
+                };
+            }
+        };
+        // pending[..sent] are on this stream.
+        let mut sent = 0usize;
+        if let Some(deadline) = stopped_at {
+            return self.flush(batches, &otx, &mut acks, sent, deadline).await;
+        }
         loop {
             if self.host_done && self.pending.is_empty() {
                 return Phase::Done;
             }
             let window = self.cfg.max_in_flight.max(1).min(self.cfg.buffer_batches);
+            let can_send = sent < self.pending.len() && sent < window;
             let can_take = !self.host_done && self.pending.len() < window;
             let deadline = self.cfg.ack_deadline;
             let ack_wait = async {
-                if in_flight == 0 {
+                if sent == 0 {
                     std::future::pending::<()>().await;
                 }
                 tokio::time::timeout(deadline, acks.message()).await
             };
             tokio::select! {
+                permit = otx.reserve(), if can_send => match permit {
+                    Ok(p) => {
+                        p.send(self.pending[sent].clone());
+                        sent += 1;
+                    }
+                    Err(_) => return Phase::Reconnect,
+                },
                 o = batches.recv(), if can_take => match o {
                     Some(b) => {
-                        let m = match self.enqueue(b) {
-                            Ok(m) => m,
-                            Err(e) => return Phase::Failed(e),
-                        };
-                        if otx.send(m).await.is_err() { return Phase::Reconnect; }
-                        in_flight += 1;
+                        if let Err(e) = self.enqueue(b) {
+                            return Phase::Failed(e);
+                        }
                     }
                     None => self.host_done = true,
                 },
                 r = ack_wait => match r {
                     Ok(Ok(Some(ack))) => {
-                        in_flight = in_flight.saturating_sub(1);
                         if !self.acknowledged(&ack) {
                             return Phase::Reconnect;
                         }
+                        sent = sent.saturating_sub(1);
                         on_ack(&self.status, ack.latest_version);
                         if ack.finished {
                             tracing::info!(unsent = self.pending.len(), "the experiment is finished");
@@ -352,10 +379,8 @@ impl Uploader {
                     }
                 },
                 _ = stop.as_mut() => {
-                    return match self.flush(batches, &otx, &mut acks).await {
-                        Ok(()) => Phase::Stopped,
-                        Err(e) => Phase::Failed(e),
-                    };
+                    let deadline = Instant::now() + self.cfg.flush;
+                    return self.flush(batches, &otx, &mut acks, sent, deadline).await;
                 }
             }
         }
@@ -396,22 +421,35 @@ impl Uploader {
         true
     }
 
-    /// On stop: send what the host still hands over and wait for acknowledgements, bounded.
-    /// Exhausted sequence numbers end it with that error (after waiting for what was sent).
+    /// On stop: send what is unsent and what the host still hands over, and wait for
+    /// acknowledgements, all before `deadline`. Exhausted sequence numbers end it with that error
+    /// (after waiting for what was sent); otherwise it ends [`Phase::Stopped`].
     async fn flush(
         &mut self,
         batches: &mut mpsc::Receiver<Batch>,
         otx: &mpsc::Sender<v1::TransitionBatch>,
         acks: &mut tonic::Streaming<v1::PushAck>,
-    ) -> Result<(), ClientError> {
+        sent: usize,
+        deadline: Instant,
+    ) -> Phase {
         tracing::info!("stopping: flushing");
-        let deadline = Instant::now() + self.cfg.flush;
+        let send = |m: v1::TransitionBatch| async move {
+            matches!(
+                tokio::time::timeout_at(deadline.into(), otx.send(m)).await,
+                Ok(Ok(()))
+            )
+        };
+        let mut open = true;
+        for m in self.pending.iter().skip(sent) {
+            if !send(m.clone()).await {
+                open = false;
+                break;
+            }
+        }
         let mut exhausted = Ok(());
         while let Ok(Some(b)) = tokio::time::timeout_at(deadline.into(), batches.recv()).await {
             match self.enqueue(b) {
-                Ok(m) => {
-                    let _ = otx.send(m).await;
-                }
+                Ok(m) => open = open && send(m).await,
                 Err(e) => {
                     exhausted = Err(e);
                     break;
@@ -434,7 +472,10 @@ impl Uploader {
                 _ => break,
             }
         }
-        exhausted
+        match exhausted {
+            Ok(()) => Phase::Stopped,
+            Err(e) => Phase::Failed(e),
+        }
     }
 }
 
@@ -473,11 +514,16 @@ mod tests {
 
     /// An uploader towards a port where no learner listens (connections are refused).
     fn uploader(last_sequence: u64, worker_id: u32) -> Uploader {
-        let connector = Connector::new(&ClientConfig::new("http://127.0.0.1:1")).unwrap();
-        let client = connector.connect_lazy();
+        let refused = "http://127.0.0.1:1";
+        uploader_between(refused, refused, last_sequence, worker_id)
+    }
+
+    /// An uploader whose first connection goes to `first` and every reconnect to `then`.
+    fn uploader_between(first: &str, then: &str, last_sequence: u64, worker_id: u32) -> Uploader {
+        let first = Connector::new(&ClientConfig::new(first)).unwrap();
         Uploader::new(
-            connector,
-            client,
+            Connector::new(&ClientConfig::new(then)).unwrap(),
+            first.connect_lazy(),
             &registration(last_sequence, worker_id),
             "e",
             WorkerIdentity::Id(worker_id),
@@ -493,6 +539,51 @@ mod tests {
             env_steps: 0,
             progress: Default::default(),
         }
+    }
+
+    /// A learner that accepts connections and never answers (a hung or stopped process).
+    async fn hung_learner() -> (String, tokio::task::JoinHandle<()>) {
+        let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let url = format!("http://{}", l.local_addr().unwrap());
+        let held = tokio::spawn(async move {
+            let mut conns = Vec::new();
+            while let Ok((c, _)) = l.accept().await {
+                conns.push(c);
+            }
+        });
+        (url, held)
+    }
+
+    /// Run until a stop 300 ms in; the run must end within `limit` (the flush is 200 ms), where
+    /// waiting out the learner's silence would take the call deadline (10 s).
+    async fn stop_during(mut up: Uploader, limit: Duration) -> UploadStatus {
+        up.cfg.flush = Duration::from_millis(200);
+        let (tx, mut rx) = mpsc::channel(4);
+        tx.send(batch(1)).await.unwrap();
+        let stop = tokio::time::sleep(Duration::from_millis(300));
+        let r = tokio::time::timeout(limit, up.run(&mut rx, stop, |_, _| {}))
+            .await
+            .expect("a stop ends the upload without waiting for the silent learner");
+        assert!(r.is_ok(), "{r:?}");
+        up.status().clone()
+    }
+
+    #[tokio::test]
+    async fn a_stop_does_not_wait_for_a_stream_that_never_opens() {
+        let (url, _held) = hung_learner().await;
+        let st = stop_during(uploader_between(&url, &url, 0, 3), Duration::from_secs(3)).await;
+        assert_eq!(st.acked_batches, 0);
+        assert_eq!(st.reconnects, 0, "the first stream was still opening");
+    }
+
+    #[tokio::test]
+    async fn a_stop_does_not_wait_for_a_registration_that_never_answers() {
+        // The first learner refuses connections; the one it reconnects to hangs.
+        let (url, _held) = hung_learner().await;
+        let up = uploader_between("http://127.0.0.1:1", &url, 0, 5);
+        let st = stop_during(up, Duration::from_secs(3)).await;
+        assert_eq!(st.acked_batches, 0);
+        assert!(st.reconnects >= 1, "{st:?}");
     }
 
     #[tokio::test]
