@@ -101,6 +101,7 @@ def _scenario(bin_: Path, trace: Path, tmp: Path, procs: Procs) -> None:
         [str(bin_), "worker", "--learner", url, "--token-file", str(token), "--experiment", "py1",
          "--worker-name", "rust-1", "--batch", "32", "--status-file", str(tmp / "rust-1.json")],
         tmp / "rust-1.log",
+        env=dict(os.environ, CONCERTO_LOG="info"),
     )
     host_status = tmp / "py-1.json"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
