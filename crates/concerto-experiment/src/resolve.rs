@@ -572,6 +572,34 @@ mod tests {
         assert!(e.to_string().contains("angle_filter_slots"), "{e}");
     }
 
+    /// Every file the docs point `--config` or `--realism` at (`deploy/realism/`) resolves: a
+    /// run config (tables `[rollout]`, `[sac]`, `[learner]`) as `config_toml`, any other file as a
+    /// bench distribution. A shipped file that a key rename broke fails here, not in a user's run.
+    #[test]
+    fn every_shipped_realism_file_resolves() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy/realism");
+        let mut seen = 0;
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().and_then(|e| e.to_str()) != Some("toml") {
+                continue;
+            }
+            let text = std::fs::read_to_string(&path).unwrap();
+            let doc: toml::Table = toml::from_str(&text).unwrap();
+            let is_config = ["rollout", "sac", "learner"]
+                .iter()
+                .any(|k| doc.contains_key(*k));
+            let mut s = spec(if is_config { "" } else { text.as_str() }, "");
+            if is_config {
+                s.config_toml = text.clone();
+            }
+            let r = s.resolve(&Limits::default());
+            assert!(r.is_ok(), "{}: {:?}", path.display(), r.err());
+            seen += 1;
+        }
+        assert!(seen >= 10, "only {seen} files in {}", dir.display());
+    }
+
     /// The partner's derivative filter reaches the host contract; 0 updates (or more than the
     /// history limit) is refused naming the setting.
     #[test]
