@@ -3,8 +3,10 @@
 # core): 4 conditions x seeds 0-2, 450k env steps, randomised (8 workers, REALISM, CONFIG) and nominal
 # (one worker, the ideal bench); then every run's latest policy on 32 unseen benches of
 # deploy/realism/imperfect-bench.toml (seed 1000) and on the nominal bench, as JSON named as
-# scripts/robustness.sh names them, so scripts/robustness-table.py reads either.
-# Usage: [REALISM=..] [CONFIG=..] [NAME=dr] [NOMINAL=1] scripts/robustness-matrix.sh [OUT=/tmp/robustness-matrix]
+# scripts/robustness.sh names them, so scripts/robustness-table.py reads either. With AVERAGE=N (50
+# by default; 1 skips it) every run is scored a second time as the mean of its last N actors (the
+# recommended policy of a randomised run), into NAME.avgN.{eval,nominal}.json.
+# Usage: [REALISM=..] [CONFIG=..] [NAME=dr] [NOMINAL=1] [AVERAGE=50] scripts/robustness-matrix.sh [OUT=/tmp/robustness-matrix]
 # NAME labels the randomised runs (dr, or drf with the angle filter); NOMINAL=0 skips the nominal
 # matrix (its runs do not depend on REALISM or CONFIG) and gives the randomised one both cores.
 set -euo pipefail
@@ -14,6 +16,7 @@ REALISM=${REALISM:-deploy/realism/train-redraw.toml}
 CONFIG=${CONFIG:-deploy/realism/history8.toml}
 NAME=${NAME:-dr}
 NOMINAL=${NOMINAL:-1}
+AVERAGE=${AVERAGE:-50}
 BIN="${BIN:-${CARGO_TARGET_DIR:-target}/release/concerto}"
 [ -x "$BIN" ] || cargo build --release -p concerto --locked
 mkdir -p "$OUT"
@@ -39,6 +42,10 @@ for kind in $kinds; do
         cp "$run/summary.json" "$OUT/$name.train.json"
         "$BIN" policy evaluate "$run" --realism deploy/realism/imperfect-bench.toml --benches 32 --seed 1000 --json > "$OUT/$name.eval.json"
         "$BIN" policy evaluate "$run" --benches 1 --json > "$OUT/$name.nominal.json"
+        if [ "$AVERAGE" -gt 1 ]; then
+            "$BIN" policy evaluate "$run" --average "$AVERAGE" --realism deploy/realism/imperfect-bench.toml --benches 32 --seed 1000 --json > "$OUT/$name.avg$AVERAGE.eval.json"
+            "$BIN" policy evaluate "$run" --average "$AVERAGE" --benches 1 --json > "$OUT/$name.avg$AVERAGE.nominal.json"
+        fi
     done
 done
 python3 scripts/robustness-table.py "$OUT"

@@ -1,19 +1,26 @@
 #!/usr/bin/env python3
-"""The tables of docs/robustness.md from the outputs of scripts/robustness.sh.
+"""The tables of docs/robustness.md from the outputs of scripts/robustness.sh or
+scripts/robustness-matrix.sh.
 
     python3 scripts/robustness-table.py /tmp/robustness
 
-One row per run (randomised `dr` and nominal `nom`): the improvement over the 1000 Hz PID on the
-32 unseen imperfect benches (median, worst), damage events and peak |E| there, and on the nominal
-bench (the deterministic latest policy, `policy evaluate --benches 1`), with the run's best running
-average (what Table 3 reports) and its improvement over the nominal PID. Where the 1000 Hz PID
-alone damages some benches (60 Hz), the median and worst are over the benches it survives, and the
-row says on how many. Evaluations that score the wings' true angles too (`median_true_improvement_pct`)
-get a column with the same figures free of the sensor noise.
+One row per run and scoring (randomised `dr…` and nominal `nom`; the latest policy, and the mean of
+its last N actors where `NAME.avgN.eval.json` exists): the improvement over the 1000 Hz PID on the
+32 unseen imperfect benches (median, worst; two decimals, since the bar is 90 %), damage events and
+peak |E| there, the nominal bench (`policy evaluate --benches 1`), the points lost there against the
+nominal run of the same condition and seed scored the same way, and the run's best running average
+(what Table 3 reports). Where the 1000 Hz PID alone damages some benches (60 Hz), the median and
+worst are over the benches it survives, and the row says on how many. Evaluations that score the
+wings' true angles too (`median_true_improvement_pct`) get a column with the same figures free of
+the sensor noise.
+
+A second table checks issue 14's bars per training kind and scoring, condition by condition: every
+seed's median and worst bench ≥ 90 %, ≤ 2 points lost on the nominal bench, 0 damage events.
 """
 
 import json
 import sys
+from collections import defaultdict
 from pathlib import Path
 
 LABELS = {
@@ -23,49 +30,117 @@ LABELS = {
     "dri": "randomised, σ = 0.15, ¼ ideal (8 workers)",
     "dru": "randomised, σ = 0.15, ¼ ideal, 2 updates per transition (8 workers)",
     "drt": "randomised, σ = 0.15, ¼ ideal, 2 updates per transition, reward on the true angles (8 workers)",
+    "dr3": "randomised, σ = 0.15, ¼ ideal, 3 updates per transition (8 workers)",
+    "dr3w": "randomised, σ = 0.15, ¼ ideal, 3 updates per transition, wider networks (8 workers)",
     "nom": "nominal (1 worker)",
 }
-PID_NOMINAL = {}  # condition -> 1000 Hz PID cost on the ideal bench (from the nominal evaluations)
+BAR_PCT = 90.0
+BAR_LOST = 2.0
 
 
 def load(p: Path):
     return json.loads(p.read_text()) if p.exists() else None
 
 
-def main() -> None:
-    out = Path(sys.argv[1] if len(sys.argv) > 1 else "/tmp/robustness")
+def nominal_pct(nom) -> float | None:
+    """The policy's improvement over the 1000 Hz PID on the nominal bench."""
+    if not nom:
+        return None
+    b = nom["benches"][0]
+    pid = b["pid_1000hz"]["avg_reward"]
+    return 100 * (1 - b["policy"]["avg_reward"] / pid) if pid else None
+
+
+def read_rows(out: Path) -> list[dict]:
     rows = []
     for ev in sorted(out.glob("*.eval.json")):
         name = ev.name[: -len(".eval.json")]
-        kind, rest = name.split("-", 1)
+        stem, _, avg = name.partition(".avg")
+        kind, rest = stem.split("-", 1)
         cond, seed = rest.rsplit("-s", 1)
-        e = load(ev)["summary"]
         nom = load(out / f"{name}.nominal.json")
-        train = load(out / f"{name}.train.json")
-        nb = nom["benches"][0] if nom else None
-        pid = nb["pid_1000hz"]["avg_reward"] if nb else None
-        best = train["best_avg_reward"] if train else None
-        rows.append((cond, kind, int(seed), e, nb, pid, best))
-    truth = any("median_true_improvement_pct" in r[3] for r in rows)
+        train = load(out / f"{stem}.train.json")
+        rows.append({
+            "cond": cond, "kind": kind, "seed": int(seed), "average": int(avg) if avg else 1,
+            "eval": load(ev)["summary"], "nominal": nom, "nominal_pct": nominal_pct(nom),
+            "best": train["best_avg_reward"] if train else None,
+        })
+    by_key = {(r["cond"], r["kind"], r["seed"], r["average"]): r for r in rows}
+    for r in rows:
+        ref = by_key.get((r["cond"], "nom", r["seed"], r["average"]))
+        lost = None
+        if r["kind"] != "nom" and ref and ref["nominal_pct"] is not None and r["nominal_pct"] is not None:
+            lost = ref["nominal_pct"] - r["nominal_pct"]
+        r["lost"] = lost
+    return rows
+
+
+def pct(x: float) -> str:
+    """Two decimals, or as many more as it takes for the printed figure to stay on x's side of the
+    90 % bar (89.996 prints as 89.996, not 90.00)."""
+    digits = 2
+    while digits < 6 and (float(f"{x:.{digits}f}") >= BAR_PCT) != (x >= BAR_PCT):
+        digits += 1
+    return f"{x:.{digits}f} %"
+
+
+def scoring(average: int) -> str:
+    return "latest" if average == 1 else f"mean of last {average}"
+
+
+def print_runs(rows: list[dict]) -> None:
+    truth = any("median_true_improvement_pct" in r["eval"] for r in rows)
     extra = " true angles: median / worst |" if truth else ""
-    print("| condition | training | seed | unseen benches: median / worst vs PID 1000 |" + extra + " damage, peak \\|E\\| | nominal bench: policy vs PID 1000 | best running average (training benches) |")
-    print("|---|---|---|---|" + ("---|" if truth else "") + "---|---|---|")
-    for cond, kind, seed, e, nb, pid, best in sorted(rows, key=lambda r: (r[0], r[1], r[2])):
+    print("| condition | training | policy | seed | unseen benches: median / worst vs PID 1000 |" + extra
+          + " damage, peak \\|E\\| | nominal bench: policy vs PID 1000 | points lost vs nominal training | best running average (training benches) |")
+    print("|---|---|---|---|---|" + ("---|" if truth else "") + "---|---|---|---|")
+    for r in sorted(rows, key=lambda r: (r["cond"], r["kind"], r["average"], r["seed"])):
+        e = r["eval"]
         nominal = "-"
-        if nb and pid:
-            nominal = f"{100 * (1 - nb['policy']['avg_reward'] / pid):.1f} % ({nb['policy']['avg_reward']:.5f})"
-        best_s = f"{best:.5f}" if best is not None else "-"
-        label = LABELS.get(kind, kind)
-        unseen = f"{e['median_improvement_pct']:.1f} % / {e['worst_improvement_pct']:.1f} %"
+        if r["nominal_pct"] is not None:
+            nominal = f"{pct(r['nominal_pct'])} ({r['nominal']['benches'][0]['policy']['avg_reward']:.5f})"
+        lost = f"{r['lost']:.2f}" if r["lost"] is not None else "-"
+        best = f"{r['best']:.5f}" if r["best"] is not None else "-"
+        unseen = f"{pct(e['median_improvement_pct'])} / {pct(e['worst_improvement_pct'])}"
         if e.get("pid_1000hz_damage_events"):
             unseen += f" (on {e['scored_benches']}; the PID alone damages {e['pid_1000hz_damage_events']})"
         if truth:
             m, w = e.get("median_true_improvement_pct"), e.get("worst_true_improvement_pct")
-            unseen += " | " + (f"{m:.1f} % / {w:.1f} %" if m is not None and w is not None else "-")
+            unseen += " | " + (f"{pct(m)} / {pct(w)}" if m is not None and w is not None else "-")
         print(
-            f"| {cond} | {label} | {seed} | {unseen} "
-            f"| {e['damage_events']}, {e['peak_abs_error_deg']:.1f}° | {nominal} | {best_s} |"
+            f"| {r['cond']} | {LABELS.get(r['kind'], r['kind'])} | {scoring(r['average'])} | {r['seed']} | {unseen} "
+            f"| {e['damage_events']}, {e['peak_abs_error_deg']:.1f}° | {nominal} | {lost} | {best} |"
         )
+
+
+def print_bars(rows: list[dict]) -> None:
+    groups = defaultdict(list)
+    for r in rows:
+        if r["kind"] != "nom":
+            groups[(r["kind"], r["average"], r["cond"])].append(r)
+    if not groups:
+        return
+    print()
+    print(f"| training | policy | condition | seeds | lowest median | lowest worst bench | most points lost | damage events | bars (≥ {BAR_PCT:.0f} %, ≤ {BAR_LOST:.0f} points, 0 damage) |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for (kind, average, cond), rs in sorted(groups.items()):
+        med = min(r["eval"]["median_improvement_pct"] for r in rs)
+        worst = min(r["eval"]["worst_improvement_pct"] for r in rs)
+        losts = [r["lost"] for r in rs]
+        lost = max(losts) if None not in losts else None
+        damage = sum(r["eval"]["damage_events"] for r in rs)
+        met = med >= BAR_PCT and worst >= BAR_PCT and damage == 0 and lost is not None and lost <= BAR_LOST
+        verdict = "met" if met else ("no nominal run to compare" if lost is None and worst >= BAR_PCT else "**not met**")
+        lost_s = f"{lost:.2f}" if lost is not None else "-"
+        seeds = ", ".join(str(r["seed"]) for r in sorted(rs, key=lambda r: r["seed"]))
+        print(f"| {LABELS.get(kind, kind)} | {scoring(average)} | {cond} | {seeds} | {pct(med)} | {pct(worst)} | {lost_s} | {damage} | {verdict} |")
+
+
+def main() -> None:
+    out = Path(sys.argv[1] if len(sys.argv) > 1 else "/tmp/robustness")
+    rows = read_rows(out)
+    print_runs(rows)
+    print_bars(rows)
 
 
 if __name__ == "__main__":

@@ -3,7 +3,8 @@
 # clients/python (its gRPC stubs are generated from proto/ at install time) with onnxruntime and
 # onnx, and runs clients/python/tests with the release concerto binary: ONNX export vs `policy act`
 # for both actor kinds, the Python ObservationBuilder vs `simulate --trace`, and the example bench
-# host against a live learner with a token, across a kill -9 of the learner, beside a Rust worker.
+# host against a live learner with a token, across a kill -9 of the learner, beside a Rust worker;
+# and scripts/tests (the robustness table's arithmetic and its bars verdict).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -19,4 +20,4 @@ fi
 # Reinstalled every run (not editable): the stubs must come from this checkout's proto/.
 "$venv/bin/python" -m pip install -q --force-reinstall --no-deps ./clients/python
 "$venv/bin/python" -m pip install -q "./clients/python[test]"
-"$venv/bin/python" -m pytest -q clients/python/tests "$@"
+"$venv/bin/python" -m pytest -q clients/python/tests scripts/tests "$@"
