@@ -9,7 +9,8 @@
 # resolution of compose service names works without libnss_*.so). See docs/deploy.md for why this and
 # not a musl static build.
 #
-# Usage: deploy/build-images.sh            (CONCERTO_IMAGE / PROMETHEUS_IMAGE override the tags)
+# Usage: deploy/build-images.sh            (CONCERTO_IMAGE / PROMETHEUS_IMAGE override the tags;
+#                                          CONCERTO_BIN stages a binary already built)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -48,13 +49,21 @@ stage() {
     (cd "$dir/rootfs" && find . -type f | sed 's|^\.|  |' | sort)
 }
 
-echo "== cargo build --release -p concerto --locked"
-cargo build --release -p concerto --locked
+# CONCERTO_BIN stages that binary instead of building one (tests/run.sh passes the one its cargo test
+# just built, which saves a second release build of the dependencies with other features).
+if [ -n "${CONCERTO_BIN:-}" ]; then
+    [ -x "$CONCERTO_BIN" ] || die "CONCERTO_BIN=$CONCERTO_BIN is not an executable"
+    BIN="$CONCERTO_BIN"
+else
+    echo "== cargo build --release -p concerto --locked"
+    cargo build --release -p concerto --locked
+    BIN="$CARGO_TARGET_DIR/release/concerto"
+fi
 rm -rf "$STAGE"
 
 # concerto: the debug info of the release profile (debug = 1) is for profiling on the host; the image
 # keeps the symbols (backtraces) and drops the DWARF.
-stage "$CARGO_TARGET_DIR/release/concerto" "$STAGE/concerto" /usr/local/bin/concerto
+stage "$BIN" "$STAGE/concerto" /usr/local/bin/concerto
 objcopy --strip-debug "$STAGE/concerto/rootfs/usr/local/bin/concerto"
 echo "== docker build $CONCERTO_IMAGE"
 docker build -q -t "$CONCERTO_IMAGE" -f deploy/concerto.Dockerfile "$STAGE/concerto"

@@ -36,7 +36,7 @@ command -v python3 >/dev/null || fail "python3 is needed to read Prometheus' ans
 free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])'; }
 
 deploy/build-images.sh
-BIN="${CARGO_TARGET_DIR:-target}/release/concerto"
+BIN="${CONCERTO_BIN:-${CARGO_TARGET_DIR:-target}/release/concerto}"
 [ -x "$BIN" ] || fail "$BIN not found after deploy/build-images.sh"
 
 PROJECT="concerto-smoke-$$-$(date +%s)"

@@ -9,8 +9,12 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 target="${CARGO_TARGET_DIR:-$PWD/target}"
-cargo build --release --locked -p concerto
-export CONCERTO_BIN="$target/release/concerto"
+# tests/run.sh passes the binary its `cargo test --workspace --release` just built; alone, build it.
+if [ -z "${CONCERTO_BIN:-}" ]; then
+    cargo build --release --locked -p concerto
+    export CONCERTO_BIN="$target/release/concerto"
+fi
+[ -x "$CONCERTO_BIN" ] || { echo "python.sh: CONCERTO_BIN=$CONCERTO_BIN is not an executable" >&2; exit 1; }
 
 venv="${CONCERTO_PYENV:-$target/python-venv}"
 if [ ! -x "$venv/bin/python" ]; then

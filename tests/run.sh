@@ -36,6 +36,13 @@ fi
 
 echo "== cargo test --workspace --release --locked"
 cargo test --workspace --release --locked "$@"
+# That build made the release concerto binary for services/concerto's CLI tests (the dependencies
+# built with the tests' features); the scripts below use it instead of building it again with
+# `-p concerto`'s features, which would rebuild burn and gemm. With extra cargo arguments it may not
+# have been rebuilt, so then each script builds its own.
+if [ "$#" -eq 0 ]; then
+    export CONCERTO_BIN="${CARGO_TARGET_DIR:-$PWD/target}/release/concerto"
+fi
 echo "== the Python bench host (tests/python.sh)"
 tests/python.sh
 if [ "${CONCERTO_SKIP_COMPOSE:-0}" != 1 ]; then
