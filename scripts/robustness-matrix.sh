@@ -6,9 +6,10 @@
 # scripts/robustness.sh names them, so scripts/robustness-table.py reads either. With AVERAGE=N (50
 # by default; 1 skips it) every run is scored a second time as the mean of its last N actors (the
 # recommended policy of a randomised run), into NAME.avgN.{eval,nominal}.json.
-# Usage: [REALISM=..] [CONFIG=..] [NAME=dr] [NOMINAL=1] [AVERAGE=50] scripts/robustness-matrix.sh [OUT=/tmp/robustness-matrix]
+# Usage: [REALISM=..] [CONFIG=..] [NAME=dr] [NOMINAL=1] [NOMINAL_FROM=DIR] [AVERAGE=50] scripts/robustness-matrix.sh [OUT=/tmp/robustness-matrix]
 # NAME labels the randomised runs (dr, or drf with the angle filter); NOMINAL=0 skips the nominal
-# matrix (its runs do not depend on REALISM or CONFIG) and gives the randomised one both cores.
+# matrix (its runs do not depend on REALISM or CONFIG) and gives the randomised one both cores;
+# NOMINAL_FROM=DIR then judges it against the nominal runs in an earlier OUT of the same instruction set.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:-/tmp/robustness-matrix}
@@ -48,4 +49,4 @@ for kind in $kinds; do
         fi
     done
 done
-python3 scripts/robustness-table.py "$OUT"
+python3 scripts/robustness-table.py "$OUT" ${NOMINAL_FROM:+--nominal "$NOMINAL_FROM"}

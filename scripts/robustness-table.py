@@ -3,6 +3,8 @@
 scripts/robustness-matrix.sh.
 
     python3 scripts/robustness-table.py /tmp/robustness
+    python3 scripts/robustness-table.py /tmp/rm3w --nominal /tmp/rm   # nominal runs from another OUT
+
 
 One row per run and scoring (randomised `dr…` and nominal `nom`; the latest policy, and the mean of
 its last N actors where `NAME.avgN.eval.json` exists): the improvement over the 1000 Hz PID on the
@@ -16,10 +18,14 @@ the sensor noise.
 
 A second table checks issue 14's bars per training kind and scoring, condition by condition: every
 seed's median and worst bench ≥ 90 %, ≤ 2 points lost on the nominal bench, 0 damage events.
+
+A randomised matrix run with NOMINAL=0 (scripts/robustness-matrix.sh) has no nominal runs of its own:
+`--nominal DIR` takes them (the `nom-…` files only) from the OUT of an earlier matrix trained on the
+same instruction set, since nominal runs do not depend on the randomised setting.
 """
 
+import argparse
 import json
-import sys
 from collections import defaultdict
 from pathlib import Path
 
@@ -51,15 +57,22 @@ def nominal_pct(nom) -> float | None:
     return 100 * (1 - b["policy"]["avg_reward"] / pid) if pid else None
 
 
-def read_rows(out: Path) -> list[dict]:
+def read_rows(out: Path, nominal_dirs: tuple[Path, ...] = ()) -> list[dict]:
+    """Every run of OUT, and the nominal (`nom-…`) runs of each of `nominal_dirs` that OUT lacks."""
+    evals = sorted(out.glob("*.eval.json"))
+    have = {ev.name for ev in evals}
+    for d in nominal_dirs:
+        evals += sorted(ev for ev in d.glob("nom-*.eval.json") if ev.name not in have)
+        have |= {ev.name for ev in evals}
     rows = []
-    for ev in sorted(out.glob("*.eval.json")):
+    for ev in evals:
+        src = ev.parent
         name = ev.name[: -len(".eval.json")]
         stem, _, avg = name.partition(".avg")
         kind, rest = stem.split("-", 1)
         cond, seed = rest.rsplit("-s", 1)
-        nom = load(out / f"{name}.nominal.json")
-        train = load(out / f"{stem}.train.json")
+        nom = load(src / f"{name}.nominal.json")
+        train = load(src / f"{stem}.train.json")
         rows.append({
             "cond": cond, "kind": kind, "seed": int(seed), "average": int(avg) if avg else 1,
             "eval": load(ev)["summary"], "nominal": nom, "nominal_pct": nominal_pct(nom),
@@ -137,8 +150,15 @@ def print_bars(rows: list[dict]) -> None:
 
 
 def main() -> None:
-    out = Path(sys.argv[1] if len(sys.argv) > 1 else "/tmp/robustness")
-    rows = read_rows(out)
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("out", nargs="?", type=Path, default=Path("/tmp/robustness"))
+    ap.add_argument("--nominal", type=Path, action="append", default=[], metavar="DIR",
+                    help="take the nominal runs from this earlier OUT too (repeatable)")
+    args = ap.parse_args()
+    for d in [args.out, *args.nominal]:
+        if not d.is_dir():
+            ap.error(f"{d}: no such directory")
+    rows = read_rows(args.out, tuple(args.nominal))
     print_runs(rows)
     print_bars(rows)
 

@@ -61,3 +61,16 @@ def test_damage_or_a_large_loss_fails_the_condition(tmp_path, capsys):
     table.print_bars(table.read_rows(tmp_path))
     out = [line for line in capsys.readouterr().out.splitlines() if "standard" in line]
     assert len(out) == 2 and all("**not met**" in line for line in out)
+
+
+def test_nominal_runs_from_another_matrix(tmp_path):
+    rand, nom = tmp_path / "rand", tmp_path / "nom"
+    rand.mkdir()
+    nom.mkdir()
+    write_run(rand, "dr3w-20hz-standard-s1.avg50", 92.1, 90.51, 0.0012)
+    write_run(nom, "nom-20hz-standard-s1.avg50", -150.0, -230.0, 0.0011)
+    write_run(nom, "dru-20hz-standard-s1.avg50", 91.0, 89.0, 0.0013)  # another matrix's randomised run
+    assert table.read_rows(rand)[0]["lost"] is None
+    rows = {r["kind"]: r for r in table.read_rows(rand, (nom,))}
+    assert set(rows) == {"dr3w", "nom"}
+    assert abs(rows["dr3w"]["lost"] - 100 * (0.0012 - 0.0011) / 0.07) < 1e-9
