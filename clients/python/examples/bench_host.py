@@ -18,7 +18,19 @@ transition pending at the end of the recording has no next observation and is co
 ``truncated_transitions``, not sent.
 
     python bench_host.py --learner http://127.0.0.1:50051 --experiment e1 --token-file token \\
-        --trace t.csv --transitions 20000 --worker-name py-1 --status-file py-1.json
+        --trace t.csv --transitions 20000 --worker-name py-1 --status-file py-1.json [--realtime]
+
+Pacing (``--pace``): ``learner`` (the default) hands transitions over with
+``UploadConfig(surplus="wait")``: when the learner falls behind and the buffer is full, the slot
+loop waits for it, so nothing is dropped; ``--speed`` paces the loop to a multiple of real time
+(or not at all: 0). ``realtime`` (``--realtime``) is what a real bench must do: slot k starts at
+t0 + k·dt and is due by t0 + (k+1)·dt, with dt the spec's ``dt_s`` (0.5 ms), on an absolute
+schedule (a late slot does not shift the ones after it); the hand-over never waits
+(``surplus="drop_oldest"``: a full buffer drops the oldest unsent batch, counted in
+``dropped_transitions``), and every slot whose work ends after its deadline is counted in
+``missed_deadlines`` (never hidden: Python with onnxruntime may not keep 2,000 slots a second).
+The host then flies until N transitions it kept are acknowledged (dropped ones are replaced by
+later ones).
 
 Exit status: 0 once N transitions are acknowledged (or the experiment finished), 2 on a
 permanent refusal (bad token, unknown experiment, name held by a live process), 1 otherwise.
@@ -90,6 +102,48 @@ class HostCounters:
         #: Largest |obs − the recording's obs column| (the Rust ObservationBuilder's value).
         self.obs_max_abs_diff: Optional[float] = None
         self.produced = 0
+        #: --realtime: slots whose work ended after their deadline t0 + (k+1)·dt, and the
+        #: largest lateness, s (None before the first slot or without --realtime).
+        self.missed_deadlines = 0
+        self.max_overrun_s: Optional[float] = None
+        #: Wall time of the slot loop, s.
+        self.loop_seconds = 0.0
+
+
+class SlotClock:
+    """``--realtime``'s wall-clock schedule: slot k starts at t0 + k·dt and is due by
+    t0 + (k+1)·dt, t0 the first slot's start. Absolute, so lateness never accumulates into drift:
+    after a late slot the next one starts at once, and the schedule catches up when slots are
+    quicker than dt.
+
+    It only sleeps: the learner (or the rest of the host) needs the other core. time.sleep wakes
+    some 70 µs late on Linux; spinning the last 100 µs instead made starts punctual but did not
+    reduce the missed deadlines (measured on 2 cores: those come from ms-long waits for a CPU,
+    which a real-time priority, ``chrt -f``, cuts about fivefold), so it does not spin."""
+
+    def __init__(self, dt: float) -> None:
+        if not dt > 0:
+            raise ValueError(f"slot period {dt} s")
+        self.dt = dt
+        self.t0: Optional[float] = None
+        self.k = 0  # the slot under way (or next)
+
+    def begin(self) -> None:
+        """Wait for the current slot's start."""
+        now = time.perf_counter()
+        if self.t0 is None:
+            self.t0 = now
+            return
+        ahead = self.t0 + self.k * self.dt - now
+        if ahead > 0:
+            time.sleep(ahead)
+
+    def end(self) -> float:
+        """The current slot's work is done: how late that is, s (negative: early); next slot."""
+        assert self.t0 is not None, "end() before begin()"
+        late = time.perf_counter() - (self.t0 + (self.k + 1) * self.dt)
+        self.k += 1
+        return late
 
 
 class TraceBench:
@@ -105,6 +159,7 @@ class TraceBench:
         rng: np.random.Generator,
         speed: float,
         stop: threading.Event,
+        clock: Optional[SlotClock] = None,
     ) -> None:
         self.trace = trace
         self.builder = builder
@@ -116,11 +171,25 @@ class TraceBench:
         self.rng = rng
         self.speed = speed
         self.stop = stop
+        self.clock = clock
         self.c = HostCounters()
 
     def _emit(self, t: Transition) -> None:
         if self.uploader.add(t):
             self.c.produced += 1
+
+    def _kept(self) -> int:
+        """Transitions handed over and not dropped for lack of room (those count towards N)."""
+        return self.c.produced - self.uploader.dropped_transitions
+
+    def _end_slot(self) -> None:
+        if self.clock is None:
+            return
+        late = self.clock.end()
+        if late > 0:
+            self.c.missed_deadlines += 1
+        if self.c.max_overrun_s is None or late > self.c.max_overrun_s:
+            self.c.max_overrun_s = late
 
     def _compare(self, k: int, obs: np.ndarray) -> None:
         if self.trace.obs is None:
@@ -132,17 +201,26 @@ class TraceBench:
         self.c.obs_max_abs_diff = d if self.c.obs_max_abs_diff is None else max(self.c.obs_max_abs_diff, d)
 
     def run(self, n: int) -> None:
+        t0 = time.monotonic()
+        try:
+            self._run(n)
+        finally:
+            self.c.loop_seconds = time.monotonic() - t0
+
+    def _run(self, n: int) -> None:
         tr = self.trace
         if len(tr) < 3:
             raise ValueError("the trace needs at least 3 rows")
         dt = self.spec.dt_s
         t0 = time.monotonic()
-        while self.c.produced < n and not self.stop.is_set() and not self.uploader.finished:
+        while self._kept() < n and not self.stop.is_set() and not self.uploader.finished:
             self.builder.reset(tr.phi[0])
             pending: Optional[Pending] = None
             for k in range(len(tr) - 1):
-                if self.c.produced >= n or self.stop.is_set() or self.uploader.finished:
+                if self._kept() >= n or self.stop.is_set() or self.uploader.finished:
                     return
+                if self.clock is not None:
+                    self.clock.begin()
                 step = int(tr.step[k])
                 if self.spec.is_policy_slot(step):
                     self.c.policy_slots += 1
@@ -151,7 +229,7 @@ class TraceBench:
                     if pending is not None:
                         self._emit(pending.finish(obs, False))
                         pending = None
-                        if self.c.produced >= n:
+                        if self._kept() >= n:
                             return
                     brake = (
                         self.supervisor.check(self.reference, step, tr.phi[k], tr.phi_dot[k])
@@ -186,8 +264,10 @@ class TraceBench:
                     if pending is not None:
                         self._emit(pending.finish(self.builder.build(step + 1), True))
                         pending = None
+                    self._end_slot()
                     break
-                if self.speed > 0 and self.c.env_steps % 20 == 0:
+                self._end_slot()
+                if self.clock is None and self.speed > 0 and self.c.env_steps % 20 == 0:
                     ahead = t0 + self.c.env_steps * dt / self.speed - time.monotonic()
                     if ahead > 0:
                         time.sleep(ahead)
@@ -213,7 +293,12 @@ def status_dict(
         "acknowledged_transitions": s.acked_own_transitions if s else 0,
         "learner_accepted_transitions": s.acked_transitions if s else 0,
         "sent_transitions": s.sent_transitions if s else 0,
+        "handed_over_transitions": s.handed_over_transitions if s else 0,
         "pending_batches": s.pending_batches if s else 0,
+        "pending_transitions": s.pending_transitions if s else 0,
+        "buffer_fill": s.buffer_fill if s else 0.0,
+        "dropped_batches": s.dropped_batches if s else 0,
+        "dropped_transitions": s.dropped_transitions if s else 0,
         "acked_batches": s.acked_batches if s else 0,
         "duplicate_acks": s.duplicate_acks if s else 0,
         "rejected_batches": s.rejected_batches if s else 0,
@@ -236,6 +321,9 @@ def status_dict(
         "truncated_transitions": c.truncated_transitions,
         "obs_max_abs_diff_vs_trace": c.obs_max_abs_diff,
         "produced_transitions": c.produced,
+        "missed_deadlines": c.missed_deadlines,
+        "max_slot_overrun_ms": None if c.max_overrun_s is None else c.max_overrun_s * 1e3,
+        "loop_seconds": c.loop_seconds,
         "avg_reward": uploader.metrics.avg() if uploader is not None else None,
     }
     d.update(extra)
@@ -255,13 +343,30 @@ def parse_args(argv: Optional[List[str]] = None) -> argparse.Namespace:
     p.add_argument("--batch", type=int, default=64, help="transitions per batch")
     p.add_argument("--buffer-batches", type=int, default=1024, help="unacknowledged batches held")
     p.add_argument("--status-file", help="JSON status, written every second and at exit")
-    p.add_argument("--speed", type=float, default=1.0, help="multiple of real time (2 kHz); 0 = unpaced")
+    p.add_argument(
+        "--pace",
+        choices=("learner", "realtime"),
+        help="learner (default): the hand-over waits when the buffer is full (surplus=wait), --speed "
+        "paces the loop; realtime: every slot on the wall clock, the hand-over never waits "
+        "(surplus=drop_oldest), missed deadlines counted",
+    )
+    p.add_argument("--realtime", action="store_true", help="= --pace realtime")
+    p.add_argument(
+        "--speed", type=float, help="--pace learner: multiple of real time (2 kHz), 0 = unpaced (default 1)"
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the exploration noise")
     p.add_argument("--ack-timeout", type=float, default=900.0, help="s to wait at the end for acknowledgements")
     p.add_argument("-v", "--verbose", action="store_true")
     a = p.parse_args(argv)
     if a.transitions < 1 or a.batch < 1:
         p.error("--transitions and --batch must be >= 1")
+    if a.realtime and a.pace == "learner":
+        p.error("--realtime is --pace realtime, not --pace learner")
+    a.pace = "realtime" if a.realtime else (a.pace or "learner")
+    if a.pace == "realtime" and a.speed is not None:
+        p.error("--speed paces --pace learner; --pace realtime runs at real time")
+    if a.speed is None:
+        a.speed = 1.0
     return a
 
 
@@ -278,7 +383,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     uploader: Optional[Uploader] = None
     watcher: Optional[PolicyWatcher] = None
     bench: Optional[TraceBench] = None
-    extra: Dict[str, Any] = {"worker_name": a.worker_name, "exit": None}
+    extra: Dict[str, Any] = {"worker_name": a.worker_name, "pace": a.pace, "exit": None}
 
     def write_status() -> None:
         if status_path is not None:
@@ -319,7 +424,12 @@ def main(argv: Optional[List[str]] = None) -> int:
             reg,
             a.experiment,
             worker_name=a.worker_name,
-            config=UploadConfig(batch_size=a.batch, buffer_batches=a.buffer_batches),
+            config=UploadConfig(
+                batch_size=a.batch,
+                buffer_batches=a.buffer_batches,
+                # A real bench cannot wait for the learner; the learner-paced loop may.
+                surplus="drop_oldest" if a.pace == "realtime" else "wait",
+            ),
             on_ack=lambda _s, latest: watcher.wake() if latest > slot.version else None,
         ).start()
         threading.Thread(target=status_loop, name="status-file", daemon=True).start()
@@ -332,6 +442,7 @@ def main(argv: Optional[List[str]] = None) -> int:
             np.random.default_rng(a.seed),
             a.speed,
             stop,
+            SlotClock(spec.dt_s) if a.pace == "realtime" else None,
         )
         bench.run(a.transitions)
         if watcher.error is not None:
@@ -347,7 +458,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         else:
             extra["exit"] = (
                 f"incomplete: {s.acked_own_transitions} of {a.transitions} acknowledged, "
-                f"{s.pending_batches} batches pending"
+                f"{s.pending_batches} batches pending, {s.dropped_transitions} transitions dropped"
             )
             code = 1
         log.info("%s", extra["exit"])

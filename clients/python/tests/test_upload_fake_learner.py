@@ -22,7 +22,7 @@ from concerto_bench import (
     connect,
 )
 
-from fake_learner import FakeLearner
+from fake_learner import FakeLearner, tiny_onnx
 
 OBS = 36
 
@@ -119,33 +119,6 @@ def test_finished_stops_the_upload(learner):
     assert s.experiment_finished and learner.last_sequence == 3
     assert s.sent_transitions == s.acked_own_transitions + s.unwanted_transitions, s
     assert not up.add(tr(1, 0)), "after the end, transitions are refused and counted"
-
-
-def tiny_onnx(scale: float) -> bytes:
-    """An ONNX actor of the learner's signature: mean = scale·obs[:, :4], log_std = -1."""
-    onnx = pytest.importorskip("onnx")
-    from onnx import TensorProto, helper
-
-    obs = helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["batch", OBS])
-    outs = [helper.make_tensor_value_info(n, TensorProto.FLOAT, ["batch", 4]) for n in ("action", "mean", "log_std")]
-    w = np.zeros((OBS, 4), np.float32)
-    w[:4, :4] = np.eye(4, dtype=np.float32) * scale
-    nodes = [
-        helper.make_node("MatMul", ["obs", "W"], ["mean"]),
-        helper.make_node("Tanh", ["mean"], ["action"]),
-        helper.make_node("Mul", ["mean", "Z"], ["zeros"]),
-        helper.make_node("Add", ["zeros", "L"], ["log_std"]),
-    ]
-    inits = [
-        helper.make_tensor("W", TensorProto.FLOAT, w.shape, w.flatten().tolist()),
-        helper.make_tensor("Z", TensorProto.FLOAT, [1], [0.0]),
-        helper.make_tensor("L", TensorProto.FLOAT, [1], [-1.0]),
-    ]
-    g = helper.make_graph(nodes, "actor", [obs], outs, inits)
-    m = helper.make_model(g, opset_imports=[helper.make_opsetid("", 17)])
-    m.ir_version = 8
-    onnx.checker.check_model(m)
-    return m.SerializeToString()
 
 
 def test_policy_watcher_polls_downloads_and_swaps(learner):

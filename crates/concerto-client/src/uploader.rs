@@ -4,12 +4,19 @@
 //! until acknowledged (an acknowledgement means: in replay and in the learner's write-ahead log).
 //! A broken stream, a missing acknowledgement or a restarted learner means: reconnect with
 //! jittered exponential backoff, register again to learn what the learner has, drop that, resend
-//! the rest in order. The buffer is bounded: when it is full the host's channel fills and the
-//! control loop waits between slots (backpressure) — nothing is dropped. So is everything else
-//! the uploader keeps over an unbounded run (the version-lag record is a fixed-size window), and
-//! sequence numbers end at `u64::MAX` with [`ClientError::SequenceExhausted`] instead of wrapping.
+//! the rest in order. The buffer is bounded (`buffer_batches`), and what happens when it is full
+//! is the host's choice ([`Surplus`]): by default the uploader keeps taking what the host hands
+//! over and drops the oldest batch it never sent on any stream, counted in
+//! [`UploadStatus::dropped_transitions`] — a real bench never waits for the learner; with
+//! [`Surplus::Wait`] it stops taking, the host's channel fills and the control loop waits
+//! (backpressure, for simulated benches). A batch that was sent is never dropped (the learner may
+//! have stored it), nor an acknowledged one. Everything else the uploader keeps over an unbounded
+//! run is bounded too (the version-lag record is a fixed-size window), and sequence numbers end
+//! at `u64::MAX` with [`ClientError::SequenceExhausted`] instead of wrapping.
+//!
+//! The counts add up, per process: `handed_over = acked + pending + dropped + rejected +
+//! unwanted` (all in transitions; [`UploadStatus`]).
 
-use std::collections::VecDeque;
 use std::pin::pin;
 use std::time::{Duration, Instant};
 
@@ -19,15 +26,29 @@ use serde::Serialize;
 use tokio::sync::mpsc;
 
 use crate::error::is_permanent_code;
+use crate::held::Held;
 use crate::lag::LagWindow;
 use crate::sequence::Sequencer;
 use crate::{ClientError, Connector, LearnerClient, Registration, WorkerIdentity, backoff};
 
+/// What the upload does with a batch the full buffer has no room for.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Surplus {
+    /// Keep taking what the host hands over; drop the oldest batch never sent on any stream
+    /// (counted). The host's hand-over never waits: a real bench.
+    #[default]
+    DropOldest,
+    /// Stop taking: the host's channel fills and its hand-over waits until the learner catches
+    /// up (a simulated bench, whose time can wait).
+    Wait,
+}
+
 /// Bounds of the upload.
 #[derive(Clone, Debug)]
 pub struct UploadConfig {
-    /// Unacknowledged batches kept for resending; beyond it the host's channel fills.
+    /// Unacknowledged batches kept for resending; beyond it [`UploadConfig::surplus`] decides.
     pub buffer_batches: usize,
+    pub surplus: Surplus,
     /// Unacknowledged batches in flight while connected (paces the host to the learner).
     pub max_in_flight: usize,
     /// How long to wait for the next acknowledgement before reconnecting.
@@ -40,6 +61,7 @@ impl Default for UploadConfig {
     fn default() -> Self {
         Self {
             buffer_batches: 1024,
+            surplus: Surplus::DropOldest,
             max_in_flight: 4,
             ack_deadline: Duration::from_secs(30),
             flush: Duration::from_secs(5),
@@ -56,6 +78,22 @@ pub struct UploadStatus {
     pub last_acked_sequence: u64,
     pub last_sent_sequence: u64,
     pub pending_batches: usize,
+    /// Transitions of the pending batches (held, not yet acknowledged).
+    pub pending_transitions: u64,
+    /// Pending batches ÷ `buffer_batches`.
+    pub buffer_fill: f64,
+    /// Transitions the host handed over in batches (this process).
+    pub handed_over_transitions: u64,
+    /// Transitions of this process's batches the learner acknowledged (a duplicate answer
+    /// included: the learner had the batch).
+    pub acked_transitions_this_run: u64,
+    /// Batches and transitions dropped by [`Surplus::DropOldest`] (never sent).
+    pub dropped_batches: u64,
+    pub dropped_transitions: u64,
+    /// Transitions of batches the learner refused as invalid.
+    pub rejected_transitions: u64,
+    /// Transitions still held when the learner said the experiment was finished.
+    pub unwanted_transitions: u64,
     /// Batches the learner refused as invalid (dropped: they would be refused again).
     pub rejected_batches: u64,
     /// Resent batches the learner already had.
@@ -94,12 +132,14 @@ pub struct Uploader {
     worker_id: u32,
     lease: u64,
     cfg: UploadConfig,
-    pending: VecDeque<v1::TransitionBatch>,
+    pending: Held,
     seq: Sequencer,
     status: UploadStatus,
     lags: LagWindow,
     attempt: u32,
     host_done: bool,
+    /// The status as it changes, for a host that reports while the upload runs.
+    status_tx: tokio::sync::watch::Sender<UploadStatus>,
 }
 
 impl Uploader {
@@ -112,6 +152,12 @@ impl Uploader {
         who: WorkerIdentity,
         cfg: UploadConfig,
     ) -> Self {
+        let status = UploadStatus {
+            acked_transitions: reg.accepted_transitions,
+            last_acked_sequence: reg.last_sequence,
+            last_sent_sequence: reg.last_sequence,
+            ..Default::default()
+        };
         Self {
             connector,
             client,
@@ -120,18 +166,19 @@ impl Uploader {
             worker_id: reg.worker_id,
             lease: reg.lease,
             cfg,
-            pending: VecDeque::new(),
+            pending: Held::default(),
             seq: Sequencer::after(reg.worker_id, reg.last_sequence),
-            status: UploadStatus {
-                acked_transitions: reg.accepted_transitions,
-                last_acked_sequence: reg.last_sequence,
-                last_sent_sequence: reg.last_sequence,
-                ..Default::default()
-            },
+            status_tx: tokio::sync::watch::Sender::new(status.clone()),
+            status,
             lags: LagWindow::default(),
             attempt: 0,
             host_done: false,
         }
+    }
+
+    /// The status, updated whenever a batch is taken, dropped or acknowledged.
+    pub fn watch_status(&self) -> tokio::sync::watch::Receiver<UploadStatus> {
+        self.status_tx.subscribe()
     }
 
     pub fn status(&self) -> &UploadStatus {
@@ -175,19 +222,43 @@ impl Uploader {
                 Phase::Failed(e) => break Err(e),
             }
         };
-        self.status.pending_batches = self.pending.len();
+        self.sync_buffer();
         r
     }
 
-    /// Number `b` and keep it until acknowledged; the message to send.
-    fn enqueue(&mut self, b: Batch) -> Result<v1::TransitionBatch, ClientError> {
+    fn sync_buffer(&mut self) {
+        let st = &mut self.status;
+        st.pending_batches = self.pending.len();
+        st.pending_transitions = self.pending.transitions();
+        st.buffer_fill = self.pending.len() as f64 / self.cfg.buffer_batches.max(1) as f64;
+        self.status_tx.send_replace(st.clone());
+    }
+
+    /// Whether the upload takes the host's next batch now (`room`: the bound that applies).
+    fn takes(&self, room: usize) -> bool {
+        !self.host_done && (self.cfg.surplus == Surplus::DropOldest || self.pending.len() < room)
+    }
+
+    /// Number `b` and keep it until acknowledged; past `buffer_batches`, drop the oldest batch
+    /// never sent ([`Surplus::DropOldest`]). The message to send, unless it was the one dropped.
+    fn enqueue(&mut self, b: Batch) -> Result<Option<v1::TransitionBatch>, ClientError> {
         let sequence = self.seq.next()?;
         let mut m = concerto_proto::batch_message(&self.experiment, self.worker_id, sequence, &b);
         m.lease = self.lease;
         self.status.last_sent_sequence = m.sequence;
         self.status.env_steps = b.env_steps;
-        self.pending.push_back(m.clone());
-        Ok(m)
+        self.status.handed_over_transitions += u64::from(m.count);
+        self.pending.push(m.clone());
+        while self.pending.len() > self.cfg.buffer_batches.max(1) {
+            let Some(n) = self.pending.drop_oldest_unsent() else {
+                break;
+            };
+            self.status.dropped_batches += 1;
+            self.status.dropped_transitions += n;
+        }
+        self.sync_buffer();
+        let kept = self.pending.back().map(|b| b.sequence) == Some(m.sequence);
+        Ok(kept.then_some(m))
     }
 
     /// Wait out the backoff (still taking batches into the bounded buffer), then connect and
@@ -200,7 +271,7 @@ impl Uploader {
         loop {
             let until = tokio::time::Instant::now() + backoff(self.attempt);
             loop {
-                let can_take = !self.host_done && self.pending.len() < self.cfg.buffer_batches;
+                let can_take = self.takes(self.cfg.buffer_batches);
                 tokio::select! {
                     _ = tokio::time::sleep_until(until) => break,
                     o = batches.recv(), if can_take => match o {
@@ -241,24 +312,26 @@ impl Uploader {
                 Ok(r) if r.finished => {
                     tracing::info!("the experiment is finished");
                     self.status.experiment_finished = true;
-                    self.pending.clear();
+                    self.status.unwanted_transitions += self.pending.clear();
                     self.client = c;
                     return Ok(false);
                 }
                 Ok(r) => {
                     if r.lease != self.lease {
                         self.lease = r.lease;
-                        for b in &mut self.pending {
-                            b.lease = r.lease;
-                        }
+                        self.pending.set_lease(r.lease);
                     }
                     while self
                         .pending
                         .front()
                         .is_some_and(|b| b.sequence <= r.last_sequence)
                     {
-                        self.pending.pop_front();
+                        // Stored before the connection broke: acknowledged now.
+                        if let Some(b) = self.pending.pop_front() {
+                            self.status.acked_transitions_this_run += u64::from(b.count);
+                        }
                     }
+                    self.sync_buffer();
                     self.status.acked_transitions = r.accepted_transitions;
                     self.status.last_acked_sequence = r.last_sequence;
                     self.seq.skip_past(r.last_sequence);
@@ -320,7 +393,7 @@ impl Uploader {
             }
             let window = self.cfg.max_in_flight.max(1).min(self.cfg.buffer_batches);
             let can_send = sent < self.pending.len() && sent < window;
-            let can_take = !self.host_done && self.pending.len() < window;
+            let can_take = self.takes(window);
             let deadline = self.cfg.ack_deadline;
             let ack_wait = async {
                 if sent == 0 {
@@ -331,7 +404,10 @@ impl Uploader {
             tokio::select! {
                 permit = otx.reserve(), if can_send => match permit {
                     Ok(p) => {
-                        p.send(self.pending[sent].clone());
+                        if let Some(m) = self.pending.get(sent).cloned() {
+                            self.pending.mark_sent(m.sequence);
+                            p.send(m);
+                        }
                         sent += 1;
                     }
                     Err(_) => return Phase::Reconnect,
@@ -354,7 +430,8 @@ impl Uploader {
                         if ack.finished {
                             tracing::info!(unsent = self.pending.len(), "the experiment is finished");
                             self.status.experiment_finished = true;
-                            self.pending.clear();
+                            self.status.unwanted_transitions += self.pending.clear();
+                            self.sync_buffer();
                             return Phase::Done;
                         }
                     }
@@ -364,8 +441,11 @@ impl Uploader {
                             // The learner refused the first unacknowledged batch; nothing of it
                             // was stored, and it would be refused again.
                             tracing::error!("batch rejected: {}", s.message());
-                            self.pending.pop_front();
+                            if let Some(b) = self.pending.pop_front() {
+                                self.status.rejected_transitions += u64::from(b.count);
+                            }
                             self.status.rejected_batches += 1;
+                            self.sync_buffer();
                         } else if is_permanent_code(s.code()) {
                             return Phase::Failed(ClientError::rpc("push_stream", s));
                         } else {
@@ -405,6 +485,7 @@ impl Uploader {
         if ack.duplicate {
             st.duplicate_acks += 1;
         }
+        st.acked_transitions_this_run += b.as_ref().map_or(0, |b| u64::from(b.count));
         st.acked_transitions = ack.worker_accepted_transitions;
         st.acked_batches += 1;
         st.last_acked_sequence = ack.sequence;
@@ -416,8 +497,8 @@ impl Uploader {
                     .push(ack.latest_version.saturating_sub(b.policy_version));
             }
         }
-        st.pending_batches = self.pending.len();
         st.max_version_lag = self.lags.max();
+        self.sync_buffer();
         true
     }
 
@@ -440,8 +521,10 @@ impl Uploader {
             )
         };
         let mut open = true;
-        for m in self.pending.iter().skip(sent) {
-            if !send(m.clone()).await {
+        let unsent: Vec<v1::TransitionBatch> = self.pending.iter().skip(sent).cloned().collect();
+        for m in unsent {
+            self.pending.mark_sent(m.sequence);
+            if !send(m).await {
                 open = false;
                 break;
             }
@@ -449,7 +532,11 @@ impl Uploader {
         let mut exhausted = Ok(());
         while let Ok(Some(b)) = tokio::time::timeout_at(deadline.into(), batches.recv()).await {
             match self.enqueue(b) {
-                Ok(m) => open = open && send(m).await,
+                Ok(Some(m)) => {
+                    self.pending.mark_sent(m.sequence);
+                    open = open && send(m).await
+                }
+                Ok(None) => {}
                 Err(e) => {
                     exhausted = Err(e);
                     break;
@@ -463,8 +550,9 @@ impl Uploader {
                         .pending
                         .front()
                         .is_some_and(|f| f.sequence == ack.sequence)
+                        && let Some(b) = self.pending.pop_front()
                     {
-                        self.pending.pop_front();
+                        self.status.acked_transitions_this_run += u64::from(b.count);
                     }
                     self.status.acked_transitions = ack.worker_accepted_transitions;
                     self.status.last_acked_sequence = ack.sequence;
@@ -626,7 +714,7 @@ mod tests {
         let mut up = uploader(0, 1);
         let n = 3 * LAG_WINDOW as u64;
         for k in 1..=n {
-            let m = up.enqueue(batch(k)).unwrap();
+            let m = up.enqueue(batch(k)).unwrap().unwrap();
             assert_eq!(m.sequence, k);
             // The learner is 3 versions ahead, except once, early on (10 ahead).
             let lag = if k == 5 { 10 } else { 3 };

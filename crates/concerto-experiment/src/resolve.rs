@@ -358,6 +358,11 @@ fn check_config(c: &RunConfig, l: &Limits) -> Result<(), SpecError> {
         "config_toml [learner]",
         "publish_every_updates must be >= 1",
     )?;
+    check(
+        (1..=1 << 24).contains(&c.learner.max_lag_transitions),
+        "config_toml [learner]",
+        "max_lag_transitions must be between 1 and 16777216",
+    )?;
     let r = &c.rollout;
     let ro = "config_toml [rollout]";
     check(

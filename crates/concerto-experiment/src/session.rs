@@ -6,7 +6,7 @@
 
 use std::collections::BTreeMap;
 
-use concerto_learner::{Admission, FlatBatch, Learner, Ledger, Publication};
+use concerto_learner::{Admission, FlatBatch, Learner, Ledger, Pace, PaceStats, Publication};
 use concerto_policy::BenchProgress;
 use concerto_sac::{Device, Policy};
 use serde::{Deserialize, Serialize};
@@ -134,6 +134,8 @@ pub struct SessionStatus {
     pub env_steps: u64,
     /// `max_env_steps` reached.
     pub finished: bool,
+    /// Achieved update-to-data ratio and lag ([`PaceStats`]).
+    pub pace: PaceStats,
 }
 
 pub struct Session {
@@ -270,10 +272,30 @@ impl Session {
         )
         .entered();
         let taken = self.take(b, fx)?;
-        if let Taken::Stored { .. } = taken {
+        // The realtime pace answers at once; its updates run between batches (`train_some`).
+        if let Taken::Stored { .. } = taken
+            && self.learner.pace() == Pace::Learner
+        {
             train_together(&mut [self])?;
         }
         self.finish(taken, fx)
+    }
+
+    /// Whether owed updates are waiting (the realtime pace runs them between batches).
+    pub fn updates_due(&self) -> bool {
+        self.failed.is_none() && self.learner.updates_due()
+    }
+
+    /// The realtime pace's work between batches: at most `limit` owed updates, then the publish
+    /// loop. Returns the updates attempted.
+    pub fn train_some(&mut self, limit: usize, fx: &mut impl Effects) -> Result<u64, SessionError> {
+        self.ensure_running()?;
+        let n = match self.learner.train_at_most(limit) {
+            Ok(n) => n,
+            Err(e) => return Err(self.fail(format!("training: {e}"))),
+        };
+        self.publish_loop(fx)?;
+        Ok(n)
     }
 
     /// The first half of [`Session::step`]: admission (the ledger), validation, durability
@@ -353,6 +375,7 @@ impl Session {
             reports: self.reports.clone(),
             env_steps: self.env_steps(),
             finished: self.finished(),
+            pace: self.learner.pace_stats(),
         }
     }
 

@@ -9,7 +9,23 @@ use serde::{Deserialize, Serialize};
 
 use crate::{LearnerError, Lineage};
 
-/// How often the learner publishes; whether the composer decides.
+/// Who sets the pace of an experiment: its learner or the wall clock of its benches.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Pace {
+    /// Every batch's owed updates run before the next batch is taken: the update-to-data ratio
+    /// holds exactly and a host that sends faster waits for the learner (simulated benches,
+    /// where time waits; one seed gives one run).
+    #[default]
+    Learner,
+    /// A batch is stored and answered at once; updates run in the time between batches, at most
+    /// as many as the ratio owes (a ceiling, not a promise), and a backlog beyond
+    /// `max_lag_transitions` is forgiven (counted). For a real bench, which cannot wait. The
+    /// updates done depend on timing, so such a run is not reproducible bit for bit.
+    Realtime,
+}
+
+/// How often the learner publishes; whether the composer decides; who sets the pace.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LearnerConfig {
@@ -17,6 +33,13 @@ pub struct LearnerConfig {
     pub publish_every_updates: u64,
     /// The rule-based policy composer (Algorithm 2); `None` = publish whatever SAC produced.
     pub composer: Option<ComposerConfig>,
+    /// `learner` (the default) or `realtime` ([`Pace`]).
+    pub pace: Pace,
+    /// With `pace = "realtime"`: the most transitions stored and not yet trained on, in the
+    /// ratio's terms (owed updates ÷ updates_per_transition). Beyond it the owed updates are
+    /// forgiven, so a learner slower than its benches trains on recent data instead of owing an
+    /// ever-growing backlog (the error buffer of Reverb's `SampleToInsertRatio`).
+    pub max_lag_transitions: u64,
 }
 
 impl Default for LearnerConfig {
@@ -24,8 +47,22 @@ impl Default for LearnerConfig {
         LearnerConfig {
             publish_every_updates: 100,
             composer: Some(ComposerConfig::default()),
+            pace: Pace::Learner,
+            max_lag_transitions: 2048,
         }
     }
+}
+
+/// How well the learner keeps pace with what it is sent.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct PaceStats {
+    /// Updates attempted ÷ transitions that earned update credit: the configured
+    /// `updates_per_transition` when the learner keeps up, less when it does not.
+    pub achieved_updates_per_transition: f64,
+    /// Transitions stored and not yet trained on, in the ratio's terms (owed updates ÷ ratio).
+    pub lag_transitions: f64,
+    /// Updates forgiven because the backlog passed `max_lag_transitions` (realtime pace only).
+    pub forgone_updates: f64,
 }
 
 /// A policy version to store and hand to workers.
@@ -51,6 +88,8 @@ pub struct Learner {
     pub(crate) accepted: u64,
     last_stats: Option<UpdateStats>,
     pub(crate) pending_initial: bool,
+    /// Update credit forgiven by the realtime pace ([`PaceStats::forgone_updates`]).
+    pub(crate) forgone_credit: f64,
 }
 
 impl Learner {
@@ -77,7 +116,59 @@ impl Learner {
             accepted: 0,
             last_stats: None,
             pending_initial: true,
+            forgone_credit: 0.0,
         })
+    }
+
+    pub fn config(&self) -> &LearnerConfig {
+        &self.cfg
+    }
+
+    pub fn pace(&self) -> Pace {
+        self.cfg.pace
+    }
+
+    /// After storing transitions: with the realtime pace, forgive the credit beyond
+    /// `max_lag_transitions`.
+    pub(crate) fn bound_backlog(&mut self) {
+        if self.cfg.pace == Pace::Realtime {
+            let ratio = self.sac.config().updates_per_transition;
+            let max = self.cfg.max_lag_transitions as f64 * ratio;
+            self.forgone_credit += self.sac.cap_credit(max);
+        }
+    }
+
+    /// Achieved ratio, lag and forgiven updates ([`PaceStats`]).
+    pub fn pace_stats(&self) -> PaceStats {
+        let ratio = self.sac.config().updates_per_transition;
+        let done = (self.sac.num_updates() + self.sac.num_skipped()) as f64;
+        let owed = self.sac.owed_credit();
+        let earned = done + owed + self.forgone_credit;
+        PaceStats {
+            achieved_updates_per_transition: if earned > 0.0 {
+                ratio * done / earned
+            } else {
+                0.0
+            },
+            lag_transitions: if ratio > 0.0 { owed / ratio } else { 0.0 },
+            forgone_updates: self.forgone_credit,
+        }
+    }
+
+    /// Run at most `limit` of the owed updates (the realtime pace runs a few between batches);
+    /// returns how many were attempted.
+    pub fn train_at_most(&mut self, limit: usize) -> Result<u64, LearnerError> {
+        let before = self.sac.num_updates() + self.sac.num_skipped();
+        let stats = Sac::maybe_update_group_at_most(&mut [&mut self.sac], limit)?;
+        if let Some(Some(s)) = stats.into_iter().next() {
+            self.last_stats = Some(s);
+        }
+        Ok(self.sac.num_updates() + self.sac.num_skipped() - before)
+    }
+
+    /// Whether owed updates are waiting.
+    pub fn updates_due(&self) -> bool {
+        self.sac.updates_due() > 0
     }
 
     pub fn sac(&self) -> &Sac {
@@ -138,6 +229,7 @@ impl Learner {
             }
         }
         self.accepted += batch.len() as u64;
+        self.bound_backlog();
         Ok(batch.len())
     }
 

@@ -13,7 +13,7 @@ mod lineage;
 mod resume;
 
 pub use error::LearnerError;
-pub use learner::{GROUP_LIMIT, Learner, LearnerConfig, Publication};
+pub use learner::{GROUP_LIMIT, Learner, LearnerConfig, Pace, PaceStats, Publication};
 pub use lineage::Lineage;
 pub use resume::{Admission, LearnerCheckpoint, LearnerCounters, Ledger, WorkerEntry};
 // The wire's flat batch and its validation are concerto-policy's (shared with the protocol crate).

@@ -67,6 +67,9 @@ pub struct LearnerCounters {
     pub accepted: u64,
     pub pending_initial: bool,
     pub composer: Option<(Composer, RewardWindow)>,
+    /// Update credit forgiven by the realtime pace (absent in checkpoints of older learners).
+    #[serde(default)]
+    pub forgone_credit: f64,
 }
 
 /// Everything needed to continue a learner where it stopped, except the replay rows themselves
@@ -103,6 +106,7 @@ impl Learner {
             }
         }
         self.accepted += b.count as u64;
+        self.bound_backlog();
         Ok(b.count)
     }
 
@@ -123,6 +127,7 @@ impl Learner {
                 accepted: self.accepted,
                 pending_initial: self.pending_initial,
                 composer: self.composer.clone(),
+                forgone_credit: self.forgone_credit,
             },
             sac_state: self.sac.state_bytes(),
             replay: self.sac.replay().mark(),
@@ -174,6 +179,7 @@ impl Learner {
         l.updates_at_publish = c.updates_at_publish;
         l.accepted = c.accepted;
         l.pending_initial = c.pending_initial;
+        l.forgone_credit = c.forgone_credit;
         Ok(l)
     }
 

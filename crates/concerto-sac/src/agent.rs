@@ -167,6 +167,19 @@ impl Sac {
         }
     }
 
+    /// Update credit not yet spent (fractional; [`Sac::updates_due`] is its floor once ready).
+    pub fn owed_credit(&self) -> f64 {
+        self.credit
+    }
+
+    /// Forgive credit above `max` (a real-time learner that cannot keep up must not owe an
+    /// unbounded backlog: Reverb's error buffer); returns the credit forgiven.
+    pub fn cap_credit(&mut self, max: f64) -> f64 {
+        let over = (self.credit - max.max(0.0)).max(0.0);
+        self.credit -= over;
+        over
+    }
+
     /// Runs every owed update ([`Sac::updates_due`]); returns the stats of the last one that
     /// succeeded. A diverged update ([`SacError::Diverged`]) is skipped and counted in
     /// [`Sac::num_skipped`], not returned: online training goes on, and whoever publishes
@@ -308,7 +321,16 @@ impl Sac {
     pub fn maybe_update_group(
         group: &mut [&mut Sac],
     ) -> Result<Vec<Option<UpdateStats>>, SacError> {
-        let due: Vec<usize> = group.iter().map(|s| s.updates_due()).collect();
+        Sac::maybe_update_group_at_most(group, usize::MAX)
+    }
+
+    /// [`Sac::maybe_update_group`], but at most `limit` updates per agent: the rest stays owed
+    /// (a real-time learner runs a few, then looks for new batches).
+    pub fn maybe_update_group_at_most(
+        group: &mut [&mut Sac],
+        limit: usize,
+    ) -> Result<Vec<Option<UpdateStats>>, SacError> {
+        let due: Vec<usize> = group.iter().map(|s| s.updates_due().min(limit)).collect();
         let mut last = vec![None; group.len()];
         for round in 0..due.iter().copied().max().unwrap_or(0) {
             let mut members: Vec<&mut Sac> = Vec::new();

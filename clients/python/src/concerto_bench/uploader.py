@@ -4,9 +4,9 @@ The delivery semantics are ``crates/concerto-client/src/uploader.rs``'s:
 
 - transitions are cut into batches (:class:`~concerto_bench.batcher.Batcher`: N transitions or a
   policy-version change) on the control thread, with the run metrics at the cut;
-- the upload thread numbers them from the learner's last acknowledged sequence + 1 and keeps each
-  one until it is acknowledged (an acknowledgement means: in replay and in the learner's
-  write-ahead log);
+- the upload thread numbers each batch when it first sends it, from the learner's last
+  acknowledged sequence + 1, and keeps it until it is acknowledged (an acknowledgement means: in
+  replay and in the learner's write-ahead log);
 - batches go out on one ``PushStream``, at most ``max_in_flight`` unacknowledged while connected,
   acknowledgements are matched to them in order;
 - a broken stream, an acknowledgement that does not come within ``ack_deadline`` or a restarted
@@ -17,11 +17,33 @@ The delivery semantics are ``crates/concerto-client/src/uploader.rs``'s:
 - an acknowledgement with ``finished`` ends the upload: the experiment takes no more, and what
   was unsent is counted in ``unwanted_transitions``.
 
-Memory is bounded: at most ``buffer_batches`` batches are held (handed over and not yet
-acknowledged). When that is full, :meth:`Uploader.add` **blocks** the caller — the control loop
-waits between slots, exactly as the Rust worker's bench thread does — so nothing is ever dropped
-for lack of room. With the defaults (1024 batches of 64 transitions of 36 floats) that is
-about 20 MB, and a learner that is away for minutes at 2 kHz fits in it.
+**A full buffer never stops the control loop.** Memory is bounded: at most ``buffer_batches``
+batches are held (handed over and not yet acknowledged). A bench cannot wait — its 0.5 ms slots
+go on whether or not the learner keeps up — so with the default ``surplus="drop_oldest"``,
+handing a batch over to a full buffer (:meth:`Uploader.add`, :meth:`Uploader.flush`) never
+waits: the **oldest held batch that has not been sent yet** is dropped to make room. A batch that
+was ever sent is never dropped (the learner may have stored it; only its acknowledgement or the
+learner's ``last_sequence`` after a reconnect settles it), nor is an acknowledged one; if every
+held batch has been sent, the batch being handed over is dropped instead. Every drop is counted
+(``dropped_batches``/``dropped_transitions``) and logged (at WARNING when dropping starts, at
+INFO when the buffer has room again). Because a batch is numbered only when it is first sent, a
+dropped batch never had a sequence number: the learner sees no gap. ``surplus="wait"`` is the
+old behaviour: the hand-over **blocks** the caller until there is room (the control loop waits
+between slots, paced by the learner; nothing is dropped). With the defaults (1024 batches of 64
+transitions of 36 floats) the buffer is about 20 MB: a learner that is away for about a minute
+fits in it (65,536 transitions; an interleaved 2 kHz loop makes 1,000 a second).
+
+The counters add up exactly (this process's transitions; :class:`UploadStatus`)::
+
+    handed_over_transitions == acked_own_transitions + pending_transitions
+                               + dropped_transitions + rejected_transitions + unwanted_transitions
+
+i.e. ``dropped_transitions == handed_over − acked_own − pending − rejected − unwanted``. Every
+transition :meth:`Uploader.add` accepted is in exactly one of: acknowledged (this process's
+batches; a duplicate acknowledgement counts once, its batch was stored by an earlier send of
+this process), held (the partial batch, handed-over batches, batches in flight), dropped for lack
+of room, refused by the learner, or not wanted (the experiment had finished, or the upload was
+stopped). A consistent snapshot is :meth:`Uploader.status`.
 """
 
 from __future__ import annotations
@@ -57,46 +79,79 @@ from .sequence import Sequencer
 log = logging.getLogger("concerto_bench.uploader")
 
 
+#: What a hand-over to a full buffer does (:attr:`UploadConfig.surplus`).
+SURPLUS_DROP_OLDEST = "drop_oldest"
+SURPLUS_WAIT = "wait"
+SURPLUS_POLICIES = (SURPLUS_DROP_OLDEST, SURPLUS_WAIT)
+
+
 @dataclass(frozen=True)
 class UploadConfig:
-    """Bounds of the upload (defaults: the Rust client's)."""
+    """Bounds of the upload (defaults: the Rust client's, but for ``surplus``)."""
 
     #: Transitions per batch (a version change cuts earlier).
     batch_size: int = 64
-    #: Batches held (handed over, not yet acknowledged); beyond it :meth:`Uploader.add` blocks.
+    #: Batches held (handed over, not yet acknowledged); beyond it, ``surplus`` decides.
     buffer_batches: int = 1024
-    #: Unacknowledged batches in flight while connected (paces the host to the learner).
+    #: Unacknowledged batches in flight while connected.
     max_in_flight: int = 4
     #: How long to wait for the next acknowledgement before reconnecting, s.
     ack_deadline: float = 30.0
     #: How long :meth:`Uploader.stop` may spend flushing what is unacknowledged, s.
     flush_timeout: float = 5.0
+    #: A hand-over to a full buffer: ``"drop_oldest"`` (never wait; drop the oldest held batch
+    #: not sent yet, or the new one if all were sent; counted) or ``"wait"`` (block the caller
+    #: until there is room: the learner paces the host, as the Rust worker's bench thread is).
+    surplus: str = SURPLUS_DROP_OLDEST
+
+    def __post_init__(self) -> None:
+        self.validate()  # a bad value fails where it is written, not at the first full buffer
 
     def validate(self) -> None:
         if self.batch_size < 1 or self.buffer_batches < 1 or self.max_in_flight < 1:
             raise ConfigError(f"batch_size, buffer_batches and max_in_flight must be >= 1: {self}")
         if not (self.ack_deadline > 0 and self.flush_timeout >= 0):
             raise ConfigError(f"ack_deadline must be > 0 and flush_timeout >= 0: {self}")
+        if self.surplus not in SURPLUS_POLICIES:
+            raise ConfigError(
+                f"surplus must be one of {', '.join(repr(p) for p in SURPLUS_POLICIES)}, "
+                f"got {self.surplus!r}"
+            )
 
 
 @dataclass
 class UploadStatus:
-    """The upload's counters (a snapshot: :meth:`Uploader.status`)."""
+    """The upload's counters (a snapshot: :meth:`Uploader.status`). This process's transitions
+    add up exactly (the module docstring)::
+
+        dropped_transitions == handed_over_transitions - acked_own_transitions
+                               - pending_transitions - rejected_transitions - unwanted_transitions
+    """
 
     worker_id: int = 0
-    #: The learner's count of this worker id's transitions in replay (all its processes).
+    #: The learner's count of this worker id's transitions in replay (all its processes, so
+    #: not part of the identity above).
     acked_transitions: int = 0
-    #: Transitions of this process's batches that are acknowledged (duplicates included: a
-    #: duplicate was stored by an earlier send whose acknowledgement was lost).
+    #: Transitions of this process's batches that are acknowledged, each batch once (duplicates
+    #: included: a duplicate was stored by an earlier send whose acknowledgement was lost).
     acked_own_transitions: int = 0
     acked_batches: int = 0
     last_acked_sequence: int = 0
+    #: The newest sequence number used (a batch is numbered when it is first sent).
     last_sent_sequence: int = 0
-    #: Batches held: numbered and unacknowledged, plus handed over and not numbered yet.
+    #: Batches held: handed over and not sent yet, plus sent and unacknowledged.
     pending_batches: int = 0
-    #: Transitions handed to :meth:`Uploader.add`. Once all is settled,
-    #: sent = acked_own + unwanted + rejected (+ pending while it is not).
+    #: Transitions held and not acknowledged: the pending batches' and the partial batch's.
+    pending_transitions: int = 0
+    #: Held batches / ``buffer_batches``, 0..1 (1: the next hand-over meets the surplus policy).
+    buffer_fill: float = 0.0
+    #: Every transition :meth:`Uploader.add` accepted (this process), whatever became of it.
+    handed_over_transitions: int = 0
+    #: The older name of ``handed_over_transitions`` (the same number, kept for status files).
     sent_transitions: int = 0
+    #: Handed-over batches the surplus policy dropped (never sent) for lack of room.
+    dropped_batches: int = 0
+    dropped_transitions: int = 0
     #: Batches the learner refused as invalid (dropped: they would be refused again).
     rejected_batches: int = 0
     rejected_transitions: int = 0
@@ -109,7 +164,8 @@ class UploadStatus:
     env_steps: int = 0
     #: The learner said the experiment reached its max_env_steps.
     experiment_finished: bool = False
-    #: Transitions not sent because the experiment had finished (the learner would refuse them).
+    #: Transitions not sent because the experiment had finished (the learner would refuse them)
+    #: or because the upload was stopped before they were handed to the upload thread.
     unwanted_transitions: int = 0
     #: The permanent error that stopped the upload, if any.
     error: Optional[str] = None
@@ -131,7 +187,9 @@ class Uploader:
     """One host's upload to one experiment, continuing after ``registration``.
 
     The control thread calls :meth:`record_step` every env step and :meth:`add` for every
-    finished transition; neither touches the network. :meth:`start` starts the upload thread;
+    finished transition; neither touches the network, and with the default
+    ``surplus="drop_oldest"`` neither waits for the learner (a full buffer drops the oldest batch
+    not sent yet, counted: the module docstring). :meth:`start` starts the upload thread;
     :meth:`close` hands over the last partial batch and waits until everything is acknowledged.
     ``on_ack(status, latest_version)`` runs on the upload thread after every acknowledgement
     (e.g. to wake a :class:`~concerto_bench.policy.PolicyWatcher`); keep it short.
@@ -159,14 +217,20 @@ class Uploader:
         self.obs_dim = registration.obs_dim
         self.act_dim = registration.act_dim
         self.metrics = metrics if metrics is not None else RunMetrics()
-        self._batcher = Batcher(config.batch_size)
         self._client = client
         self._lease = registration.lease
         self._seq = Sequencer(registration.worker_id, registration.last_sequence)
         self._on_ack = on_ack
         self._cv = threading.Condition()
+        # Everything below is guarded by _cv. A held batch is in exactly one of: _inbox (handed
+        # over, not sent: the surplus policy may drop it), _encoding (being numbered and encoded
+        # for its first send, outside the lock) or _pending (sent at least once, unacknowledged:
+        # never dropped for room). The partial batch is in _batcher.
+        self._batcher = Batcher(config.batch_size)
         self._inbox: Deque[Batch] = deque()
+        self._encoding: Optional[Batch] = None
         self._pending: Deque[learner_pb2.TransitionBatch] = deque()
+        self._dropping = 0  # batches dropped since the buffer last had room (for the log)
         self._host_done = False
         self._stop = False
         self._error: Optional[BaseException] = None
@@ -189,21 +253,26 @@ class Uploader:
 
     def add(self, t: Transition) -> bool:
         """Hand over a finished transition. Returns ``False`` if the experiment has finished (the
-        transition is counted in ``unwanted_transitions``, not sent). Blocks, between slots, only
-        while ``buffer_batches`` batches are held. Raises :class:`UploadFailed` once the upload
-        stopped on a permanent error, and ``ValueError`` for a transition the learner would refuse
-        (wrong sizes, non-finite values, an action outside [-1, 1])."""
+        transition is counted in ``unwanted_transitions``, not sent); ``True`` otherwise, also
+        when the batch it completes met a full buffer (then the surplus policy dropped a batch,
+        counted in ``dropped_*``). Never waits for the learner with ``surplus="drop_oldest"``;
+        with ``surplus="wait"`` it blocks, between slots, while ``buffer_batches`` batches are
+        held. Raises :class:`UploadFailed` once the upload stopped on a permanent error, and
+        ``ValueError`` for a transition the learner would refuse (wrong sizes, non-finite values,
+        an action outside [-1, 1])."""
         self._check(t)
         with self._cv:
             self._raise_if_failed()
-            self._status.sent_transitions += 1
+            self._status.handed_over_transitions += 1
             if self._status.experiment_finished:
                 self._status.unwanted_transitions += 1
                 return False
-        batch = self._batcher.push(t, self.metrics)
-        if batch is not None:
-            return self._submit(batch)
-        return True
+            # The batcher is cut under the lock too, so a status snapshot never sees a
+            # transition twice or not at all (the identity holds in every snapshot).
+            batch = self._batcher.push(t, self.metrics)
+            if batch is not None:
+                return self._submit(batch, self._hand_over_deadline())
+            return True
 
     def add_transition(
         self,
@@ -218,10 +287,9 @@ class Uploader:
         return self.add(Transition(obs, action, reward, next_obs, done, policy_version))
 
     def flush(self) -> None:
-        """Hand over the partial batch now (e.g. before a pause)."""
-        batch = self._batcher.flush(self.metrics)
-        if batch is not None:
-            self._submit(batch)
+        """Hand over the partial batch now (e.g. before a pause); waits, or not, as :meth:`add`."""
+        with self._cv:
+            self._flush(self._hand_over_deadline())
 
     @property
     def finished(self) -> bool:
@@ -230,17 +298,38 @@ class Uploader:
             return self._status.experiment_finished
 
     @property
+    def dropped_transitions(self) -> int:
+        """``status().dropped_transitions``, without the lock or a snapshot: cheap enough for the
+        control loop to read every slot (an int read is atomic, and drops happen only in the
+        hand-over, i.e. on the thread that reads it)."""
+        return self._status.dropped_transitions
+
+    @property
     def error(self) -> Optional[BaseException]:
         """The permanent error that stopped the upload, if any."""
         with self._cv:
             return self._error
 
     def status(self) -> UploadStatus:
-        """A snapshot of the counters."""
+        """A consistent snapshot of the counters (taken under the lock: the identity of the
+        module docstring holds in it exactly)."""
         with self._cv:
-            s = UploadStatus(**asdict(self._status))
-            s.pending_batches = len(self._pending) + len(self._inbox)
-            return s
+            return self._snapshot()
+
+    def _snapshot(self) -> UploadStatus:
+        """:meth:`status` (under the lock)."""
+        s = UploadStatus(**asdict(self._status))
+        held = self._held_batches()
+        s.pending_batches = held
+        s.pending_transitions = (
+            sum(len(b) for b in self._inbox)
+            + (len(self._encoding) if self._encoding is not None else 0)
+            + sum(m.count for m in self._pending)
+            + len(self._batcher)
+        )
+        s.buffer_fill = held / self.config.buffer_batches
+        s.sent_transitions = s.handed_over_transitions
+        return s
 
     # -- lifecycle ---------------------------------------------------------------------------
 
@@ -255,17 +344,20 @@ class Uploader:
         """Hand over the partial batch, then wait (at most ``timeout`` s; ``None``: as long as
         it takes, reconnecting meanwhile) until everything is acknowledged or the experiment
         finished. Returns whether nothing is left unacknowledged; raises :class:`UploadFailed`
-        if the upload stopped on a permanent error."""
-        self.flush()
+        if the upload stopped on a permanent error. The host is done, so the last batch waits
+        for room (within ``timeout``) whatever ``surplus`` says; only if none came by then does
+        the surplus policy drop (counted)."""
+        until = None if timeout is None else time.monotonic() + timeout
+        self.start()
         with self._cv:
+            self._flush(until)
             self._host_done = True
             self._cv.notify_all()
-        self.start()
         assert self._thread is not None
-        self._thread.join(timeout)
+        self._thread.join(None if until is None else max(0.0, until - time.monotonic()))
         with self._cv:
             self._raise_if_failed()
-            return not self._pending and not self._inbox
+            return self._held_batches() == 0
 
     def stop(self) -> None:
         """Stop now: flush what can be acknowledged within ``flush_timeout``, then end the
@@ -276,7 +368,7 @@ class Uploader:
         if self._thread is not None:
             self._thread.join(self.config.flush_timeout + self.config.ack_deadline)
 
-    # -- internals: hand-over ------------------------------------------------------------------
+    # -- internals: hand-over (control thread, under the lock) ----------------------------------
 
     def _check(self, t: Transition) -> None:
         obs = np.asarray(t.obs, dtype=np.float32).reshape(-1)
@@ -295,22 +387,70 @@ class Uploader:
             raise ValueError(f"non-finite reward {t.reward}")
         t.obs, t.next_obs, t.action = obs, nxt, act
 
-    def _submit(self, batch: Batch) -> bool:
-        with self._cv:
-            while (
-                len(self._inbox) + len(self._pending) >= self.config.buffer_batches
-                and self._error is None
-                and not self._status.experiment_finished
-                and not self._stop
-            ):
-                self._cv.wait(0.5)
-            self._raise_if_failed()
-            if self._status.experiment_finished or self._stop:
-                self._status.unwanted_transitions += len(batch)
-                return False
+    def _hand_over_deadline(self) -> Optional[float]:
+        """How long the control loop's hand-over may wait for room: not at all, or (``wait``)
+        as long as it takes."""
+        return None if self.config.surplus == SURPLUS_WAIT else 0.0
+
+    def _held_batches(self) -> int:
+        return len(self._inbox) + (self._encoding is not None) + len(self._pending)
+
+    def _flush(self, until: Optional[float]) -> None:
+        batch = self._batcher.flush(self.metrics)
+        if batch is not None:
+            self._submit(batch, until)
+
+    def _submit(self, batch: Batch, until: Optional[float]) -> bool:
+        """Put a cut batch into the buffer: wait for room until ``until`` (monotonic; ``None``:
+        no limit, ``0``: no wait), then, if there is still none, apply the drop policy."""
+        while (
+            self._held_batches() >= self.config.buffer_batches
+            and self._error is None
+            and not self._status.experiment_finished
+            and not self._stop
+        ):
+            left = 0.5 if until is None else until - time.monotonic()
+            if left <= 0:
+                break
+            self._cv.wait(min(left, 0.5))
+        if self._status.experiment_finished or self._stop:
+            self._status.unwanted_transitions += len(batch)
+            return False
+        if self._held_batches() >= self.config.buffer_batches:
+            self._drop_for(batch)
+        else:
+            if self._dropping:
+                log.info(
+                    "upload buffer has room again after %d batches were dropped (%d dropped in all)",
+                    self._dropping,
+                    self._status.dropped_batches,
+                )
+                self._dropping = 0
             self._inbox.append(batch)
-            self._cv.notify_all()
+        self._cv.notify_all()
+        # After the batch is placed: if the upload failed meanwhile, it stays counted (held).
+        self._raise_if_failed()
         return True
+
+    def _drop_for(self, batch: Batch) -> None:
+        """The buffer is full: drop the oldest batch not sent yet (the front of the inbox: a
+        sent batch may already be stored, so it stays until its acknowledgement) and hold
+        ``batch`` instead; if every held batch was sent, drop ``batch`` itself."""
+        if self._inbox:
+            victim = self._inbox.popleft()
+            self._inbox.append(batch)
+        else:
+            victim = batch
+        self._status.dropped_batches += 1
+        self._status.dropped_transitions += len(victim)
+        if not self._dropping:
+            log.warning(
+                "upload buffer full (%d batches held, the learner is behind): dropping the oldest "
+                "unsent batch for each new one (surplus=%s)",
+                self._held_batches(),
+                self.config.surplus,
+            )
+        self._dropping += 1
 
     def _raise_if_failed(self) -> None:
         if self._error is not None:
@@ -343,9 +483,9 @@ class Uploader:
         finally:
             self._client.close()
 
-    def _message(self, b: Batch) -> learner_pb2.TransitionBatch:
-        """Number ``b`` (under the lock) and encode it."""
-        seq = self._seq.next()
+    def _encode(self, b: Batch, seq: int) -> learner_pb2.TransitionBatch:
+        """``b`` as the message numbered ``seq`` (outside the lock: a quarter of a millisecond
+        for 64 transitions, which the control thread must not wait for)."""
         ts = b.transitions
         m = learner_pb2.TransitionBatch(
             experiment_id=self.experiment,
@@ -374,21 +514,30 @@ class Uploader:
             m.progress.first500_mean_abs_error_deg = p.first500_mean_abs_error_deg
         if p.last500_mean_abs_error_deg is not None:
             m.progress.last500_mean_abs_error_deg = p.last500_mean_abs_error_deg
-        self._status.last_sent_sequence = seq
-        self._status.env_steps = b.env_steps
         return m
 
-    def _take_inbox(self, limit: int) -> List[learner_pb2.TransitionBatch]:
-        """Number handed-over batches while fewer than ``limit`` are pending (under the lock)."""
-        out = []
+    def _send_new(self, outgoing: "queue.SimpleQueue[Any]", limit: int) -> int:
+        """Number, encode and send handed-over batches, oldest first, while fewer than
+        ``limit`` are pending (called under the lock; released while encoding). Numbering at the
+        first send means a batch the surplus policy drops never had a number. Returns how many
+        were sent."""
+        sent = 0
         while self._inbox and len(self._pending) < limit:
-            m = self._message(self._inbox[0])  # numbered before it leaves the inbox: an
-            self._inbox.popleft()  # exhausted sequence leaves the batch held, not lost
+            seq = self._seq.next()  # before it leaves the inbox: an exhausted sequence leaves
+            b = self._inbox.popleft()  # the batch held, not lost
+            self._encoding = b  # still held, but no longer the surplus policy's to drop
+            self._cv.release()
+            try:
+                m = self._encode(b, seq)
+            finally:
+                self._cv.acquire()
+                self._encoding = None
             self._pending.append(m)
-            out.append(m)
-        if out:
-            self._cv.notify_all()  # room for the control thread
-        return out
+            outgoing.put(m)
+            self._status.last_sent_sequence = seq
+            self._status.env_steps = b.env_steps
+            sent += 1
+        return sent
 
     def _finish(self) -> None:
         """The experiment is finished: what is held is not wanted (under the lock)."""
@@ -402,15 +551,15 @@ class Uploader:
         log.info("the experiment is finished; %d transitions not sent", s.unwanted_transitions)
 
     def _reconnect(self) -> bool:
-        """Back off (still numbering handed-over batches into the bounded buffer), connect and
-        register again with the lease held. ``False``: stopped, or the experiment finished."""
+        """Back off, connect and register again with the lease held. ``False``: stopped, or the
+        experiment finished. Meanwhile handed-over batches wait in the inbox, unnumbered (the
+        surplus policy may drop the oldest of them); the pending ones are kept for the resend."""
         while True:
             until = time.monotonic() + backoff(self._attempt)
             with self._cv:
                 while True:
                     if self._stop:
                         return False
-                    self._take_inbox(self.config.buffer_batches)
                     left = until - time.monotonic()
                     if left <= 0:
                         break
@@ -510,10 +659,8 @@ class Uploader:
                         return _Phase.DONE
                     window = min(self.config.max_in_flight, self.config.buffer_batches)
                     had = len(self._pending)
-                    for m in self._take_inbox(window):
-                        outgoing.put(m)
-                    if had == 0 and self._pending:
-                        last_progress = now
+                    if self._send_new(outgoing, window) and had == 0:
+                        last_progress = time.monotonic()
                     if events:
                         ev = events.popleft()
                         if isinstance(ev, tuple) and ev and ev[0] is _END:
@@ -522,7 +669,7 @@ class Uploader:
                             return _Phase.RECONNECT
                         last_progress = time.monotonic()
                         if self._on_ack is not None:
-                            snapshot = UploadStatus(**asdict(self._status))
+                            snapshot = self._snapshot()
                             self._cv.release()
                             try:
                                 self._on_ack(snapshot, int(ev.latest_version))

@@ -3,15 +3,17 @@
 //! handlers talk to it through a bounded command channel. This file is only that adapter: the
 //! order of a step, its error policy and the run's figures are the session's.
 //!
-//! Because the thread runs the updates owed after a batch before it answers and takes the next
-//! one, the update-to-data ratio holds whatever the workers do: a full channel is backpressure on
-//! their streams. A panic inside the thread fails this experiment only: it is caught, the reason is
+//! With the learner pace (the default) the thread runs the updates owed after a batch before it
+//! answers and takes the next one, so the update-to-data ratio holds whatever the workers do: a
+//! full channel is backpressure on their streams. With `[learner] pace = "realtime"` it answers
+//! a batch as soon as it is stored and runs the owed updates one at a time while no command
+//! waits: ingestion never waits for training (docs/realtime.md). A panic inside the thread fails this experiment only: it is caught, the reason is
 //! kept for every later call (FAILED_PRECONDITION), and the `concerto_experiments{state="failed"}`
 //! gauge counts it.
 
 use std::panic::AssertUnwindSafe;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
@@ -69,6 +71,8 @@ pub struct Experiment {
     /// When `worker --farm` processes were sent here and may not have registered yet.
     assigned: Mutex<Vec<Instant>>,
     failure: Arc<Mutex<Option<String>>>,
+    /// Updates/s over the thread's last measuring window (f64 bits).
+    updates_per_second: Arc<AtomicU64>,
 }
 
 impl Experiment {
@@ -108,6 +112,11 @@ impl Experiment {
         if a.len() < 4096 {
             a.push(now);
         }
+    }
+
+    /// SAC updates per second over the last second or so of the experiment's thread.
+    pub fn updates_per_second(&self) -> f64 {
+        f64::from_bits(self.updates_per_second.load(Ordering::Relaxed))
     }
 
     pub fn status(&self) -> SessionStatus {
@@ -197,6 +206,34 @@ impl Effects for ServiceEffects<'_> {
     }
 }
 
+/// The side effects of work without a batch (the publish loop after restore or after the
+/// realtime pace's updates): the policy store and the version watch.
+struct PublishFx<'a> {
+    store: &'a PolicyStore,
+    version_tx: &'a watch::Sender<u64>,
+    metrics: &'a ExperimentMetrics,
+    id: &'a str,
+}
+
+impl Effects for PublishFx<'_> {
+    fn publish(&mut self, p: &Publication) -> Result<(), String> {
+        publish(self.store, self.version_tx, self.metrics, self.id, p).map_err(|e| format!("{e:#}"))
+    }
+}
+
+/// What the thread does next.
+enum Work {
+    Cmd(Cmd),
+    /// Realtime pace, nothing waiting: one owed update.
+    Train,
+}
+
+/// How often the realtime pace refreshes the status snapshot while it trains between batches.
+const REFRESH_EVERY: std::time::Duration = std::time::Duration::from_millis(100);
+
+/// Updates/s over windows of at least this long (`GetExperiment`'s `updates_per_second`).
+const RATE_WINDOW: std::time::Duration = std::time::Duration::from_secs(1);
+
 fn publish(
     store: &PolicyStore,
     version_tx: &watch::Sender<u64>,
@@ -229,6 +266,13 @@ struct Core {
     dir: PathBuf,
     /// The final summary of a finished experiment is on disk.
     final_written: bool,
+    /// `[learner] pace = "realtime"`.
+    realtime: bool,
+    last_refresh: Instant,
+    /// (start of the current window, updates then) of the updates/s estimate.
+    rate_from: (Instant, u64),
+    /// Updates/s over the last window, as f64 bits (read by `GetExperiment`).
+    updates_per_second: Arc<AtomicU64>,
 }
 
 impl Core {
@@ -278,8 +322,35 @@ impl Core {
         r.map(|a| push_ack(&a))
     }
 
+    /// Realtime pace: one owed update and the publish loop, between batches.
+    fn train_between(&mut self) {
+        let mut fx = PublishFx {
+            store: &self.store,
+            version_tx: &self.version_tx,
+            metrics: &self.metrics,
+            id: &self.id,
+        };
+        if let Ok(n) = self.session.train_some(1, &mut fx) {
+            self.metrics.sac_updates.inc_by(n);
+        }
+        if self.last_refresh.elapsed() >= REFRESH_EVERY {
+            self.refresh();
+        }
+    }
+
     fn refresh(&mut self) {
+        self.last_refresh = Instant::now();
+        let (from, then) = self.rate_from;
+        let updates = self.session.learner().sac().num_updates();
+        let dt = from.elapsed();
+        if dt >= RATE_WINDOW {
+            let rate = updates.saturating_sub(then) as f64 / dt.as_secs_f64();
+            self.updates_per_second
+                .store(rate.to_bits(), Ordering::Relaxed);
+            self.rate_from = (Instant::now(), updates);
+        }
         let s = self.session.status();
+        self.metrics.set_pace(&s.pace);
         if let Some(b) = s.aggregate.best_avg_reward {
             self.metrics.set_best_avg_reward(b);
         }
@@ -378,9 +449,36 @@ impl Core {
         true
     }
 
+    /// The next command, or (realtime pace, nothing waiting, updates owed) an update; `None`
+    /// when every handle is gone.
+    fn next(&self, rx: &mut mpsc::Receiver<Cmd>) -> Option<Work> {
+        if self.realtime && !self.session.finished() && self.session.updates_due() {
+            match rx.try_recv() {
+                Ok(cmd) => Some(Work::Cmd(cmd)),
+                Err(mpsc::error::TryRecvError::Empty) => Some(Work::Train),
+                Err(mpsc::error::TryRecvError::Disconnected) => None,
+            }
+        } else {
+            rx.blocking_recv().map(Work::Cmd)
+        }
+    }
+
+    fn work(&mut self, w: Work) -> bool {
+        match w {
+            Work::Cmd(cmd) => self.handle(cmd),
+            Work::Train => {
+                self.train_between();
+                if self.checkpoint_due.swap(false, Ordering::AcqRel) {
+                    self.checkpoint_logged();
+                }
+                true
+            }
+        }
+    }
+
     fn run(mut self, mut rx: mpsc::Receiver<Cmd>, failure: Arc<Mutex<Option<String>>>) {
-        while let Some(cmd) = rx.blocking_recv() {
-            match std::panic::catch_unwind(AssertUnwindSafe(|| self.handle(cmd))) {
+        while let Some(w) = self.next(&mut rx) {
+            match std::panic::catch_unwind(AssertUnwindSafe(|| self.work(w))) {
                 Ok(true) => {}
                 Ok(false) => return,
                 Err(p) => {
@@ -473,7 +571,12 @@ pub fn start(
         ckpt,
         dir: dir.to_path_buf(),
         final_written: dir.join("summary.json").exists(),
+        realtime: cfg.learner.pace == concerto_learner::Pace::Realtime,
+        last_refresh: Instant::now(),
+        rate_from: (Instant::now(), 0),
+        updates_per_second: Arc::new(AtomicU64::new(0)),
     };
+    core.rate_from.1 = core.session.learner().sac().num_updates();
     // Re-ingest what was acknowledged after the checkpoint, in the order it was acknowledged: the
     // learner is deterministic, so it reaches the same counters (and weights) as before the crash.
     let mut replayed = 0usize;
@@ -501,18 +604,13 @@ pub fn start(
             metrics,
             ..
         } = &mut core;
-        struct Pub<'a>(
-            &'a PolicyStore,
-            &'a watch::Sender<u64>,
-            &'a ExperimentMetrics,
-            &'a str,
-        );
-        impl Effects for Pub<'_> {
-            fn publish(&mut self, p: &Publication) -> Result<(), String> {
-                publish(self.0, self.1, self.2, self.3, p).map_err(|e| format!("{e:#}"))
-            }
-        }
-        session.publish_pending(latest, &mut Pub(store, version_tx, metrics, id))?;
+        let mut fx = PublishFx {
+            store,
+            version_tx,
+            metrics,
+            id,
+        };
+        session.publish_pending(latest, &mut fx)?;
     }
     let version = core.session.learner().version();
     core.version_tx.send_replace(version);
@@ -525,7 +623,9 @@ pub fn start(
     let pid_1000hz = run.pid_1000hz_cost();
     let (tx, rx) = mpsc::channel(16);
     let checkpoint_due = core.checkpoint_due.clone();
+    let updates_per_second = core.updates_per_second.clone();
     let exp = Arc::new(Experiment {
+        updates_per_second,
         id: id.to_string(),
         run_config_json: serde_json::to_string(&run.config)?,
         actor_spec_json: serde_json::to_string(&actor_spec)?,

@@ -56,6 +56,9 @@ fn row_json(r: &v1::ExperimentRow) -> serde_json::Value {
         "improvement_over_pid_1000hz": improvement(r),
         "policy_version": r.policy_version,
         "live_workers": r.live_workers,
+        "pace": r.pace,
+        "achieved_updates_per_transition": r.achieved_updates_per_transition,
+        "updates_per_second": r.updates_per_second,
         "reason": (!r.reason.is_empty()).then_some(&r.reason),
     })
 }
@@ -68,8 +71,17 @@ fn improvement(r: &v1::ExperimentRow) -> Option<f64> {
 
 fn print_rows(rows: &[v1::ExperimentRow]) {
     println!(
-        "{:<32} {:<17} {:>4} {:>9} {:>9} {:>8} {:>7} {:>4}  state",
-        "experiment", "condition", "seed", "env steps", "best", "vs PID", "version", "live"
+        "{:<32} {:<17} {:>4} {:>9} {:>9} {:>8} {:>7} {:>4} {:>6} {:>8}  state",
+        "experiment",
+        "condition",
+        "seed",
+        "env steps",
+        "best",
+        "vs PID",
+        "version",
+        "live",
+        "UTD",
+        "upd/s"
     );
     for r in rows {
         let spec = r.spec.clone().unwrap_or_default();
@@ -80,8 +92,10 @@ fn print_rows(rows: &[v1::ExperimentRow]) {
         } else {
             format!("{}: {}", r.state, r.reason)
         };
+        // The achieved update-to-data ratio (a realtime learner's may fall below its spec's).
+        let utd = format!("{:.2}", r.achieved_updates_per_transition);
         println!(
-            "{:<32} {:<17} {:>4} {:>9} {:>9} {:>8} {:>7} {:>4}  {}",
+            "{:<32} {:<17} {:>4} {:>9} {:>9} {:>8} {:>7} {:>4} {:>6} {:>8.0}  {}",
             r.experiment_id,
             spec.condition,
             spec.seed,
@@ -90,6 +104,8 @@ fn print_rows(rows: &[v1::ExperimentRow]) {
             imp,
             r.policy_version,
             r.live_workers,
+            utd,
+            r.updates_per_second,
             state
         );
     }
@@ -140,6 +156,11 @@ pub fn status_json(s: &v1::ExperimentStatus) -> serde_json::Value {
         "transitions_accepted": s.transitions_accepted,
         "best_avg_reward": nan_none(s.best_avg_reward),
         "current_avg_reward": nan_none(s.current_avg_reward),
+        "pace": s.pace,
+        "achieved_updates_per_transition": s.achieved_updates_per_transition,
+        "lag_transitions": s.lag_transitions,
+        "updates_per_second": s.updates_per_second,
+        "forgone_updates": s.forgone_updates,
         "workers": s.workers.iter().map(|w| serde_json::json!({
             "worker_id": w.worker_id, "last_sequence": w.last_sequence, "accepted_transitions": w.accepted_transitions,
             "avg_reward": nan_none(w.avg_reward), "policy_version": w.policy_version,

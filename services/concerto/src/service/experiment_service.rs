@@ -78,6 +78,11 @@ impl ExperimentService for Experiments {
             run_config_json: exp.run_config_json.clone(),
             env_steps: s.env_steps,
             state: if s.finished { "finished" } else { "running" }.into(),
+            pace: pace_name(&exp).into(),
+            achieved_updates_per_transition: s.pace.achieved_updates_per_transition,
+            lag_transitions: s.pace.lag_transitions,
+            updates_per_second: exp.updates_per_second(),
+            forgone_updates: s.pace.forgone_updates,
         }))
     }
     #[tracing::instrument(skip_all)]
@@ -111,6 +116,9 @@ impl ExperimentService for Experiments {
                         policy_version: s.policy_version,
                         live_workers: live as u32,
                         reason: String::new(),
+                        achieved_updates_per_transition: s.pace.achieved_updates_per_transition,
+                        updates_per_second: e.updates_per_second(),
+                        pace: pace_name(&e).into(),
                     }
                 }
                 Row::Failed { id, spec, reason } => v1::ExperimentRow {
@@ -143,5 +151,12 @@ impl ExperimentService for Experiments {
             experiment_id: chosen.map(|e| e.id.clone()).unwrap_or_default(),
             farm_finished,
         }))
+    }
+}
+
+fn pace_name(e: &super::core::Experiment) -> &'static str {
+    match e.run.config.learner.pace {
+        concerto_learner::Pace::Learner => "learner",
+        concerto_learner::Pace::Realtime => "realtime",
     }
 }

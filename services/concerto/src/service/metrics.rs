@@ -9,8 +9,8 @@ use std::sync::Arc;
 
 use anyhow::Result;
 use prometheus::{
-    Encoder, Gauge, GaugeVec, Histogram, HistogramOpts, HistogramVec, IntCounter, IntCounterVec,
-    IntGauge, IntGaugeVec, Opts, Registry, TextEncoder,
+    Counter, CounterVec, Encoder, Gauge, GaugeVec, Histogram, HistogramOpts, HistogramVec,
+    IntCounter, IntCounterVec, IntGauge, IntGaugeVec, Opts, Registry, TextEncoder,
 };
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
@@ -25,6 +25,9 @@ pub struct Metrics {
     batches_rejected: IntCounterVec,
     batches_duplicate: IntCounterVec,
     sac_updates: IntCounterVec,
+    forgone_updates: CounterVec,
+    achieved_ratio: GaugeVec,
+    lag_transitions: GaugeVec,
     checkpoint_failures: IntCounterVec,
     checkpoint_duration: HistogramVec,
     policy_version: IntGaugeVec,
@@ -40,6 +43,12 @@ pub struct Metrics {
 
 fn counter(r: &Registry, name: &str, help: &str, labels: &[&str]) -> Result<IntCounterVec> {
     let c = IntCounterVec::new(Opts::new(name, help), labels)?;
+    r.register(Box::new(c.clone()))?;
+    Ok(c)
+}
+
+fn float_counter(r: &Registry, name: &str, help: &str, labels: &[&str]) -> Result<CounterVec> {
+    let c = CounterVec::new(Opts::new(name, help), labels)?;
     r.register(Box::new(c.clone()))?;
     Ok(c)
 }
@@ -94,6 +103,24 @@ impl Metrics {
                 &r,
                 "concerto_sac_updates_total",
                 "SAC gradient updates done.",
+                E,
+            )?,
+            forgone_updates: float_counter(
+                &r,
+                "concerto_sac_forgone_updates_total",
+                "Updates owed by the update-to-data ratio and forgiven because a realtime-paced learner fell more than max_lag_transitions behind.",
+                E,
+            )?,
+            achieved_ratio: gauge(
+                &r,
+                "concerto_achieved_updates_per_transition",
+                "Updates attempted per transition that earned update credit (the configured updates_per_transition when the learner keeps pace, less when it does not).",
+                E,
+            )?,
+            lag_transitions: gauge(
+                &r,
+                "concerto_learner_lag_transitions",
+                "Transitions stored and not yet trained on, in the update-to-data ratio's terms (owed updates / updates_per_transition).",
                 E,
             )?,
             checkpoint_failures: counter(
@@ -171,6 +198,9 @@ impl Metrics {
             batches_rejected: self.batches_rejected.with_label_values(&l),
             batches_duplicate: self.batches_duplicate.with_label_values(&l),
             sac_updates: self.sac_updates.with_label_values(&l),
+            forgone_updates: self.forgone_updates.with_label_values(&l),
+            achieved_ratio: self.achieved_ratio.with_label_values(&l),
+            lag_transitions: self.lag_transitions.with_label_values(&l),
             checkpoint_failures: self.checkpoint_failures.with_label_values(&l),
             checkpoint_duration: self.checkpoint_duration.with_label_values(&l),
             policy_version: self.policy_version.with_label_values(&l),
@@ -209,6 +239,9 @@ pub struct ExperimentMetrics {
     pub batches_rejected: IntCounter,
     pub batches_duplicate: IntCounter,
     pub sac_updates: IntCounter,
+    forgone_updates: Counter,
+    achieved_ratio: Gauge,
+    lag_transitions: Gauge,
     pub checkpoint_failures: IntCounter,
     pub checkpoint_duration: Histogram,
     pub policy_version: IntGauge,
@@ -266,6 +299,16 @@ impl ExperimentMetrics {
         }
     }
 
+    /// How well the learner keeps pace ([`concerto_learner::PaceStats`]).
+    pub fn set_pace(&self, p: &concerto_learner::PaceStats) {
+        self.achieved_ratio.set(p.achieved_updates_per_transition);
+        self.lag_transitions.set(p.lag_transitions);
+        let more = p.forgone_updates - self.forgone_updates.get();
+        if more > 0.0 {
+            self.forgone_updates.inc_by(more);
+        }
+    }
+
     pub fn set_best_avg_reward(&mut self, v: f64) {
         let (id, all) = (&self.id, &self.all);
         self.best_avg_reward
@@ -276,11 +319,19 @@ impl ExperimentMetrics {
 
 /// Serve `GET /metrics` (any path) in Prometheus text format on `listener`.
 pub async fn serve(listener: tokio::net::TcpListener, metrics: Arc<Metrics>) {
+    serve_registry(listener, Arc::new(move || metrics.render())).await
+}
+
+/// Serve whatever `render` returns (the learner's or a worker's registry) as `GET /metrics`.
+pub async fn serve_registry(
+    listener: tokio::net::TcpListener,
+    render: Arc<dyn Fn() -> Vec<u8> + Send + Sync>,
+) {
     loop {
         let Ok((mut sock, _)) = listener.accept().await else {
             continue;
         };
-        let m = metrics.clone();
+        let m = render.clone();
         tokio::spawn(async move {
             let mut buf = [0u8; 2048];
             let read =
@@ -288,7 +339,7 @@ pub async fn serve(listener: tokio::net::TcpListener, metrics: Arc<Metrics>) {
             if !matches!(read, Ok(Ok(n)) if n > 0) {
                 return;
             }
-            let body = m.render();
+            let body = m();
             let head = format!(
                 "HTTP/1.1 200 OK\r\nContent-Type: text/plain; version=0.0.4\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
                 body.len()

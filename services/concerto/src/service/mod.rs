@@ -24,6 +24,7 @@ pub mod server;
 mod spec_proto;
 mod wal;
 pub mod worker;
+mod worker_status;
 
 type BoxStream<T> =
     std::pin::Pin<Box<dyn tokio_stream::Stream<Item = Result<T, tonic::Status>> + Send + 'static>>;

@@ -3,28 +3,57 @@
 //! The bench loop (`Worker::step`) runs on its own std thread and never waits on the network inside a
 //! slot: new policies are swapped in between slots (an atomic version check, then a mutex take), and
 //! finished batches go to the async side through a bounded channel. The async side keeps every batch
-//! until the learner acknowledges it (bounded: when `--buffer-batches` are unacknowledged the bench
-//! thread waits between slots — backpressure — instead of dropping), reconnects with jittered
-//! exponential backoff, and resends what is unacknowledged; the learner's (worker id, sequence) ledger
-//! makes a resend count once.
+//! until the learner acknowledges it, reconnects with jittered exponential backoff, and resends what
+//! is unacknowledged; the learner's (worker id, sequence) ledger makes a resend count once.
+//!
+//! Who sets the pace (`--pace`): `learner` (the default, for a simulated bench whose time can
+//! wait) runs the slots as fast as the learner takes their transitions — when `--buffer-batches`
+//! are unacknowledged the bench waits between slots; `realtime` (`--realtime`) runs one 0.5 ms slot
+//! per 0.5 ms of wall clock, as a physical bench would, counts every missed slot deadline, and
+//! never waits for the learner: a surplus batch is dropped, oldest unsent first, and counted
+//! (docs/realtime.md).
 
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use clap::Args;
+use clap::{Args, ValueEnum};
 use concerto_client::{
-    PolicySlot, UploadConfig, UploadStatus, Uploader, WorkerIdentity, watch_policies,
+    HandOver, PolicySlot, SlotClock, Surplus, UploadConfig, Uploader, WorkerIdentity,
+    watch_policies,
 };
 use concerto_experiment::{Aggregate, RunConfig, Summary, WorkerReport, paper};
 use concerto_policy::{Batch, Batcher, RunMetrics};
 use concerto_rollout::{Worker, evaluate};
-use serde::Serialize;
 use tokio::sync::mpsc;
 
+use super::worker_status::{BenchCounters, SharedStatus, WorkerStatusFile};
 use crate::args::ConnectArgs;
+
+/// Who sets the bench's pace.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum BenchPace {
+    /// As fast as the learner takes the transitions: the bench waits when the upload buffer is
+    /// full (a simulated bench; `concerto train` and the farms).
+    Learner,
+    /// One 0.5 ms slot per 0.5 ms of wall clock, as a physical bench; the hand-over never waits
+    /// (surplus dropped, oldest unsent first, counted); missed slot deadlines counted.
+    Realtime,
+}
+
+impl BenchPace {
+    fn name(self) -> &'static str {
+        match self {
+            BenchPace::Learner => "learner",
+            BenchPace::Realtime => "realtime",
+        }
+    }
+}
+
+/// The bench's control period: one slot (docs/plant.md).
+const SLOT: Duration = Duration::from_micros(500);
 
 #[derive(Args, Debug)]
 pub struct WorkerArgs {
@@ -58,12 +87,24 @@ pub struct WorkerArgs {
     /// Transitions per batch.
     #[arg(long, default_value_t = 64)]
     pub batch: usize,
-    /// Unacknowledged batches kept for resending; beyond it the bench waits (between slots).
+    /// Unacknowledged batches kept for resending; beyond it the bench waits (`--pace learner`)
+    /// or the oldest batch never sent is dropped (`--pace realtime`).
     #[arg(long, default_value_t = 1024)]
     pub buffer_batches: usize,
-    /// Write a JSON status (acknowledged counts, versions, reconnects) here after every acknowledgement.
+    /// Who sets the pace: the learner (the bench waits for it) or the wall clock (0.5 ms per
+    /// slot; the bench never waits, surplus batches are dropped and counted).
+    #[arg(long, value_enum, default_value_t = BenchPace::Learner)]
+    pub pace: BenchPace,
+    /// Shorthand for `--pace realtime`.
+    #[arg(long, conflicts_with = "pace")]
+    pub realtime: bool,
+    /// Write a JSON status (acknowledged, pending and dropped counts, missed deadlines, buffer
+    /// fill, versions, reconnects) here, refreshed after every acknowledgement and every 250 ms.
     #[arg(long)]
     pub status_file: Option<PathBuf>,
+    /// Serve the same status as Prometheus metrics on this address (e.g. 127.0.0.1:9101).
+    #[arg(long)]
+    pub metrics: Option<std::net::SocketAddr>,
     /// Write summary.json (same keys as `concerto train`) here at the end of a bounded run.
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -84,46 +125,71 @@ struct BenchEnd {
     metrics: RunMetrics,
 }
 
-#[derive(Debug, Default, Clone, Serialize)]
-struct WorkerStatusFile {
-    worker_id: u32,
-    /// The name registered (absent for a fixed worker id).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    worker_name: Option<String>,
-    experiment: String,
-    #[serde(flatten)]
-    upload: UploadStatus,
-    finished: bool,
+/// What the bench thread is given besides its worker.
+struct BenchPlan {
+    steps: u64,
+    batch: usize,
+    /// `Some` = `--pace realtime`: one slot per period of wall clock.
+    realtime: Option<Duration>,
+    target: Option<f64>,
 }
 
-fn write_status(path: &Option<PathBuf>, s: &WorkerStatusFile) {
-    let Some(p) = path else { return };
-    let tmp = p.with_extension("tmp");
-    if let Ok(b) = serde_json::to_vec_pretty(s)
-        && std::fs::write(&tmp, b).is_ok()
-    {
-        let _ = std::fs::rename(&tmp, p);
+/// Ask the kernel to run this thread before ordinary ones (SCHED_FIFO, priority 10), as a bench
+/// controller's loop would run: on a machine whose cores the learner keeps busy, an ordinary
+/// thread's wake-up can come several slots late. Without the privilege (CAP_SYS_NICE or an
+/// rtprio limit) the bench runs at normal priority and says so; the loop sleeps every slot, so
+/// it cannot hold a core, and the kernel's real-time throttling bounds it anyway.
+fn raise_bench_priority() -> bool {
+    let param = libc::sched_param { sched_priority: 10 };
+    // SAFETY: sched_setscheduler reads `param` only; pid 0 is the calling thread.
+    let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
+    if rc == 0 {
+        tracing::info!("bench thread: real-time priority (SCHED_FIFO 10)");
+        true
+    } else {
+        tracing::warn!(
+            "bench thread: no real-time priority ({}); slots may miss their deadline when the cores are busy",
+            std::io::Error::last_os_error()
+        );
+        false
     }
 }
 
 /// The bench thread: steps the worker, swaps policies between slots, hands batches on.
-#[allow(clippy::too_many_arguments)]
 fn bench_thread(
     mut w: Worker,
-    steps: u64,
-    batch: usize,
+    plan: BenchPlan,
     slot: Arc<PolicySlot>,
-    tx: mpsc::Sender<Batch>,
+    hand_over: HandOver,
     stop: Arc<AtomicBool>,
-    target: Option<f64>,
-    env_steps: Arc<AtomicU64>,
+    counters: Arc<BenchCounters>,
 ) -> Result<BenchEnd> {
-    let mut m = RunMetrics::new(target);
-    let mut batcher = Batcher::new(batch)?;
+    let mut m = RunMetrics::new(plan.target);
+    let mut batcher = Batcher::new(plan.batch)?;
     let mut buf = Vec::new();
     let mut have = 0u64;
     let mut step = 0u64;
-    while (steps == 0 || step < steps) && !stop.load(Ordering::Relaxed) {
+    if plan.realtime.is_some() {
+        counters
+            .realtime_priority
+            .store(raise_bench_priority(), Ordering::Relaxed);
+    }
+    let mut clock = plan.realtime.map(SlotClock::start);
+    let started = Instant::now();
+    let publish = |step: u64, clock: &Option<SlotClock>| {
+        counters.env_steps.store(step, Ordering::Relaxed);
+        let wall = u64::try_from(started.elapsed().as_micros()).unwrap_or(u64::MAX);
+        counters.wall_micros.store(wall, Ordering::Relaxed);
+        if let Some(c) = clock {
+            counters
+                .missed_deadlines
+                .store(c.missed_deadlines(), Ordering::Relaxed);
+        }
+    };
+    while (plan.steps == 0 || step < plan.steps) && !stop.load(Ordering::Relaxed) {
+        if let Some(c) = &clock {
+            c.wait_for_slot();
+        }
         // Between slots: swap in a newer policy if one arrived.
         if let Some((p, v)) = slot.take_newer(have) {
             w.set_policy(p, v);
@@ -134,25 +200,54 @@ fn bench_thread(
         step += 1;
         for t in buf.drain(..) {
             if let Some(b) = batcher.push(t, &m)
-                && tx.blocking_send(b).is_err()
+                && !hand_over.push(b)
             {
                 return Ok(BenchEnd { metrics: m });
             }
         }
-        if step.is_multiple_of(1024) {
-            env_steps.store(step, Ordering::Relaxed);
+        if let Some(c) = &mut clock {
+            c.slot_done();
+        }
+        if step.is_multiple_of(256) {
+            publish(step, &clock);
         }
     }
-    env_steps.store(step, Ordering::Relaxed);
+    publish(step, &clock);
     if let Some(b) = batcher.flush(&m) {
-        let _ = tx.blocking_send(b);
+        hand_over.push_last(b);
     }
     Ok(BenchEnd { metrics: m })
+}
+
+/// Refresh the status (file and metrics) when woken and every 250 ms, until `stop`.
+async fn report_status(
+    status: SharedStatus,
+    mut upload: tokio::sync::watch::Receiver<concerto_client::UploadStatus>,
+    bench: Arc<BenchCounters>,
+    path: Option<PathBuf>,
+    stop: Arc<AtomicBool>,
+) {
+    while !stop.load(Ordering::Relaxed) {
+        tokio::select! {
+            _ = tokio::time::sleep(Duration::from_millis(250)) => {}
+            r = upload.changed() => if r.is_err() { break },
+        }
+        let snapshot = {
+            let mut st = status.lock().unwrap_or_else(|e| e.into_inner());
+            st.update(&upload.borrow_and_update(), &bench);
+            st.clone()
+        };
+        snapshot.write(&path);
+    }
 }
 
 pub fn run(a: WorkerArgs) -> Result<()> {
     anyhow::ensure!(a.batch >= 1, "--batch must be at least 1");
     anyhow::ensure!(a.buffer_batches >= 1, "--buffer-batches must be at least 1");
+    let mut a = a;
+    if a.realtime {
+        a.pace = BenchPace::Realtime;
+    }
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
         .enable_all()
@@ -322,6 +417,10 @@ async fn run_experiment(
     }
     let stop = Arc::new(AtomicBool::new(false));
     let wake = Arc::new(tokio::sync::Notify::new());
+    let surplus = match a.pace {
+        BenchPace::Learner => Surplus::Wait,
+        BenchPace::Realtime => Surplus::DropOldest,
+    };
     let poller = tokio::spawn(watch_policies(
         client.clone(),
         experiment.to_string(),
@@ -331,26 +430,41 @@ async fn run_experiment(
         Duration::from_secs_f64(a.poll_secs.max(0.01)),
         stop.clone(),
     ));
-    let (btx, mut brx) = mpsc::channel::<Batch>(4);
-    let env_steps = Arc::new(AtomicU64::new(0));
+    // The uploader drains this channel eagerly with the realtime pace (its own buffer decides
+    // what is dropped); with the learner pace a small channel is the backpressure.
+    let channel = match a.pace {
+        BenchPace::Learner => 4,
+        BenchPace::Realtime => 64,
+    };
+    let (btx, mut brx) = mpsc::channel::<Batch>(channel);
+    let hand_over = HandOver::new(btx, surplus);
+    let counters = Arc::new(BenchCounters {
+        drops: hand_over.drops(),
+        ..Default::default()
+    });
     let bench = {
-        let (slot, stop, env_steps) = (slot.clone(), stop.clone(), env_steps.clone());
-        let (steps, batch) = (a.steps, a.batch);
-        let target = paper::pid_rl_value(condition.name);
+        let (slot, stop, counters) = (slot.clone(), stop.clone(), counters.clone());
+        let plan = BenchPlan {
+            steps: a.steps,
+            batch: a.batch,
+            realtime: (a.pace == BenchPace::Realtime).then_some(SLOT),
+            target: paper::pid_rl_value(condition.name),
+        };
         std::thread::Builder::new()
             .name("bench".into())
-            .spawn(move || bench_thread(worker, steps, batch, slot, btx, stop, target, env_steps))?
+            .spawn(move || bench_thread(worker, plan, slot, hand_over, stop, counters))?
     };
 
-    let mut st = WorkerStatusFile {
+    let status: SharedStatus = Arc::new(std::sync::Mutex::new(WorkerStatusFile {
         worker_id: reg.worker_id,
         worker_name: match &who {
             WorkerIdentity::Name(n) => Some(n.clone()),
             WorkerIdentity::Id(_) => None,
         },
         experiment: experiment.to_string(),
+        pace: a.pace.name().into(),
         ..Default::default()
-    };
+    }));
     let mut up = Uploader::new(
         connector.clone(),
         client,
@@ -360,9 +474,29 @@ async fn run_experiment(
         UploadConfig {
             buffer_batches: a.buffer_batches,
             max_in_flight: a.max_in_flight,
+            surplus,
             ..UploadConfig::default()
         },
     );
+    let reporter = tokio::spawn(report_status(
+        status.clone(),
+        up.watch_status(),
+        counters.clone(),
+        a.status_file.clone(),
+        stop.clone(),
+    ));
+    let metrics_server = match a.metrics {
+        Some(addr) => {
+            let l = tokio::net::TcpListener::bind(addr)
+                .await
+                .with_context(|| format!("--metrics {addr}"))?;
+            let status = status.clone();
+            let render =
+                Arc::new(move || status.lock().unwrap_or_else(|e| e.into_inner()).render());
+            Some(tokio::spawn(super::metrics::serve_registry(l, render)))
+        }
+        None => None,
+    };
     // SIGTERM stops the bench first, so that the flush sees its last batch.
     let on_term = {
         let (stop, term) = (stop.clone(), term.clone());
@@ -374,12 +508,10 @@ async fn run_experiment(
         }
     };
     let uploaded = up
-        .run(&mut brx, on_term, |s, latest| {
-            st.upload = s.clone();
+        .run(&mut brx, on_term, |_, latest| {
             if latest > slot.latest() {
                 wake.notify_one();
             }
-            write_status(&a.status_file, &st);
         })
         .await;
     if up.status().experiment_finished {
@@ -391,11 +523,19 @@ async fn run_experiment(
         .join()
         .map_err(|_| anyhow::anyhow!("bench thread panicked"))??;
     poller.abort();
+    let _ = reporter.await;
+    if let Some(m) = metrics_server {
+        m.abort();
+    }
     uploaded.context("upload")?;
-    st.upload = up.status().clone();
-    st.upload.env_steps = end.metrics.env_steps;
-    st.finished = true;
-    write_status(&a.status_file, &st);
+    let st = {
+        let mut st = status.lock().unwrap_or_else(|e| e.into_inner());
+        st.update(up.status(), &counters);
+        st.upload.env_steps = end.metrics.env_steps;
+        st.finished = true;
+        st.clone()
+    };
+    st.write(&a.status_file);
     println!("{}", serde_json::to_string(&st)?);
     if let Some(out) = &a.out {
         // A farm worker flies several experiments: one directory each.

@@ -71,6 +71,18 @@ fn parse_conditions(list: &[String]) -> Result<Vec<NamedCondition>> {
 
 /// The experiments of the command: (resolved run, its run directory).
 fn experiments(a: &TrainArgs) -> Result<Vec<(ResolvedRun, PathBuf)>> {
+    let runs = matrix(a)?;
+    for (run, _) in &runs {
+        // The embedded run has no wall clock: its bench waits for the learner by construction.
+        anyhow::ensure!(
+            run.config.learner.pace == concerto_learner::Pace::Learner,
+            "[learner] pace = \"realtime\" needs a bench on the wall clock: run it on `concerto learner` with `concerto worker --realtime` (docs/realtime.md); `concerto train` paces by the learner"
+        );
+    }
+    Ok(runs)
+}
+
+fn matrix(a: &TrainArgs) -> Result<Vec<(ResolvedRun, PathBuf)>> {
     if a.seeds.is_none() && a.conditions.is_none() {
         return Ok(vec![(a.spec.resolve(&Limits::default())?, a.out.clone())]);
     }
