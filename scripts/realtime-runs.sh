@@ -1,0 +1,82 @@
+#!/usr/bin/env bash
+# The measurements of docs/realtime.md: for the default preset and for history8-utd3-wide, one bench
+# at 40 Hz standard for STEPS env steps (450,000 = 225 s of bench time), flown two ways:
+#   rt      a learner service with `[learner] pace = "realtime"` and one `concerto worker --realtime`
+#           (wall-clock slots; the learner answers at once and trains in between), its experiment
+#           status sampled every 5 s;
+#   train   the unpaced embedded run of the same spec (`concerto train`: the bench waits for every
+#           owed update).
+# Then each run's latest policy is scored on the ideal bench (`policy evaluate --benches 1`).
+# One run at a time (they share the machine's cores). Prints one JSON line per run.
+# Usage: [STEPS=450000] [SETTINGS="default robust"] scripts/realtime-runs.sh [OUT=/tmp/realtime-runs]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+OUT=${1:-/tmp/realtime-runs}
+STEPS=${STEPS:-450000}
+SETTINGS=${SETTINGS:-"default robust"}
+BIN="${BIN:-${CARGO_TARGET_DIR:-target}/release/concerto}"
+[ -x "$BIN" ] || cargo build --release -p concerto --locked
+mkdir -p "$OUT"
+free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])'; }
+
+for setting in $SETTINGS; do
+    case $setting in
+        default) cfg=""; rt_cfg=deploy/realism/realtime.toml ;;
+        robust) cfg=deploy/realism/history8-utd3-wide.toml; rt_cfg=deploy/realism/history8-utd3-wide-realtime.toml ;;
+        *) echo "unknown setting $setting" >&2; exit 2 ;;
+    esac
+
+    # Real time: a learner, one experiment, one --realtime worker.
+    d="$OUT/$setting-rt"
+    rm -rf "$d"; mkdir -p "$d"
+    port=$(free_port)
+    "$BIN" learner --listen "127.0.0.1:$port" --data "$d/data" --checkpoint-secs 3600 > "$d/learner.log" 2>&1 &
+    learner=$!
+    url="http://127.0.0.1:$port"
+    for _ in $(seq 100); do
+        "$BIN" experiment create --learner "$url" --id rt --condition 40hz-standard --config "$rt_cfg" > /dev/null 2>&1 && break
+        sleep 0.2
+    done
+    t=$(date +%s.%N)
+    "$BIN" worker --learner "$url" --experiment rt --worker-id 0 --realtime --steps "$STEPS" \
+        --status-file "$d/worker.json" --out "$d/worker" > "$d/worker.log" 2>&1 &
+    worker=$!
+    while kill -0 "$worker" 2> /dev/null; do
+        "$BIN" experiment status --learner "$url" --id rt >> "$d/status.jsonl" 2> /dev/null || true
+        sleep 5
+    done
+    wait "$worker"
+    wall=$(python3 -c "import time; print(round(time.time() - $t, 1))")
+    "$BIN" experiment status --learner "$url" --id rt > "$d/status.json"
+    kill -TERM "$learner"; wait "$learner" || true
+    "$BIN" policy evaluate "$d/data/experiments/rt" --benches 1 --json > "$d/nominal.json"
+    python3 - "$d" "$setting" "$wall" << 'EOF'
+import json, sys
+d, setting, wall = sys.argv[1], sys.argv[2], float(sys.argv[3])
+s = json.load(open(f"{d}/status.json"))
+w = json.load(open(f"{d}/worker.json"))
+summary = json.load(open(f"{d}/worker/summary.json"))
+print(json.dumps({"setting": setting, "run": "realtime", "wall_seconds": wall,
+    "bench_wall_seconds": w["bench_wall_seconds"], "missed_deadlines": w["missed_deadlines"],
+    "realtime_priority": w["realtime_priority"], "handed_over_transitions": w["handed_over_transitions"],
+    "dropped_transitions": w["dropped_transitions"], "updates": s["updates"],
+    "achieved_updates_per_transition": s["achieved_updates_per_transition"],
+    "forgone_updates": s["forgone_updates"], "best_avg_reward": summary["best_avg_reward"],
+    "nominal": json.load(open(f"{d}/nominal.json"))}))
+EOF
+
+    # Unpaced: the embedded run of the same spec.
+    d="$OUT/$setting-train"
+    rm -rf "$d"
+    t=$(date +%s.%N)
+    "$BIN" train --condition 40hz-standard --steps "$STEPS" ${cfg:+--config "$cfg"} --out "$d" --json > "$OUT/$setting-train.summary.json"
+    wall=$(python3 -c "import time; print(round(time.time() - $t, 1))")
+    "$BIN" policy evaluate "$d" --benches 1 --json > "$OUT/$setting-train.nominal.json"
+    python3 - "$OUT" "$setting" "$wall" << 'EOF'
+import json, sys
+out, setting, wall = sys.argv[1], sys.argv[2], float(sys.argv[3])
+s = json.load(open(f"{out}/{setting}-train.summary.json"))
+print(json.dumps({"setting": setting, "run": "unpaced", "wall_seconds": wall, "updates": s["updates"],
+    "best_avg_reward": s["best_avg_reward"], "nominal": json.load(open(f"{out}/{setting}-train.nominal.json"))}))
+EOF
+done | tee "$OUT/runs.jsonl"
