@@ -52,6 +52,12 @@ for setting in $SETTINGS; do
     "$BIN" policy evaluate "$d/data/experiments/rt" --benches 1 --json > "$d/nominal.json"
     python3 - "$d" "$setting" "$wall" << 'EOF'
 import json, sys
+def nominal(path):
+    """The latest policy on the ideal bench: its cost, the gain over the 1000 Hz PID, damage."""
+    s = json.load(open(path))["summary"]
+    return {"version": s["version"], "cost": s["median_cost"][0], "pid_1000hz": s["median_cost"][1],
+            "improvement_pct": s["median_improvement_pct"], "damage_events": s["damage_events"],
+            "peak_abs_error_deg": s["peak_abs_error_deg"]}
 d, setting, wall = sys.argv[1], sys.argv[2], float(sys.argv[3])
 s = json.load(open(f"{d}/status.json"))
 w = json.load(open(f"{d}/worker.json"))
@@ -62,7 +68,7 @@ print(json.dumps({"setting": setting, "run": "realtime", "wall_seconds": wall,
     "dropped_transitions": w["dropped_transitions"], "updates": s["updates"],
     "achieved_updates_per_transition": s["achieved_updates_per_transition"],
     "forgone_updates": s["forgone_updates"], "best_avg_reward": summary["best_avg_reward"],
-    "nominal": json.load(open(f"{d}/nominal.json"))}))
+    "damage_events": summary["damage_events"], "nominal": nominal(f"{d}/nominal.json")}))
 EOF
 
     # Unpaced: the embedded run of the same spec.
@@ -74,9 +80,16 @@ EOF
     "$BIN" policy evaluate "$d" --benches 1 --json > "$OUT/$setting-train.nominal.json"
     python3 - "$OUT" "$setting" "$wall" << 'EOF'
 import json, sys
+def nominal(path):
+    """The latest policy on the ideal bench: its cost, the gain over the 1000 Hz PID, damage."""
+    s = json.load(open(path))["summary"]
+    return {"version": s["version"], "cost": s["median_cost"][0], "pid_1000hz": s["median_cost"][1],
+            "improvement_pct": s["median_improvement_pct"], "damage_events": s["damage_events"],
+            "peak_abs_error_deg": s["peak_abs_error_deg"]}
 out, setting, wall = sys.argv[1], sys.argv[2], float(sys.argv[3])
 s = json.load(open(f"{out}/{setting}-train.summary.json"))
 print(json.dumps({"setting": setting, "run": "unpaced", "wall_seconds": wall, "updates": s["updates"],
-    "best_avg_reward": s["best_avg_reward"], "nominal": json.load(open(f"{out}/{setting}-train.nominal.json"))}))
+    "best_avg_reward": s["best_avg_reward"], "damage_events": s["damage_events"],
+    "nominal": nominal(f"{out}/{setting}-train.nominal.json")}))
 EOF
 done | tee "$OUT/runs.jsonl"

@@ -209,6 +209,14 @@ fn a_realtime_learner_answers_at_once_and_trains_in_between() -> anyhow::Result<
     let _g = serial();
     let f = fly("rt-realtime-pace", "realtime", 1024)?;
     check_worker(&f, 1024);
+    // Against a learner that answers at once, the whole process — registration, the first
+    // policy, the slots, the flush — takes the bench's time.
+    let due = SLOTS as f64 * SLOT_SECS;
+    assert!(
+        f.wall <= 1.05 * due,
+        "the worker process took {:.2} s for {due} s of bench time",
+        f.wall
+    );
     let l = &f.learner;
     assert_eq!(l["pace"], "realtime");
     let r = l["achieved_updates_per_transition"].as_f64().unwrap_or(0.0);

@@ -330,9 +330,12 @@ impl Core {
             metrics: &self.metrics,
             id: &self.id,
         };
-        if let Ok(n) = self.session.train_some(1, &mut fx) {
-            self.metrics.sac_updates.inc_by(n);
-        }
+        let before = self.session.learner().sac().num_updates();
+        // A failure is the session's (`run` sees it); a skipped update is not counted as done.
+        let _ = self.session.train_some(1, &mut fx);
+        self.metrics
+            .sac_updates
+            .inc_by(self.session.learner().sac().num_updates() - before);
         if self.last_refresh.elapsed() >= REFRESH_EVERY {
             self.refresh();
         }
