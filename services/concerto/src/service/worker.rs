@@ -108,8 +108,9 @@ pub struct WorkerArgs {
     /// Write summary.json (same keys as `concerto train`) here at the end of a bounded run.
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Unacknowledged batches in flight while connected: paces the bench to the learner (the
-    /// update-to-data ratio), like the embedded run.
+    /// Unacknowledged batches in flight while connected. With `--pace learner` this paces the
+    /// bench to the learner (the update-to-data ratio), like the embedded run; with `realtime`
+    /// the rest waits in the buffer.
     #[arg(long, default_value_t = 4)]
     pub max_in_flight: usize,
     /// Seconds between polls of the latest policy version (acks also announce new versions).
