@@ -7,13 +7,16 @@
 #   train   the unpaced embedded run of the same spec (`concerto train`: the bench waits for every
 #           owed update).
 # Then each run's latest policy is scored on the ideal bench (`policy evaluate --benches 1`).
-# One run at a time (they share the machine's cores). Prints one JSON line per run.
-# Usage: [STEPS=450000] [SETTINGS="default robust"] scripts/realtime-runs.sh [OUT=/tmp/realtime-runs]
+# One run at a time (they share the machine's cores). Prints one JSON line per run. THREADS=N gives
+# the realtime learner `[learner] threads = N` (an update on N cores); RUNS="rt" skips the unpaced runs.
+# Usage: [STEPS=450000] [SETTINGS="default robust"] [THREADS=1] [RUNS="rt train"] scripts/realtime-runs.sh [OUT=/tmp/realtime-runs]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:-/tmp/realtime-runs}
 STEPS=${STEPS:-450000}
 SETTINGS=${SETTINGS:-"default robust"}
+THREADS=${THREADS:-1}
+RUNS=${RUNS:-"rt train"}
 BIN="${BIN:-${CARGO_TARGET_DIR:-target}/release/concerto}"
 [ -x "$BIN" ] || cargo build --release -p concerto --locked
 mkdir -p "$OUT"
@@ -27,8 +30,11 @@ for setting in $SETTINGS; do
     esac
 
     # Real time: a learner, one experiment, one --realtime worker.
-    d="$OUT/$setting-rt"
+    d="$OUT/$setting-rt$([ "$THREADS" = 1 ] || echo "-t$THREADS")"
+    if [[ " $RUNS " == *" rt "* ]]; then
     rm -rf "$d"; mkdir -p "$d"
+    # Both realtime configs end in their [learner] table.
+    cp "$rt_cfg" "$d/config.toml"; echo "threads = $THREADS" >> "$d/config.toml"; rt_cfg="$d/config.toml"
     port=$(free_port)
     "$BIN" learner --listen "127.0.0.1:$port" --data "$d/data" --checkpoint-secs 3600 > "$d/learner.log" 2>&1 &
     learner=$!
@@ -50,7 +56,7 @@ for setting in $SETTINGS; do
     "$BIN" experiment status --learner "$url" --id rt > "$d/status.json"
     kill -TERM "$learner"; wait "$learner" || true
     "$BIN" policy evaluate "$d/data/experiments/rt" --benches 1 --json > "$d/nominal.json"
-    python3 - "$d" "$setting" "$wall" << 'EOF'
+    python3 - "$d" "$setting" "$wall" "$THREADS" << 'EOF'
 import json, sys
 def nominal(path):
     """The latest policy on the ideal bench: its cost, the gain over the 1000 Hz PID, damage."""
@@ -62,7 +68,7 @@ d, setting, wall = sys.argv[1], sys.argv[2], float(sys.argv[3])
 s = json.load(open(f"{d}/status.json"))
 w = json.load(open(f"{d}/worker.json"))
 summary = json.load(open(f"{d}/worker/summary.json"))
-print(json.dumps({"setting": setting, "run": "realtime", "wall_seconds": wall,
+print(json.dumps({"setting": setting, "run": "realtime", "threads": int(sys.argv[4]), "wall_seconds": wall,
     "bench_wall_seconds": w["bench_wall_seconds"], "missed_deadlines": w["missed_deadlines"],
     "realtime_priority": w["realtime_priority"], "handed_over_transitions": w["handed_over_transitions"],
     "dropped_transitions": w["dropped_transitions"], "updates": s["updates"],
@@ -70,8 +76,10 @@ print(json.dumps({"setting": setting, "run": "realtime", "wall_seconds": wall,
     "forgone_updates": s["forgone_updates"], "best_avg_reward": summary["best_avg_reward"],
     "damage_events": summary["damage_events"], "nominal": nominal(f"{d}/nominal.json")}))
 EOF
+    fi
 
     # Unpaced: the embedded run of the same spec.
+    [[ " $RUNS " == *" train "* ]] || continue
     d="$OUT/$setting-train"
     rm -rf "$d"
     t=$(date +%s.%N)

@@ -363,6 +363,11 @@ fn check_config(c: &RunConfig, l: &Limits) -> Result<(), SpecError> {
         "config_toml [learner]",
         "max_lag_transitions must be between 1 and 16777216",
     )?;
+    check(
+        (1..=64).contains(&c.learner.threads),
+        "config_toml [learner]",
+        "threads must be between 1 and 64",
+    )?;
     let r = &c.rollout;
     let ro = "config_toml [rollout]";
     check(
@@ -603,6 +608,23 @@ mod tests {
             seen += 1;
         }
         assert!(seen >= 10, "only {seen} files in {}", dir.display());
+    }
+
+    /// `[learner] threads` and the realtime backlog bound are refused outside their ranges, naming
+    /// the table; in range they reach the learner's configuration.
+    #[test]
+    fn learner_threads_and_backlog_are_bounded() {
+        for bad in ["threads = 0", "threads = 65", "max_lag_transitions = 0"] {
+            let mut s = spec("", "");
+            s.config_toml = format!("[learner]\n{bad}\n");
+            let e = s.resolve(&Limits::default()).unwrap_err();
+            assert_eq!(e.field, "config_toml [learner]", "{bad}: {e}");
+        }
+        let mut s = spec("", "");
+        s.config_toml = "[learner]\npace = \"realtime\"\nthreads = 2\n".into();
+        let r = s.resolve(&Limits::default()).unwrap();
+        assert_eq!(r.config.learner.threads, 2);
+        assert_eq!(r.config.learner.pace, concerto_learner::Pace::Realtime);
     }
 
     /// The partner's derivative filter reaches the host contract; 0 updates (or more than the

@@ -40,6 +40,11 @@ pub struct LearnerConfig {
     /// forgiven, so a learner slower than its benches trains on recent data instead of owing an
     /// ever-growing backlog (the error buffer of Reverb's `SampleToInsertRatio`).
     pub max_lag_transitions: u64,
+    /// Cores one update of this experiment runs on: its minibatch's rows in this many shares at
+    /// once (rayon's pool, shared by every experiment of the process, so they never oversubscribe
+    /// the machine). One seed and one `threads` give one run; another `threads` rounds its sums
+    /// in another order.
+    pub threads: usize,
 }
 
 impl Default for LearnerConfig {
@@ -49,6 +54,7 @@ impl Default for LearnerConfig {
             composer: Some(ComposerConfig::default()),
             pace: Pace::Learner,
             max_lag_transitions: 2048,
+            threads: 1,
         }
     }
 }
@@ -99,7 +105,8 @@ impl Learner {
         layout: ObsLayout,
         device: &Device,
     ) -> Result<Self, LearnerError> {
-        let sac = Sac::new(sac_cfg, layout, 4, device)?;
+        let mut sac = Sac::new(sac_cfg, layout, 4, device)?;
+        sac.set_threads(cfg.threads);
         let composer = match &cfg.composer {
             Some(c) => {
                 c.validate()?;

@@ -58,7 +58,7 @@ fn main() -> Result<(), concerto_sac::SacError> {
             println!("{name:24} cpu {cpu:5.3} ms/update (500 updates)");
             continue;
         }
-        let r = bench_updates(&cfg, layout, seconds, 1)?;
+        let r = bench_updates(&cfg, layout, seconds, 1, 1)?;
         println!(
             "{name:24} obs {}: wall {:6.1} updates/s | cpu {:5.3} ms/update = {:6.1} updates/s | inference {:5.2} µs det, {:5.2} µs stoch",
             layout.obs_dim(),

@@ -57,6 +57,8 @@ pub struct Sac {
     acts: u64,
     pushes: u64,
     credit: f64,
+    /// Row shares of an update run at once ([`Sac::set_threads`]).
+    pub(crate) threads: usize,
 }
 
 const MAGIC: &[u8; 8] = b"CSAC\0\0\0\x03";
@@ -109,8 +111,20 @@ impl Sac {
             acts: 0,
             pushes: 0,
             credit: 0.0,
+            threads: 1,
             cfg: cfg.clone(),
         })
+    }
+
+    /// Run each update's passes as `n` shares of the minibatch's rows at once (on rayon's pool;
+    /// 1 = the whole minibatch on the calling thread). The result depends on `n` (sums are added
+    /// share by share) but not on timing: one `n`, one trajectory.
+    pub fn set_threads(&mut self, n: usize) {
+        self.threads = n.max(1);
+    }
+
+    pub fn threads(&self) -> usize {
+        self.threads
     }
 
     /// The configuration the agent was built with.
@@ -254,6 +268,7 @@ impl Sac {
             && self.act_dim == other.act_dim
             && self.cfg.critic_hidden == other.cfg.critic_hidden
             && self.cfg.batch_size == other.cfg.batch_size
+            && self.threads == other.threads
     }
 
     /// One gradient step for every agent of `group` at once, as one graph with a leading

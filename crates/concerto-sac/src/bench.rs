@@ -36,6 +36,7 @@ pub fn bench_updates(
     layout: ObsLayout,
     seconds: f64,
     experiments: usize,
+    threads: usize,
 ) -> Result<BenchResult, SacError> {
     if experiments == 0 {
         return Err(SacError::Config("experiments must be >= 1".into()));
@@ -52,6 +53,7 @@ pub fn bench_updates(
             ..cfg.clone()
         };
         let mut sac = Sac::new(&c, layout, act_dim, &burn::tensor::Device::flex())?;
+        sac.set_threads(threads);
         let n = sac.min_transitions().max(2 * cfg.batch_size);
         for _ in 0..n {
             let o: Vec<f32> = (0..od).map(|_| rng.random_range(-1.0..1.0)).collect();

@@ -73,7 +73,7 @@ fn written_out_gradients_match_autodiff() {
             .map(|_| (0..b * ad).map(|_| rng.sample(StandardNormal)).collect())
             .collect();
         let alpha = [0.2f32, 0.05];
-        let dims = Dims { b, od, ad };
+        let dims = Dims::whole(b, od, ad);
 
         let critic_w: Vec<&[f32]> = critics.iter().map(Vec::as_slice).collect();
         let stacked = shape.stack(&critic_w, &plain);
@@ -198,4 +198,51 @@ fn group_of_other_shapes_is_refused_and_not_ready_agents_are_left_alone() {
     assert!(out[0].is_ok());
     assert!(matches!(out[1], Err(SacError::NotReady { .. })));
     assert_eq!(empty.num_updates(), 0);
+}
+
+/// An update on two row shares (`set_threads(2)`) is reproducible — the same seed gives the same
+/// weights, bit for bit — and is the one-share update up to the order its sums are added in:
+/// after one update the losses agree to float rounding.
+#[test]
+fn an_update_on_two_shares_is_reproducible_and_the_solo_update_up_to_rounding() {
+    for kind in [ActorKind::Mlp, ActorKind::Concerto] {
+        let two = || {
+            let mut s = agent(kind, 5, 3e-4);
+            s.set_threads(2);
+            s
+        };
+        let (mut a, mut b, mut one) = (two(), two(), agent(kind, 5, 3e-4));
+        let first = a.update().unwrap();
+        let want = one.update().unwrap();
+        for (got, want) in [
+            (first.critic_loss, want.critic_loss),
+            (first.actor_loss, want.actor_loss),
+            (first.entropy, want.entropy),
+        ] {
+            assert!(
+                (got - want).abs() <= 1e-5 * want.abs().max(1.0),
+                "{kind:?}: {got} vs {want}"
+            );
+        }
+        // One optimiser step moves a weight by at most its learning rate per unit of the
+        // normalised gradient, so rounding can move it at most twice that.
+        for (what, x, y, lr) in [
+            ("actor", &a.actor_w, &one.actor_w, a.cfg.lr_actor),
+            ("critic", &a.critic_w, &one.critic_w, a.cfg.lr_critic),
+        ] {
+            let worst = x
+                .iter()
+                .zip(y)
+                .fold(0.0f32, |m, (p, q)| m.max((p - q).abs()));
+            assert!(worst <= 2.0 * lr as f32 + 1e-6, "{kind:?} {what}: {worst}");
+        }
+        b.update().unwrap();
+        for _ in 0..10 {
+            a.update().unwrap();
+            b.update().unwrap();
+        }
+        assert_eq!(a.state_bytes(), b.state_bytes(), "{kind:?}");
+        // Agents on another share count never step together.
+        assert!(!a.same_shape(&one));
+    }
 }

@@ -68,10 +68,11 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
     let e = group.len();
     let first = &group[0];
     let (b, od, ad) = (first.cfg.batch_size, first.obs_dim, first.act_dim);
+    let threads = first.threads;
     let device = first.device.clone();
     let spec = first.spec.clone();
     let critic_shape = CriticShape::new(od + ad, &first.cfg.critic_hidden);
-    let dims = Dims { b, od, ad };
+    let dims = Dims::whole(b, od, ad);
     let range = LogStdRange::of(&spec);
 
     // Minibatch B ~ D (uniform) and the noise of every agent.
@@ -110,35 +111,57 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
     let critic = critic_shape.stack(&critic_w, &device);
     let target = critic_shape.stack(&target_w, &device);
 
+    // The minibatch's rows in `threads` contiguous shares, each pass run on every share at once
+    // and the shares' sums added in share order (deterministic for a given count; one share is
+    // the whole minibatch, computed exactly as before there were shares).
+    let shares = row_shares(b, threads);
+    let rew: Vec<&[f32]> = group.iter().map(|s| s.batch.rew.as_slice()).collect();
+
     // 1. Soft TD target, no gradient:
     //    y = r + γ (1 − d) [ min_j Q̄_j(s', a') − α log π(a'|s') ],  a' ~ π(·|s').
-    let (out_next, _) = actor.forward(tensor3(next_obs.clone(), [e, b, od], &device));
-    let out_next = host(out_next)?;
-    let next: Vec<Squashed> = out_next
-        .chunks_exact(b * 2 * ad)
-        .zip(&draws)
-        .map(|(o, d)| squash(o, &d.eps_next, ad, range))
-        .collect();
-    let next_a: Vec<f32> = next.iter().flat_map(|s| s.action.iter().copied()).collect();
-    let x_next = twin_input(&next_obs, &next_a, b, od, ad);
-    let (q_next, _) = target.forward(tensor3(x_next, [2 * e, b, od + ad], &device));
-    let q_next = host(q_next)?;
-    let y: Vec<Vec<f32>> = (0..e)
-        .map(|k| {
-            let d = &draws[k];
-            (0..b)
-                .map(|r| {
-                    let min_q = q_next[2 * k * b + r].min(q_next[(2 * k + 1) * b + r]);
-                    let next_v = min_q - d.alpha * next[k].logp[r];
-                    group[k].batch.rew[r] + d.not_done_gamma[r] * next_v
-                })
-                .collect()
-        })
-        .collect();
+    let y_shares = over_shares(&shares, |r0, r1| {
+        let n = r1 - r0;
+        let next_obs = rows_of(&next_obs, e, b, od, r0, r1);
+        let (out_next, _) = actor.forward(tensor3(next_obs.clone(), [e, n, od], &device));
+        let out_next = host(out_next)?;
+        let next: Vec<Squashed> = out_next
+            .chunks_exact(n * 2 * ad)
+            .zip(&draws)
+            .map(|(o, d)| squash(o, &d.eps_next[r0 * ad..r1 * ad], ad, range))
+            .collect();
+        let next_a: Vec<f32> = next.iter().flat_map(|s| s.action.iter().copied()).collect();
+        let x_next = twin_input(&next_obs, &next_a, n, od, ad);
+        let (q_next, _) = target.forward(tensor3(x_next, [2 * e, n, od + ad], &device));
+        let q_next = host(q_next)?;
+        Ok((0..e)
+            .map(|k| {
+                let d = &draws[k];
+                (0..n)
+                    .map(|r| {
+                        let min_q = q_next[2 * k * n + r].min(q_next[(2 * k + 1) * n + r]);
+                        let next_v = min_q - d.alpha * next[k].logp[r];
+                        rew[k][r0 + r] + d.not_done_gamma[r0 + r] * next_v
+                    })
+                    .collect::<Vec<f32>>()
+            })
+            .collect::<Vec<Vec<f32>>>())
+    })?;
 
     // 2. Critic loss J_Q(θ) = Σ_j E[(Q_θj(s, a) − y)²]; one optimiser step on θ per agent.
-    let x = twin_input(&obs, &act, b, od, ad);
-    let (critic_loss, grads) = critic_gradients(&critic, &critic_shape, x, &y, &dims, &device)?;
+    let critic_shares = over_shares(&shares, |r0, r1| {
+        let n = r1 - r0;
+        let x = twin_input(
+            &rows_of(&obs, e, b, od, r0, r1),
+            &rows_of(&act, e, b, ad, r0, r1),
+            n,
+            od,
+            ad,
+        );
+        let y = &y_shares[share_index(&shares, r0)];
+        let dims = Dims { b: n, ..dims };
+        critic_gradients(&critic, &critic_shape, x, y, &dims, &device)
+    })?;
+    let (critic_loss, grads) = add_shares(critic_shares);
     let mut out: Vec<Result<UpdateStats, SacError>> = Vec::with_capacity(e);
     for (k, s) in group.iter_mut().enumerate() {
         let ok = diverged("critic", critic_loss[k], &grads[k]);
@@ -152,11 +175,16 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
     //    just-updated critics held constant; one optimiser step on φ per agent.
     let critic_w: Vec<&[f32]> = group.iter().map(|s| s.critic_w.as_slice()).collect();
     let critic = critic_shape.stack(&critic_w, &device);
-    let eps_pi: Vec<&[f32]> = draws.iter().map(|d| d.eps_pi.as_slice()).collect();
     let alphas: Vec<f32> = draws.iter().map(|d| d.alpha).collect();
-    let ap = actor_gradients(
-        &spec, &actor, &critic, &obs, &eps_pi, &alphas, &dims, &device,
-    )?;
+    let actor_shares = over_shares(&shares, |r0, r1| {
+        let eps_pi: Vec<&[f32]> = draws.iter().map(|d| &d.eps_pi[r0 * ad..r1 * ad]).collect();
+        let dims = Dims { b: r1 - r0, ..dims };
+        let obs = rows_of(&obs, e, b, od, r0, r1);
+        actor_gradients(
+            &spec, &actor, &critic, &obs, &eps_pi, &alphas, &dims, &device,
+        )
+    })?;
+    let ap = ActorSums::of(actor_shares);
 
     for (k, s) in group.iter_mut().enumerate() {
         if out[k].is_err() {
@@ -170,7 +198,7 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
 
             // 4. Temperature J(α) = E[−α (log π(ã|s) + H̄)] (CleanRL form), on log α:
             //    ∂J/∂log α = −α (E[log π] + H̄).
-            let mean_logp = ap.pi[k].logp.iter().sum::<f32>() / b as f32;
+            let mean_logp = ap.logp_sum[k] / b as f32;
             diverged("log π", mean_logp, &[])?;
             if s.cfg.learn_alpha {
                 let g = -alpha * (mean_logp + s.cfg.target_entropy as f32);
@@ -194,12 +222,119 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
     Ok(out)
 }
 
-/// Minibatch size, observation and action widths of a group.
+/// Rows `0..b` in `threads` contiguous shares (at most `b`, at least one).
+pub(crate) fn row_shares(b: usize, threads: usize) -> Vec<(usize, usize)> {
+    let n = threads.clamp(1, b.max(1));
+    (0..n).map(|i| (i * b / n, (i + 1) * b / n)).collect()
+}
+
+fn share_index(shares: &[(usize, usize)], r0: usize) -> usize {
+    shares.iter().position(|s| s.0 == r0).unwrap_or(0)
+}
+
+/// `f(r0, r1)` for every share, on the rayon pool when there are several, in share order.
+fn over_shares<T: Send>(
+    shares: &[(usize, usize)],
+    f: impl Fn(usize, usize) -> Result<T, SacError> + Sync,
+) -> Result<Vec<T>, SacError> {
+    use rayon::prelude::*;
+    if let [(r0, r1)] = shares {
+        return Ok(vec![f(*r0, *r1)?]);
+    }
+    shares.par_iter().map(|&(r0, r1)| f(r0, r1)).collect()
+}
+
+/// Rows `r0..r1` of each of the `e` agents of a stacked `[e, b, width]` array.
+fn rows_of(v: &[f32], e: usize, b: usize, width: usize, r0: usize, r1: usize) -> Vec<f32> {
+    if r0 == 0 && r1 == b {
+        return v.to_vec();
+    }
+    let mut out = Vec::with_capacity(e * (r1 - r0) * width);
+    for k in 0..e {
+        out.extend_from_slice(&v[(k * b + r0) * width..(k * b + r1) * width]);
+    }
+    out
+}
+
+/// `a += b`, elementwise.
+fn add_into(a: &mut [f32], b: &[f32]) {
+    for (x, y) in a.iter_mut().zip(b) {
+        *x += y;
+    }
+}
+
+/// The shares' per-agent (loss, gradient) summed in share order (the first share is the start, so
+/// one share is returned as it is).
+fn add_shares(shares: Vec<(Vec<f32>, Vec<Vec<f32>>)>) -> (Vec<f32>, Vec<Vec<f32>>) {
+    let mut it = shares.into_iter();
+    let (mut loss, mut grads) = it.next().unwrap_or_default();
+    for (l, g) in it {
+        add_into(&mut loss, &l);
+        for (a, b) in grads.iter_mut().zip(&g) {
+            add_into(a, b);
+        }
+    }
+    (loss, grads)
+}
+
+/// The actor passes of the shares, summed per agent.
+struct ActorSums {
+    loss: Vec<f32>,
+    q_mean: Vec<f32>,
+    /// `Σ log π(ã|s)` over the minibatch's rows.
+    logp_sum: Vec<f32>,
+    grads: Vec<Vec<f32>>,
+}
+
+impl ActorSums {
+    fn of(shares: Vec<ActorPass>) -> ActorSums {
+        let mut it = shares.into_iter().map(|p| {
+            let logp_sum = p.pi.iter().map(|s| s.logp.iter().sum::<f32>()).collect();
+            ActorSums {
+                loss: p.loss,
+                q_mean: p.q_mean,
+                logp_sum,
+                grads: p.grads,
+            }
+        });
+        let mut sum = it.next().unwrap_or(ActorSums {
+            loss: Vec::new(),
+            q_mean: Vec::new(),
+            logp_sum: Vec::new(),
+            grads: Vec::new(),
+        });
+        for p in it {
+            add_into(&mut sum.loss, &p.loss);
+            add_into(&mut sum.q_mean, &p.q_mean);
+            add_into(&mut sum.logp_sum, &p.logp_sum);
+            for (a, b) in sum.grads.iter_mut().zip(&p.grads) {
+                add_into(a, b);
+            }
+        }
+        sum
+    }
+}
+
+/// Rows of a pass, observation and action widths of a group, and the minibatch the rows are part
+/// of (the B of every mean: all of it, or a thread's share of rows, [`Sac::set_threads`]).
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Dims {
     pub(crate) b: usize,
     pub(crate) od: usize,
     pub(crate) ad: usize,
+    pub(crate) minibatch: usize,
+}
+
+impl Dims {
+    /// A pass over all `b` rows of the minibatch.
+    pub(crate) fn whole(b: usize, od: usize, ad: usize) -> Dims {
+        Dims {
+            b,
+            od,
+            ad,
+            minibatch: b,
+        }
+    }
 }
 
 /// Per agent: the critic loss `J_Q = Σ_j E[(Q_j(s, a) − y)²]` of the stacked twin critics on
@@ -214,6 +349,8 @@ pub(crate) fn critic_gradients(
     device: &Device,
 ) -> Result<(Vec<f32>, Vec<Vec<f32>>), SacError> {
     let (e, b, width) = (y.len(), dims.b, dims.od + dims.ad);
+    // The mean is over the whole minibatch even when these are only some of its rows.
+    let scale = dims.minibatch as f32;
     let (q, tape) = critic.forward(tensor3(x, [2 * e, b, width], device));
     let q = host(q)?;
     let mut loss = vec![0.0f32; e];
@@ -224,10 +361,10 @@ pub(crate) fn critic_gradients(
                 let i = (2 * k + j) * b + r;
                 let diff = q[i] - y;
                 loss[k] += diff * diff;
-                dq[i] = 2.0 * diff / b as f32;
+                dq[i] = 2.0 * diff / scale;
             }
         }
-        loss[k] /= b as f32;
+        loss[k] /= scale;
     }
     let (grads, _) = critic.backward(&tape, tensor3(dq, [2 * e, b, 1], device), true, None);
     let grads = grads.ok_or_else(|| SacError::Backend("no critic gradients".into()))?;
@@ -262,7 +399,8 @@ pub(crate) fn actor_gradients(
     dims: &Dims,
     device: &Device,
 ) -> Result<ActorPass, SacError> {
-    let Dims { b, od, ad } = *dims;
+    let Dims { b, od, ad, .. } = *dims;
+    let scale = dims.minibatch as f32;
     let e = eps.len();
     let range = LogStdRange::of(spec);
     let (out, actor_tape) = actor.forward(tensor3(obs.to_vec(), [e, b, od], device));
@@ -288,10 +426,10 @@ pub(crate) fn actor_gradients(
             };
             q_mean[k] += min_q;
             loss[k] += alpha[k] * pi[k].logp[r] - min_q;
-            dq[at] = -1.0 / b as f32;
+            dq[at] = -1.0 / scale;
         }
-        q_mean[k] /= b as f32;
-        loss[k] /= b as f32;
+        q_mean[k] /= scale;
+        loss[k] /= scale;
     }
     let (_, d_x) = critic.backward(
         &critic_tape,
@@ -306,7 +444,7 @@ pub(crate) fn actor_gradients(
         let d_a: Vec<f32> = (0..n)
             .map(|i| d_x[2 * k * n + i] + d_x[(2 * k + 1) * n + i])
             .collect();
-        let d_logp = alpha[k] / b as f32;
+        let d_logp = alpha[k] / scale;
         d_out.extend(squash_backward(&pi[k], eps[k], &d_a, d_logp, ad, range));
     }
     let grads = actor.backward(&actor_tape, tensor3(d_out, [e, b, 2 * ad], device))?;

@@ -2,7 +2,7 @@
 
 use std::time::Instant;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use concerto_plant::{NamedCondition, Plant, PlantParams, TandemWingPlant};
 
@@ -28,6 +28,14 @@ pub struct SacBench {
     /// Actor network to time instead of the preset's (`concerto` or `mlp`).
     #[arg(long)]
     pub actor: Option<concerto_sac::ActorKind>,
+    /// A run config (TOML with `[sac]`, `[rollout]`, `[learner]` tables, as `train --config`)
+    /// over the preset, e.g. deploy/realism/history8-utd3-wide.toml: its networks, batch and
+    /// observation layout are the ones timed.
+    #[arg(long)]
+    pub config: Option<std::path::PathBuf>,
+    /// Cores one update runs on (`[learner] threads`): the minibatch's rows in this many shares.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=64))]
+    pub threads: u32,
     /// Experiments of this shape updated together as one group (a leading experiment axis).
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=1024))]
     pub experiments: u32,
@@ -53,17 +61,42 @@ pub fn run(b: BenchCommand) -> Result<()> {
 }
 
 fn sac(a: SacBench) -> Result<()> {
-    let mut cfg = concerto_sac::preset(&a.preset)?;
+    let (mut cfg, layout) = match &a.config {
+        None => (
+            concerto_sac::preset(&a.preset)?,
+            concerto_rollout::RolloutConfig::default().layout(),
+        ),
+        Some(path) => {
+            // Resolved as a run's spec is, so the timed shape is the one `train --config` trains.
+            let mut spec = concerto_experiment::RunSpec::new(NamedCondition::Hz40Standard);
+            spec.preset = a.preset.clone();
+            spec.config_toml = std::fs::read_to_string(path)
+                .with_context(|| format!("cannot read {}", path.display()))?;
+            let run = spec
+                .resolve(&concerto_experiment::Limits::default())
+                .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+            (run.config.sac, run.config.rollout.layout())
+        }
+    };
     if let Some(actor) = a.actor {
         cfg.actor = actor;
     }
-    let layout = concerto_rollout::RolloutConfig::default().layout();
-    let r = concerto_sac::bench_updates(&cfg, layout, a.seconds, a.experiments as usize)?;
+    let r = concerto_sac::bench_updates(
+        &cfg,
+        layout,
+        a.seconds,
+        a.experiments as usize,
+        a.threads as usize,
+    )?;
     if a.json {
         println!(
             "{}",
             serde_json::json!({
                 "experiments": r.experiments,
+                "threads": a.threads,
+                "batch_size": cfg.batch_size,
+                "critic_hidden": cfg.critic_hidden,
+                "obs_dim": layout.obs_dim(),
                 "updates_per_second": r.updates_per_second,
                 "total_updates_per_second": r.total_updates_per_second,
                 "inference_us": r.inference_us,
@@ -71,10 +104,16 @@ fn sac(a: SacBench) -> Result<()> {
         );
     } else {
         println!(
-            "sac ({} preset, {:?} actor, batch {}, {} experiment(s) per group): {:.0} updates/s per experiment, {:.0} in total; inference {:.2} µs deterministic, {:.2} µs stochastic (batch 1)",
+            "sac ({} preset{}, {:?} actor, critics {:?}, obs {}, batch {}, {} thread(s), {} experiment(s) per group): {:.0} updates/s per experiment, {:.0} in total; inference {:.2} µs deterministic, {:.2} µs stochastic (batch 1)",
             a.preset,
+            a.config
+                .as_ref()
+                .map_or(String::new(), |p| format!(" + {}", p.display())),
             cfg.actor,
+            cfg.critic_hidden,
+            layout.obs_dim(),
             cfg.batch_size,
+            a.threads,
             r.experiments,
             r.updates_per_second,
             r.total_updates_per_second,
