@@ -22,6 +22,31 @@ BIN="${BIN:-${CARGO_TARGET_DIR:-target}/release/concerto}"
 mkdir -p "$OUT"
 free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])'; }
 
+# One JSON line of a finished run: row KIND SETTING WALL SUMMARY NOMINAL THREADS [STATUS WORKER]
+# (the realtime runs add the learner's status and the worker's status file).
+row() {
+    python3 - "$@" << 'EOF'
+import json, sys
+kind, setting, wall, summary, nominal, threads = sys.argv[1:7]
+load = lambda p: json.load(open(p))
+s, n = load(summary), load(nominal)["summary"]
+out = {"setting": setting, "run": kind, "threads": int(threads), "wall_seconds": float(wall),
+       "best_avg_reward": s["best_avg_reward"], "damage_events": s["damage_events"],
+       # The latest policy on the ideal bench: its cost, the 1000 Hz PID's, the gain, damage.
+       "nominal": {"version": n["version"], "cost": n["median_cost"][0], "pid_1000hz": n["median_cost"][1],
+                   "improvement_pct": n["median_improvement_pct"], "damage_events": n["damage_events"],
+                   "peak_abs_error_deg": n["peak_abs_error_deg"]}}
+if kind == "realtime":
+    st, w = load(sys.argv[7]), load(sys.argv[8])
+    out.update({k: w[k] for k in ("bench_wall_seconds", "missed_deadlines", "realtime_priority",
+                                  "handed_over_transitions", "dropped_transitions")})
+    out.update({k: st[k] for k in ("updates", "achieved_updates_per_transition", "forgone_updates")})
+else:
+    out["updates"] = s["updates"]
+print(json.dumps(out))
+EOF
+}
+
 for setting in $SETTINGS; do
     case $setting in
         default) cfg=""; rt_cfg=deploy/realism/realtime.toml ;;
@@ -56,26 +81,7 @@ for setting in $SETTINGS; do
     "$BIN" experiment status --learner "$url" --id rt > "$d/status.json"
     kill -TERM "$learner"; wait "$learner" || true
     "$BIN" policy evaluate "$d/data/experiments/rt" --benches 1 --json > "$d/nominal.json"
-    python3 - "$d" "$setting" "$wall" "$THREADS" << 'EOF'
-import json, sys
-def nominal(path):
-    """The latest policy on the ideal bench: its cost, the gain over the 1000 Hz PID, damage."""
-    s = json.load(open(path))["summary"]
-    return {"version": s["version"], "cost": s["median_cost"][0], "pid_1000hz": s["median_cost"][1],
-            "improvement_pct": s["median_improvement_pct"], "damage_events": s["damage_events"],
-            "peak_abs_error_deg": s["peak_abs_error_deg"]}
-d, setting, wall = sys.argv[1], sys.argv[2], float(sys.argv[3])
-s = json.load(open(f"{d}/status.json"))
-w = json.load(open(f"{d}/worker.json"))
-summary = json.load(open(f"{d}/worker/summary.json"))
-print(json.dumps({"setting": setting, "run": "realtime", "threads": int(sys.argv[4]), "wall_seconds": wall,
-    "bench_wall_seconds": w["bench_wall_seconds"], "missed_deadlines": w["missed_deadlines"],
-    "realtime_priority": w["realtime_priority"], "handed_over_transitions": w["handed_over_transitions"],
-    "dropped_transitions": w["dropped_transitions"], "updates": s["updates"],
-    "achieved_updates_per_transition": s["achieved_updates_per_transition"],
-    "forgone_updates": s["forgone_updates"], "best_avg_reward": summary["best_avg_reward"],
-    "damage_events": summary["damage_events"], "nominal": nominal(f"{d}/nominal.json")}))
-EOF
+    row realtime "$setting" "$wall" "$d/worker/summary.json" "$d/nominal.json" "$THREADS" "$d/status.json" "$d/worker.json"
     fi
 
     # Unpaced: the embedded run of the same spec.
@@ -86,18 +92,5 @@ EOF
     "$BIN" train --condition 40hz-standard --steps "$STEPS" ${cfg:+--config "$cfg"} --out "$d" --json > "$OUT/$setting-train.summary.json"
     wall=$(python3 -c "import time; print(round(time.time() - $t, 1))")
     "$BIN" policy evaluate "$d" --benches 1 --json > "$OUT/$setting-train.nominal.json"
-    python3 - "$OUT" "$setting" "$wall" << 'EOF'
-import json, sys
-def nominal(path):
-    """The latest policy on the ideal bench: its cost, the gain over the 1000 Hz PID, damage."""
-    s = json.load(open(path))["summary"]
-    return {"version": s["version"], "cost": s["median_cost"][0], "pid_1000hz": s["median_cost"][1],
-            "improvement_pct": s["median_improvement_pct"], "damage_events": s["damage_events"],
-            "peak_abs_error_deg": s["peak_abs_error_deg"]}
-out, setting, wall = sys.argv[1], sys.argv[2], float(sys.argv[3])
-s = json.load(open(f"{out}/{setting}-train.summary.json"))
-print(json.dumps({"setting": setting, "run": "unpaced", "wall_seconds": wall, "updates": s["updates"],
-    "best_avg_reward": s["best_avg_reward"], "damage_events": s["damage_events"],
-    "nominal": nominal(f"{out}/{setting}-train.nominal.json")}))
-EOF
+    row unpaced "$setting" "$wall" "$OUT/$setting-train.summary.json" "$OUT/$setting-train.nominal.json" 1
 done | tee "$OUT/runs.jsonl"

@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# concerto's SAC update beside the JAX anchor (../shared/anchors/jax_sac_bench.py), one core pinned,
+# concerto's SAC update beside a JAX SAC of the same shape (ANCHOR=path/to/jax_sac_bench.py, not shipped
+# here; without it only concerto is measured), one core pinned,
 # ROUNDS interleaved rounds: per round `concerto bench sac` (default actor, --actor mlp, and groups of
 # E experiments) then the JAX SAC (one jit per update, and --scan 100). Prints one JSON line per
 # measurement and the medians. OLD=path/to/another/concerto adds that binary to every round
@@ -12,7 +13,7 @@ SECS=${2:-4}
 GROUPS_LIST=${3:-"1 2 3 4 6 12"}
 BIN="${CARGO_TARGET_DIR:-target}/release/concerto"
 [ -x "$BIN" ] || cargo build --release -p concerto --locked
-ANCHOR=${ANCHOR:-../shared/anchors/jax_sac_bench.py}
+ANCHOR=${ANCHOR:-}
 VENV=${JAX_VENV:-${CARGO_TARGET_DIR:-target}/jax-venv}
 if [ -f "$ANCHOR" ] && [ ! -x "$VENV/bin/python" ]; then
     python3 -m venv "$VENV" && "$VENV/bin/pip" install -q jax flax optax numpy

@@ -9,7 +9,7 @@
 //! training flat out on the other core; the tolerance is 0.1 % (20). Without the privilege (an
 //! unprivileged container) an ordinary thread's wake-up on a 2-core machine whose cores the
 //! learner keeps busy can come later than its slot (82–188 of 20,000 measured here); the
-//! tolerance is then 2 % (400). The test prints the count it saw.
+//! tolerance is then 1 % (200). The test prints the count it saw.
 
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -146,7 +146,7 @@ fn check_worker(f: &Flown, buffer_batches: u64) {
     let tolerance = if s["realtime_priority"] == true {
         SLOTS / 1000
     } else {
-        SLOTS / 50
+        SLOTS / 100
     };
     assert!(
         missed <= tolerance,

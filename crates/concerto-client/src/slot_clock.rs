@@ -28,7 +28,7 @@ impl SlotClock {
     }
 
     fn at(&self, slot: u64) -> Instant {
-        // u32 slots of 0.5 ms are 24 days; beyond, the multiplication is done in u128 nanoseconds.
+        // In u128 nanoseconds: no slot count overflows it.
         let nanos = self.period.as_nanos().saturating_mul(u128::from(slot));
         self.start + Duration::from_nanos(u64::try_from(nanos).unwrap_or(u64::MAX))
     }

@@ -4,6 +4,8 @@
 //! tensor ops (a leading experiment axis), so the per-op cost is paid once for the group. A solo
 //! [`Sac::update`] is a group of one.
 
+use std::borrow::Cow;
+
 use burn::tensor::Device;
 use rand::Rng;
 use rand_distr::StandardNormal;
@@ -119,10 +121,10 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
 
     // 1. Soft TD target, no gradient:
     //    y = r + γ (1 − d) [ min_j Q̄_j(s', a') − α log π(a'|s') ],  a' ~ π(·|s').
-    let y_shares = over_shares(&shares, |r0, r1| {
+    let y_shares = over_shares(&shares, |_, r0, r1| {
         let n = r1 - r0;
         let next_obs = rows_of(&next_obs, e, b, od, r0, r1);
-        let (out_next, _) = actor.forward(tensor3(next_obs.clone(), [e, n, od], &device));
+        let (out_next, _) = actor.forward(tensor3(next_obs.to_vec(), [e, n, od], &device));
         let out_next = host(out_next)?;
         let next: Vec<Squashed> = out_next
             .chunks_exact(n * 2 * ad)
@@ -148,7 +150,7 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
     })?;
 
     // 2. Critic loss J_Q(θ) = Σ_j E[(Q_θj(s, a) − y)²]; one optimiser step on θ per agent.
-    let critic_shares = over_shares(&shares, |r0, r1| {
+    let critic_shares = over_shares(&shares, |i, r0, r1| {
         let n = r1 - r0;
         let x = twin_input(
             &rows_of(&obs, e, b, od, r0, r1),
@@ -157,7 +159,7 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
             od,
             ad,
         );
-        let y = &y_shares[share_index(&shares, r0)];
+        let y = &y_shares[i];
         let dims = Dims { b: n, ..dims };
         critic_gradients(&critic, &critic_shape, x, y, &dims, &device)
     })?;
@@ -176,7 +178,7 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
     let critic_w: Vec<&[f32]> = group.iter().map(|s| s.critic_w.as_slice()).collect();
     let critic = critic_shape.stack(&critic_w, &device);
     let alphas: Vec<f32> = draws.iter().map(|d| d.alpha).collect();
-    let actor_shares = over_shares(&shares, |r0, r1| {
+    let actor_shares = over_shares(&shares, |_, r0, r1| {
         let eps_pi: Vec<&[f32]> = draws.iter().map(|d| &d.eps_pi[r0 * ad..r1 * ad]).collect();
         let dims = Dims { b: r1 - r0, ..dims };
         let obs = rows_of(&obs, e, b, od, r0, r1);
@@ -228,32 +230,34 @@ pub(crate) fn row_shares(b: usize, threads: usize) -> Vec<(usize, usize)> {
     (0..n).map(|i| (i * b / n, (i + 1) * b / n)).collect()
 }
 
-fn share_index(shares: &[(usize, usize)], r0: usize) -> usize {
-    shares.iter().position(|s| s.0 == r0).unwrap_or(0)
-}
-
-/// `f(r0, r1)` for every share, on the rayon pool when there are several, in share order.
+/// `f(share index, r0, r1)` for every share, on the rayon pool when there are several, in share
+/// order.
 fn over_shares<T: Send>(
     shares: &[(usize, usize)],
-    f: impl Fn(usize, usize) -> Result<T, SacError> + Sync,
+    f: impl Fn(usize, usize, usize) -> Result<T, SacError> + Sync,
 ) -> Result<Vec<T>, SacError> {
     use rayon::prelude::*;
     if let [(r0, r1)] = shares {
-        return Ok(vec![f(*r0, *r1)?]);
+        return Ok(vec![f(0, *r0, *r1)?]);
     }
-    shares.par_iter().map(|&(r0, r1)| f(r0, r1)).collect()
+    shares
+        .par_iter()
+        .enumerate()
+        .map(|(i, &(r0, r1))| f(i, r0, r1))
+        .collect()
 }
 
-/// Rows `r0..r1` of each of the `e` agents of a stacked `[e, b, width]` array.
-fn rows_of(v: &[f32], e: usize, b: usize, width: usize, r0: usize, r1: usize) -> Vec<f32> {
+/// Rows `r0..r1` of each of the `e` agents of a stacked `[e, b, width]` array (borrowed when that
+/// is all of it: one share copies nothing).
+fn rows_of(v: &[f32], e: usize, b: usize, width: usize, r0: usize, r1: usize) -> Cow<'_, [f32]> {
     if r0 == 0 && r1 == b {
-        return v.to_vec();
+        return Cow::Borrowed(v);
     }
     let mut out = Vec::with_capacity(e * (r1 - r0) * width);
     for k in 0..e {
         out.extend_from_slice(&v[(k * b + r0) * width..(k * b + r1) * width]);
     }
-    out
+    Cow::Owned(out)
 }
 
 /// `a += b`, elementwise.

@@ -560,6 +560,7 @@ pub fn start(
     let (version_tx, version_rx) = watch::channel(session.learner().version());
     let snapshot = Arc::new(Mutex::new(SessionStatus::default()));
     let failure = Arc::new(Mutex::new(None));
+    let updates_at_open = session.learner().sac().num_updates();
     let mut core = Core {
         id: id.to_string(),
         session,
@@ -576,10 +577,9 @@ pub fn start(
         final_written: dir.join("summary.json").exists(),
         realtime: cfg.learner.pace == concerto_learner::Pace::Realtime,
         last_refresh: Instant::now(),
-        rate_from: (Instant::now(), 0),
+        rate_from: (Instant::now(), updates_at_open),
         updates_per_second: Arc::new(AtomicU64::new(0)),
     };
-    core.rate_from.1 = core.session.learner().sac().num_updates();
     // Re-ingest what was acknowledged after the checkpoint, in the order it was acknowledged: the
     // learner is deterministic, so it reaches the same counters (and weights) as before the crash.
     let mut replayed = 0usize;
