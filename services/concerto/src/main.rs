@@ -45,8 +45,9 @@ enum Command {
     /// Throughput benchmarks.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
-    /// Run the gRPC learner: experiments, replay, SAC, composer, policy store, checkpoints.
-    Learner(service::server::LearnerArgs),
+    /// Run the gRPC learner: experiments, replay, SAC, composer, policy store, checkpoints
+    /// (`learner repair`: say what repairing a damaged experiment drops, and do it).
+    Learner(service::repair::LearnerCommand),
     /// Run a simulated bench as a gRPC rollout worker of a learner's experiment.
     Worker(service::worker::WorkerArgs),
     /// Create an experiment on a learner or read its status.
@@ -72,7 +73,10 @@ fn main() -> ExitCode {
         Command::Policy(c) => policy::run(c),
         Command::Report(a) => report::run(a),
         Command::Bench(b) => bench::run(b),
-        Command::Learner(a) => service::server::run(a),
+        Command::Learner(a) => match a.action {
+            Some(service::repair::LearnerAction::Repair(r)) => service::repair::run(r),
+            None => service::server::run(a.serve),
+        },
         Command::Worker(a) => service::worker::run(a),
         Command::Experiment(c) => service::experiment::run(c),
     };

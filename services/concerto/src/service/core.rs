@@ -29,10 +29,12 @@ use concerto_store::PolicyStore;
 use prost::Message;
 use tokio::sync::{OwnedSemaphorePermit, mpsc, oneshot, watch};
 
-use super::checkpoint::{Checkpointer, Header};
+use concerto_persist::checkpoint::{Checkpointer, Header};
+use concerto_persist::wal::{self, Wal};
+use concerto_persist::{Damage, Fsync, PersistError, json};
+
 use super::identity::Identities;
 use super::metrics::{ExperimentMetrics, Metrics};
-use super::wal::{self, Wal};
 
 pub type IngestReply = Result<v1::PushAck, SessionError>;
 
@@ -45,6 +47,8 @@ pub enum Cmd {
     ),
     /// Wake the thread for a due checkpoint (the flag, not the message, is what makes it happen).
     Checkpoint,
+    /// `--fsync interval`: force what the log holds to the disk.
+    Sync,
     Shutdown(oneshot::Sender<Result<()>>),
 }
 
@@ -135,6 +139,8 @@ pub const ASSIGNMENT_HOLD: std::time::Duration = std::time::Duration::from_secs(
 #[derive(Debug, Clone, Default)]
 pub struct Options {
     pub wal: bool,
+    /// When the write-ahead log is forced to the disk (`--fsync`).
+    pub fsync: Fsync,
     /// Fault injection for the tests (`CONCERTO_FAULT_PANIC_EXPERIMENT`): the thread of this
     /// experiment panics on its first batch.
     pub panic_experiment: Option<String>,
@@ -440,6 +446,11 @@ impl Core {
                 let _ = reply.send(r);
             }
             Cmd::Checkpoint => {}
+            Cmd::Sync => {
+                if let Err(e) = self.wal.sync_pending() {
+                    tracing::error!(experiment = %self.id, "write-ahead log fsync failed: {e}");
+                }
+            }
             Cmd::Shutdown(reply) => {
                 let r = self.checkpoint();
                 let _ = reply.send(r);
@@ -507,31 +518,113 @@ impl Core {
     }
 }
 
-/// Open an experiment in `dir` — a new one, or (`restore`) one this learner ran before, whose
-/// checkpoint must then exist — and start its thread. Every error is this experiment's: the
-/// caller marks it failed and serves the others.
+/// Write a new experiment's files into `dir` (absent or empty): its spec, its worker names, its
+/// policy store with version 1 and its first checkpoint; nothing stays open. The registry does
+/// this in a directory it then renames into place, so an experiment is absent or complete.
+pub fn init(
+    id: &str,
+    run: ResolvedRun,
+    dir: &Path,
+    opts: &Options,
+    metrics: Arc<Metrics>,
+) -> Result<()> {
+    std::fs::create_dir_all(dir)?;
+    json::write(&dir.join("experiment.json"), &run.spec)?;
+    Identities::create(dir)?;
+    let opened = open(id, run, dir, false, opts, metrics)?;
+    opened.core.store.flush()?;
+    Ok(())
+}
+
+/// An experiment opened on disk, its thread not started yet.
+struct Opened {
+    core: Core,
+    exp: Arc<Experiment>,
+    rx: mpsc::Receiver<Cmd>,
+    failure: Arc<Mutex<Option<String>>>,
+}
+
+/// Open the experiment this learner ran before in `dir` (its checkpoint must exist) and start its
+/// thread. Every error is this experiment's: the caller marks it failed (or damaged, if a
+/// [`Damage`] is among the causes) and serves the others.
 pub fn start(
+    id: &str,
+    run: ResolvedRun,
+    dir: &Path,
+    opts: &Options,
+    metrics: Arc<Metrics>,
+) -> Result<Arc<Experiment>> {
+    let Opened {
+        mut core,
+        exp,
+        rx,
+        failure,
+    } = open(id, run, dir, true, opts, metrics)?;
+    core.metrics.set_running();
+    if core.session.finished() {
+        if core.final_written {
+            core.metrics.set_finished();
+        } else {
+            core.finish()?;
+        }
+    }
+    std::thread::Builder::new()
+        .name(format!("learner-{id}"))
+        .spawn(move || core.run(rx, failure))?;
+    Ok(exp)
+}
+
+/// Open an experiment in `dir`: a new one (`restore` false: built from its spec and checkpointed)
+/// or one with a checkpoint, whose write-ahead log is then replayed.
+fn open(
     id: &str,
     run: ResolvedRun,
     dir: &Path,
     restore: bool,
     opts: &Options,
     metrics: Arc<Metrics>,
-) -> Result<Arc<Experiment>> {
+) -> Result<Opened> {
     let _span = tracing::info_span!("open_experiment", experiment = %id).entered();
-    std::fs::create_dir_all(dir)?;
     let cfg = &run.config;
     let device = concerto_sac::cpu_device();
     let layout = cfg.rollout.layout();
-    let store = PolicyStore::open(&dir.join("policies"))?;
-    store.set_info("run_spec", &run.spec)?;
-    store.set_info("run_config", cfg)?;
     let restoring = Checkpointer::exists(dir)?;
     // Every experiment is checkpointed when it is created: one without a checkpoint lost files.
-    anyhow::ensure!(
-        restoring || !restore,
-        "its checkpoint (checkpoint/state.bin) is missing"
-    );
+    if restore && !restoring {
+        return Err(Damage::new(
+            &dir.join("checkpoint/state.bin"),
+            None,
+            "the learner state is missing",
+        )
+        .into());
+    }
+    let policies = dir.join("policies");
+    if restore && !policies.is_dir() {
+        return Err(Damage::new(&policies, None, "the policy store is missing").into());
+    }
+    let store = PolicyStore::open(&policies).map_err(|e| {
+        Damage::new(
+            &policies,
+            None,
+            format!("the policy store does not open: {e}"),
+        )
+    })?;
+    // The store keeps the spec the experiment was created with: an experiment.json that parses
+    // but says something else was changed or damaged.
+    if restore
+        && store
+            .info::<concerto_experiment::RunSpec>("run_spec")?
+            .is_some_and(|kept| kept != run.spec)
+    {
+        return Err(Damage::new(
+            &dir.join("experiment.json"),
+            None,
+            "it differs from the spec the policy store keeps (edited or damaged)",
+        )
+        .into());
+    }
+    store.set_info("run_spec", &run.spec)?;
+    store.set_info("run_config", cfg)?;
     let (session, wal_from, ckpt) = if restoring {
         let (l, h, ckpt) =
             Checkpointer::restore(dir, cfg.learner.clone(), &cfg.sac, layout, &device)
@@ -549,6 +642,8 @@ pub fn start(
             Checkpointer::new(dir),
         )
     };
+    // Worker names before anything is replayed or written: a damaged names file stops here.
+    let identities = Identities::open(Some(dir), opts.lease_ttl)?;
     let actor_spec = session.learner().sac().actor_spec().clone();
     store.set_info("actor_spec", &actor_spec)?;
     let wal_dir = dir.join("wal");
@@ -565,7 +660,8 @@ pub fn start(
         id: id.to_string(),
         session,
         store: store.clone(),
-        wal: Wal::open(&wal_dir, next_segment, opts.wal)?,
+        // Opened for appending once the log is replayed (a damaged log gets no new segment).
+        wal: Wal::open(&wal_dir, next_segment, false, opts.fsync)?,
         wal_buf: Vec::new(),
         metrics: metrics.experiment(id),
         snapshot: snapshot.clone(),
@@ -580,23 +676,8 @@ pub fn start(
         rate_from: (Instant::now(), updates_at_open),
         updates_per_second: Arc::new(AtomicU64::new(0)),
     };
-    // Re-ingest what was acknowledged after the checkpoint, in the order it was acknowledged: the
-    // learner is deterministic, so it reaches the same counters (and weights) as before the crash.
-    let mut replayed = 0usize;
-    for n in &old {
-        for rec in wal::read_segment(&wal::segment_path(&wal_dir, *n))? {
-            let b =
-                v1::TransitionBatch::decode(rec.as_slice()).context("write-ahead log record")?;
-            match core.ingest(&b, true) {
-                Ok(_) | Err(SessionError::Rejected { .. }) => {}
-                Err(e) => anyhow::bail!("replaying the write-ahead log: {e}"),
-            }
-            replayed += 1;
-        }
-    }
-    if replayed > 0 {
-        tracing::info!(experiment = %id, batches = replayed, "write-ahead log replayed");
-    }
+    let replayed = replay_log(&mut core, &wal_dir, &old)?;
+    core.wal = Wal::open(&wal_dir, next_segment, opts.wal, opts.fsync)?;
     // Versions only grow: versions published after the checkpoint are already in the store.
     let latest = store.latest()?.unwrap_or(0);
     {
@@ -622,13 +703,10 @@ pub fn start(
     if replayed > 0 || !restoring {
         core.checkpoint()?;
     }
-    let identities = Identities::open(Some(dir), opts.lease_ttl).context("worker names")?;
     let pid_1000hz = run.pid_1000hz_cost();
     let (tx, rx) = mpsc::channel(16);
-    let checkpoint_due = core.checkpoint_due.clone();
-    let updates_per_second = core.updates_per_second.clone();
     let exp = Arc::new(Experiment {
-        updates_per_second,
+        updates_per_second: core.updates_per_second.clone(),
         id: id.to_string(),
         run_config_json: serde_json::to_string(&run.config)?,
         actor_spec_json: serde_json::to_string(&actor_spec)?,
@@ -639,32 +717,61 @@ pub fn start(
         snapshot,
         version: version_rx,
         store,
-        checkpoint_due,
+        checkpoint_due: core.checkpoint_due.clone(),
         identities: Mutex::new(identities),
         pid_1000hz,
         assigned: Mutex::new(Vec::new()),
         failure: failure.clone(),
     });
-    core.metrics.set_running();
     core.metrics.set_pid_1000hz_cost(pid_1000hz);
-    if core.session.finished() {
-        if core.final_written {
-            core.metrics.set_finished();
-        } else {
-            core.finish()?;
-        }
-    }
-    std::thread::Builder::new()
-        .name(format!("learner-{id}"))
-        .spawn(move || core.run(rx, failure))?;
-    Ok(exp)
+    Ok(Opened {
+        core,
+        exp,
+        rx,
+        failure,
+    })
 }
 
-/// `value` as pretty JSON in `path`, whole or not at all (a temporary file renamed over it).
+/// Re-ingest what was acknowledged after the checkpoint (segments `segs` of the log), in the
+/// order it was acknowledged: the learner is deterministic, so it reaches the same counters (and
+/// weights) as before the crash. A torn tail of the newest segment is cut; damage anywhere stops
+/// the experiment, naming the segment and offset. Returns the batches replayed.
+fn replay_log(core: &mut Core, wal_dir: &Path, segs: &[u64]) -> Result<u64> {
+    let mut replayed = 0;
+    for (i, n) in segs.iter().enumerate() {
+        let path = wal::segment_path(wal_dir, *n);
+        let newest = i + 1 == segs.len();
+        let end = wal::read_segment(&path, newest, |at, rec| {
+            let b = v1::TransitionBatch::decode(rec).map_err(|e| {
+                Damage::new(
+                    &path,
+                    Some(at),
+                    format!("a record whose CRC holds does not decode as a batch: {e}"),
+                )
+            })?;
+            match core.ingest(&b, true) {
+                Ok(_) | Err(SessionError::Rejected { .. }) => {}
+                Err(e) => {
+                    return Err(PersistError::Invalid(format!(
+                        "replaying the write-ahead log: {e}"
+                    )));
+                }
+            }
+            replayed += 1;
+            Ok(())
+        })?;
+        if let Some(t) = end.torn {
+            tracing::warn!(experiment = %core.id, segment = %path.display(), offset = t.offset, bytes = t.bytes, "the write-ahead log ends in a torn record (being written when the learner stopped, never acknowledged); cut");
+            wal::cut(&path, t.offset)?;
+        }
+    }
+    if replayed > 0 {
+        tracing::info!(experiment = %core.id, batches = replayed, "write-ahead log replayed");
+    }
+    Ok(replayed)
+}
+
+/// `value` as pretty JSON in `path`, whole or not at all.
 fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
-    let tmp = path.with_extension("json.tmp");
-    std::fs::write(&tmp, serde_json::to_vec_pretty(value)?)
-        .with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
-    Ok(())
+    Ok(json::write(path, value)?)
 }

@@ -121,10 +121,15 @@ impl ExperimentService for Experiments {
                         pace: pace_name(&e).into(),
                     }
                 }
-                Row::Failed { id, spec, reason } => v1::ExperimentRow {
+                Row::Failed {
+                    id,
+                    spec,
+                    reason,
+                    damaged,
+                } => v1::ExperimentRow {
                     experiment_id: id,
                     spec: spec.as_deref().map(spec_proto::to_proto),
-                    state: "failed".into(),
+                    state: if damaged { "damaged" } else { "failed" }.into(),
                     best_avg_reward: f64::NAN,
                     pid_1000hz_cost: f64::NAN,
                     reason,

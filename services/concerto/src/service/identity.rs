@@ -22,6 +22,7 @@ use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+use concerto_persist::{Damage, PersistError, json};
 use serde::{Deserialize, Serialize};
 
 /// Names one experiment keeps: a bound on what registering clients can make it store.
@@ -119,18 +120,19 @@ pub fn check_name(name: &str) -> Result<(), IdentityError> {
 }
 
 impl Identities {
-    /// The identities of the experiment in `dir` (its names file, if any); `None`: kept in memory.
-    pub fn open(dir: Option<&Path>, ttl: Duration) -> Result<Self, IdentityError> {
+    /// The identities of the experiment in `dir` (its names file); `None`: kept in memory. The
+    /// file is written when the experiment is created ([`Identities::create`]), so a missing or
+    /// unreadable one is damage.
+    pub fn open(dir: Option<&Path>, ttl: Duration) -> Result<Self, PersistError> {
         let path = dir.map(|d| d.join(FILE));
         let names = match &path {
-            Some(p) if p.exists() => {
-                let text = std::fs::read_to_string(p)
-                    .map_err(|e| IdentityError::Io(format!("reading {FILE}: {e}")))?;
-                serde_json::from_str::<NamesFile>(&text)
-                    .map_err(|e| IdentityError::Io(format!("{FILE} is unreadable: {e}")))?
-                    .names
-            }
-            _ => BTreeMap::new(),
+            Some(p) => match json::read::<NamesFile>(p)? {
+                Some(f) => f.names,
+                None => {
+                    return Err(Damage::new(p, None, "the worker names file is missing").into());
+                }
+            },
+            None => BTreeMap::new(),
         };
         Ok(Self {
             names,
@@ -138,6 +140,16 @@ impl Identities {
             path,
             ttl,
         })
+    }
+
+    /// Write the empty names file of a new experiment in `dir`.
+    pub fn create(dir: &Path) -> Result<(), PersistError> {
+        json::write(
+            &dir.join(FILE),
+            &NamesFile {
+                names: BTreeMap::new(),
+            },
+        )
     }
 
     /// The name a worker id was given, if it was given one.
@@ -304,25 +316,13 @@ impl Identities {
 
     fn save(&self) -> Result<(), IdentityError> {
         let Some(p) = &self.path else { return Ok(()) };
-        let io = |e: std::io::Error| IdentityError::Io(e.to_string());
-        let text = serde_json::to_vec_pretty(&NamesFile {
-            names: self.names.clone(),
-        })
-        .map_err(|e| IdentityError::Io(e.to_string()))?;
-        let tmp = p.with_extension("json.tmp");
-        {
-            use std::io::Write;
-            let mut f = std::fs::File::create(&tmp).map_err(io)?;
-            f.write_all(&text).map_err(io)?;
-            f.sync_all().map_err(io)?;
-        }
-        std::fs::rename(&tmp, p).map_err(io)?;
-        if let Some(d) = p.parent() {
-            std::fs::File::open(d)
-                .and_then(|f| f.sync_all())
-                .map_err(io)?;
-        }
-        Ok(())
+        json::write(
+            p,
+            &NamesFile {
+                names: self.names.clone(),
+            },
+        )
+        .map_err(|e| IdentityError::Io(e.to_string()))
     }
 }
 
@@ -340,6 +340,11 @@ mod tests {
     fn names_get_the_lowest_free_ids_and_keep_them_across_a_restart() {
         let d = tempfile::tempdir().unwrap();
         let t = Instant::now();
+        assert!(
+            Identities::open(Some(d.path()), TTL).is_err(),
+            "no names file: damage"
+        );
+        Identities::create(d.path()).unwrap();
         let mut ids = Identities::open(Some(d.path()), TTL).unwrap();
         // Id 0 is in the ledger (a fixed-id worker sent batches): names start above it.
         let a = ids.register(Who::Named("a"), 0, |i| i == 0, t, 11).unwrap();

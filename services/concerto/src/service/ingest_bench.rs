@@ -29,6 +29,13 @@ pub struct IngestBench {
     /// Also measure without the write-ahead log.
     #[arg(long)]
     pub no_wal: bool,
+    /// The learner's `--fsync` mode for the write-ahead log.
+    #[arg(long, default_value_t = concerto_persist::Fsync::Interval)]
+    pub fsync: concerto_persist::Fsync,
+    /// Parent of the learner's data directory (a fresh one inside it, removed afterwards);
+    /// default: the OS's temporary directory. Put it on the disk whose fsync you measure.
+    #[arg(long)]
+    pub data_parent: Option<std::path::PathBuf>,
     #[arg(long)]
     pub json: bool,
 }
@@ -41,17 +48,22 @@ pub fn run(a: IngestBench) -> Result<()> {
 }
 
 async fn bench(a: IngestBench) -> Result<()> {
-    let data = std::env::temp_dir().join(format!("concerto-ingest-bench-{}", std::process::id()));
+    let data = a
+        .data_parent
+        .clone()
+        .unwrap_or_else(std::env::temp_dir)
+        .join(format!("concerto-ingest-bench-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&data);
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
     let addr = listener.local_addr()?;
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let largs = LearnerArgs {
         listen: addr,
-        data: data.clone(),
+        data: Some(data.clone()),
         metrics: None,
         checkpoint_secs: 1e9,
         no_wal: a.no_wal,
+        fsync: a.fsync,
         tls_cert: None,
         tls_key: None,
         token_file: None,
@@ -168,12 +180,20 @@ async fn bench(a: IngestBench) -> Result<()> {
     let _ = server.await;
     let _ = std::fs::remove_dir_all(&data);
     if a.json {
-        println!("{}", serde_json::json!({ "transitions_per_second": tps }));
+        let fsync = a.fsync.to_string();
+        println!(
+            "{}",
+            serde_json::json!({ "transitions_per_second": tps, "wal": !a.no_wal, "fsync": fsync })
+        );
     } else {
         println!(
             "ingest: {tps:.0} transitions/s from {} workers over loopback gRPC (batch {n}, {od} obs floats, write-ahead log {})",
             a.workers,
-            if a.no_wal { "off" } else { "on" }
+            if a.no_wal {
+                "off".to_string()
+            } else {
+                format!("on, --fsync {}", a.fsync)
+            }
         );
     }
     Ok(())

@@ -181,7 +181,7 @@ impl Metrics {
             experiments: int_gauge(
                 &r,
                 "concerto_experiments",
-                "Experiments on this learner by state: running, or failed (could not be restored, or stopped by an error; its calls answer FAILED_PRECONDITION).",
+                "Experiments on this learner by state: running, failed (could not be restored, or stopped by an error) or damaged (one of its files is not what was written); calls to a failed or damaged one answer FAILED_PRECONDITION.",
                 &["state"],
             )?,
             registry: r,
@@ -212,8 +212,11 @@ impl Metrics {
     }
 
     /// An experiment that failed before its thread started (e.g. it could not be restored).
-    pub fn experiment_failed_to_open(&self) {
-        self.experiments.with_label_values(&["failed"]).inc();
+    /// An experiment that could not be restored: `damaged` (one of its files is not what was
+    /// written) or `failed`.
+    pub fn experiment_failed_to_open(&self, damaged: bool) {
+        let state = if damaged { "damaged" } else { "failed" };
+        self.experiments.with_label_values(&[state]).inc();
     }
 
     pub fn render(&self) -> Vec<u8> {

@@ -6,10 +6,10 @@
 //! The learner: `server.rs` (setup and bounds) → one file per gRPC service
 //! (`experiment_service.rs`, `learner_service.rs`, `policy_service.rs`) → `registry.rs` (experiments
 //! by id, creation, restoration) → `core.rs` (one thread per experiment around its `Session`) →
-//! `wal.rs`, `checkpoint.rs` on disk.
+//! `concerto-persist` on disk (write-ahead log, checkpoints, JSON files); `repair.rs` is
+//! `concerto learner repair`.
 
 mod auth;
-mod checkpoint;
 mod core;
 pub mod experiment;
 mod experiment_service;
@@ -20,9 +20,9 @@ mod limits;
 mod metrics;
 mod policy_service;
 mod registry;
+pub mod repair;
 pub mod server;
 mod spec_proto;
-mod wal;
 pub mod worker;
 mod worker_status;
 

@@ -1,6 +1,8 @@
-//! The learner's experiments by id: creation (the spec resolved before anything is written),
-//! restoration at start (an experiment that cannot come back is kept as failed, with its reason,
-//! and every other one serves), lookup. [`RegistryError`] is turned into a gRPC status in one
+//! The learner's experiments by id: creation (the spec resolved before anything is written; the
+//! files written in `experiments/.creating-ID` and renamed into place, so that after a crash at
+//! any point an experiment is absent or complete), restoration at start (an experiment that
+//! cannot come back is kept as failed — or damaged, when one of its files is not what was
+//! written — with its reason, and every other one serves), lookup. [`RegistryError`] is turned into a gRPC status in one
 //! place, [`From<RegistryError> for Status`].
 
 use std::collections::HashMap;
@@ -11,6 +13,8 @@ use std::sync::{Arc, RwLock};
 use concerto_experiment::{Limits, RunSpec, SessionError, SpecError, truncate};
 use thiserror::Error;
 use tonic::Status;
+
+use concerto_persist::{Damage, damage_in, json, sync_dir};
 
 use super::core::{self, Experiment, Options};
 use super::identity::IdentityError;
@@ -33,6 +37,10 @@ pub enum RegistryError {
     NotFound(String),
     #[error("experiment `{id}` has failed: {reason}")]
     Failed { id: String, reason: String },
+    #[error(
+        "experiment `{id}` is damaged and not served: {reason}; `concerto learner repair --data DIR --experiment {id}` says what a repair drops"
+    )]
+    Damaged { id: String, reason: String },
     #[error("invalid spec: {0}")]
     Invalid(#[from] SpecError),
     #[error("experiment `{0}` exists with another spec")]
@@ -53,7 +61,9 @@ impl From<RegistryError> for Status {
             | RegistryError::IdCharacter(_)
             | RegistryError::Invalid(_) => Status::invalid_argument(m),
             RegistryError::NotFound(_) => Status::not_found(m),
-            RegistryError::Failed { .. } => Status::failed_precondition(m),
+            RegistryError::Failed { .. } | RegistryError::Damaged { .. } => {
+                Status::failed_precondition(m)
+            }
             RegistryError::Exists(_) => Status::already_exists(m),
             RegistryError::Internal(_) => Status::internal(m),
         }
@@ -107,6 +117,8 @@ pub enum Row {
         id: String,
         spec: Option<Box<RunSpec>>,
         reason: String,
+        /// One of its files is damaged (state `damaged` rather than `failed`).
+        damaged: bool,
     },
 }
 
@@ -126,6 +138,7 @@ enum Entry {
         /// Boxed: a spec is large beside an `Arc`, and failed entries are rare.
         spec: Option<Box<RunSpec>>,
         reason: String,
+        damaged: bool,
     },
 }
 
@@ -141,11 +154,12 @@ pub struct Registry {
     next_id: AtomicU64,
 }
 
-fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, bytes)?;
-    std::fs::File::open(&tmp)?.sync_all()?;
-    std::fs::rename(&tmp, path)
+/// Where an experiment's files are written before they are renamed into place.
+const CREATING: &str = ".creating-";
+
+/// The `N` of a generated id `...-N`.
+fn generated_suffix(id: &str) -> Option<u64> {
+    id.rsplit_once('-')?.1.parse().ok()
 }
 
 impl Registry {
@@ -195,6 +209,14 @@ impl Registry {
         check_id(id)?;
         match self.entry(id) {
             None => Err(RegistryError::NotFound(id.to_string())),
+            Some(Entry::Failed {
+                reason,
+                damaged: true,
+                ..
+            }) => Err(RegistryError::Damaged {
+                id: id.to_string(),
+                reason,
+            }),
             Some(Entry::Failed { reason, .. }) => Err(RegistryError::Failed {
                 id: id.to_string(),
                 reason,
@@ -238,12 +260,18 @@ impl Registry {
                         id: id.clone(),
                         spec: Some(Box::new(exp.run.spec.clone())),
                         reason,
+                        damaged: false,
                     },
                 },
-                Entry::Failed { spec, reason } => Row::Failed {
+                Entry::Failed {
+                    spec,
+                    reason,
+                    damaged,
+                } => Row::Failed {
                     id: id.clone(),
                     spec: spec.clone(),
                     reason: reason.clone(),
+                    damaged: *damaged,
                 },
             })
             .collect();
@@ -289,20 +317,19 @@ impl Registry {
         id: Option<String>,
     ) -> Result<String, RegistryError> {
         self.ensure_ready()?;
-        let id = match id {
+        let given = match id {
             Some(id) => {
                 check_id(&id)?;
-                id
+                Some(id)
             }
-            None => format!(
-                "{}-seed{}-{}",
-                spec.condition,
-                spec.seed,
-                self.next_id.fetch_add(1, Ordering::Relaxed)
-            ),
+            None => None,
         };
         let run = spec.resolve(&self.limits)?;
         let _one = self.creating.lock().await;
+        let id = match given {
+            Some(id) => id,
+            None => self.fresh_id(&spec),
+        };
         match self.entry(&id) {
             Some(Entry::Running(e)) if e.run.spec == spec => return Ok(id),
             Some(Entry::Failed { spec: Some(s), .. }) if *s == spec => {
@@ -313,21 +340,25 @@ impl Registry {
         }
         let dir = core::experiment_dir(&self.data, &id);
         if dir.exists() {
-            // A directory the registry does not know (e.g. without experiment.json): not ours to reuse.
+            // A directory the registry does not know: not ours to reuse.
             return Err(RegistryError::Exists(id));
         }
         let me = self.clone();
         let id2 = id.clone();
         let exp = tokio::task::spawn_blocking(move || {
+            let root = me.data.join("experiments");
+            let tmp = root.join(format!("{CREATING}{id2}"));
             let r = (|| -> anyhow::Result<Arc<Experiment>> {
-                std::fs::create_dir_all(&dir)?;
-                write_atomically(
-                    &dir.join("experiment.json"),
-                    &serde_json::to_vec_pretty(&run.spec)?,
-                )?;
-                core::start(&id2, run, &dir, false, &me.opts, me.metrics.clone())
+                if tmp.exists() {
+                    std::fs::remove_dir_all(&tmp)?;
+                }
+                core::init(&id2, run.clone(), &tmp, &me.opts, me.metrics.clone())?;
+                std::fs::rename(&tmp, &dir)?;
+                sync_dir(&root)?;
+                core::start(&id2, run, &dir, &me.opts, me.metrics.clone())
             })();
             if r.is_err() {
+                let _ = std::fs::remove_dir_all(&tmp);
                 let _ = std::fs::remove_dir_all(&dir);
             }
             r
@@ -345,6 +376,18 @@ impl Registry {
         Ok(id)
     }
 
+    /// A generated id no experiment has or had on this learner: `CONDITION-seedSEED-N`, N above
+    /// every generated suffix seen (the counter starts above the highest on disk at restore).
+    fn fresh_id(&self, spec: &RunSpec) -> String {
+        loop {
+            let n = self.next_id.fetch_add(1, Ordering::Relaxed);
+            let id = format!("{}-seed{}-{n}", spec.condition, spec.seed);
+            if self.entry(&id).is_none() && !core::experiment_dir(&self.data, &id).exists() {
+                return id;
+            }
+        }
+    }
+
     /// Open every experiment under DATA/experiments. One that cannot be restored is kept as failed
     /// (logged, counted, answered FAILED_PRECONDITION); it never stops the others.
     pub fn restore_all(&self) -> anyhow::Result<()> {
@@ -352,34 +395,48 @@ impl Registry {
         if !root.exists() {
             return Ok(());
         }
+        let mut highest = 0;
         for e in std::fs::read_dir(&root)? {
             let dir = e?.path();
             let Some(id) = dir.file_name().and_then(|n| n.to_str()).map(str::to_string) else {
                 continue;
             };
+            if id.starts_with(CREATING) && dir.is_dir() {
+                // A creation the learner did not finish: never acknowledged, never served.
+                tracing::warn!(dir = %dir.display(), "removing an experiment whose creation did not finish");
+                std::fs::remove_dir_all(&dir)?;
+                continue;
+            }
             if check_id(&id).is_err() || !dir.is_dir() {
                 tracing::warn!(dir = %dir.display(), "not an experiment directory; skipped");
                 continue;
             }
+            highest = highest.max(generated_suffix(&id).unwrap_or(0));
             let (spec, r) = self.restore_one(&id, &dir);
             match r {
                 Ok(exp) => self.insert(id, Entry::Running(exp)),
-                Err(reason) => {
+                Err(e) => {
+                    let damaged = e.chain().any(|c| damage_in(c).is_some());
                     // Reasons go to clients: paths are shown relative to the data directory.
-                    let reason = reason.replace(&*self.data.to_string_lossy(), "DATA");
-                    tracing::error!(experiment = %id, "cannot restore: {reason}");
-                    eprintln!("learner: experiment `{id}` cannot be restored: {reason}");
-                    self.metrics.experiment_failed_to_open();
+                    let reason = truncate(&format!("{e:#}"), 512)
+                        .replace(&*self.data.to_string_lossy(), "DATA");
+                    let state = if damaged { "damaged" } else { "failed" };
+                    tracing::error!(experiment = %id, state, "cannot restore: {reason}");
+                    eprintln!("learner: experiment `{id}` cannot be restored ({state}): {reason}");
+                    self.metrics.experiment_failed_to_open(damaged);
                     self.insert(
                         id,
                         Entry::Failed {
                             spec: spec.map(Box::new),
                             reason,
+                            damaged,
                         },
                     );
                 }
             }
         }
+        self.next_id.fetch_max(highest + 1, Ordering::Relaxed);
+        sync_dir(&root)?;
         Ok(())
     }
 
@@ -387,26 +444,28 @@ impl Registry {
         &self,
         id: &str,
         dir: &Path,
-    ) -> (Option<RunSpec>, Result<Arc<Experiment>, String>) {
+    ) -> (Option<RunSpec>, anyhow::Result<Arc<Experiment>>) {
         let path = dir.join("experiment.json");
-        let spec: RunSpec = match std::fs::read(&path)
-            .map_err(|e| format!("experiment.json: {e}"))
-            .and_then(|b| serde_json::from_slice(&b).map_err(|e| format!("experiment.json: {e}")))
-        {
-            Ok(s) => s,
-            Err(e) => return (None, Err(truncate(&e, 512))),
+        let spec: RunSpec = match json::read(&path) {
+            Ok(Some(s)) => s,
+            Ok(None) => {
+                return (
+                    None,
+                    Err(Damage::new(&path, None, "the experiment's spec is missing").into()),
+                );
+            }
+            Err(e) => return (None, Err(e.into())),
         };
         let run = match spec.resolve(&self.limits) {
             Ok(r) => r,
             Err(e) => {
                 return (
                     Some(spec),
-                    Err(format!("its spec no longer validates: {e}")),
+                    Err(anyhow::anyhow!("its spec no longer validates: {e}")),
                 );
             }
         };
-        let r = core::start(id, run, dir, true, &self.opts, self.metrics.clone())
-            .map_err(|e| truncate(&format!("{e:#}"), 512));
+        let r = core::start(id, run, dir, &self.opts, self.metrics.clone());
         (Some(spec), r)
     }
 }

@@ -13,6 +13,7 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use clap::Args;
 use concerto_experiment::Limits;
+use concerto_persist::Fsync;
 use concerto_proto::v1::experiment_service_server::ExperimentServiceServer;
 use concerto_proto::v1::learner_service_server::LearnerServiceServer;
 use concerto_proto::v1::policy_service_server::PolicyServiceServer;
@@ -34,8 +35,8 @@ pub struct LearnerArgs {
     #[arg(long, default_value = "127.0.0.1:50051")]
     pub listen: SocketAddr,
     /// Data directory: experiments, their policy stores, checkpoints and write-ahead logs.
-    #[arg(long)]
-    pub data: PathBuf,
+    #[arg(long, required = true)]
+    pub data: Option<PathBuf>,
     /// Prometheus text endpoint address (off if not given).
     #[arg(long)]
     pub metrics: Option<SocketAddr>,
@@ -45,6 +46,11 @@ pub struct LearnerArgs {
     /// Do not write the write-ahead log (a kill -9 then loses what was acknowledged since the last checkpoint).
     #[arg(long)]
     pub no_wal: bool,
+    /// When the write-ahead log is forced to the disk: `always` (before every acknowledgement: an
+    /// acknowledged batch survives a power cut), `interval` (within a second), `never` (when the
+    /// OS likes). A process crash loses nothing acknowledged in any mode.
+    #[arg(long, default_value_t = Fsync::Interval)]
+    pub fsync: Fsync,
     /// PEM certificate (chain) to serve TLS with; clients then use https:// and --tls-ca.
     #[arg(long, requires = "tls_key")]
     pub tls_cert: Option<PathBuf>,
@@ -113,8 +119,8 @@ pub async fn serve(
     listener: tokio::net::TcpListener,
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> Result<()> {
-    std::fs::create_dir_all(&a.data)
-        .with_context(|| format!("cannot create {}", a.data.display()))?;
+    let data = a.data.clone().context("--data is required")?;
+    std::fs::create_dir_all(&data).with_context(|| format!("cannot create {}", data.display()))?;
     let metrics = Arc::new(Metrics::new()?);
     if let Some(addr) = a.metrics {
         let l = tokio::net::TcpListener::bind(addr)
@@ -124,6 +130,7 @@ pub async fn serve(
     }
     let opts = Options {
         wal: !a.no_wal,
+        fsync: a.fsync,
         panic_experiment: std::env::var("CONCERTO_FAULT_PANIC_EXPERIMENT").ok(),
         lease_ttl: Duration::from_secs(a.lease_secs),
     };
@@ -131,7 +138,7 @@ pub async fn serve(
         max_replay_bytes: a.max_replay_mib.saturating_mul(1 << 20),
         ..Limits::default()
     };
-    let registry = Arc::new(Registry::new(a.data.clone(), opts, limits, metrics));
+    let registry = Arc::new(Registry::new(data, opts, limits, metrics));
     let budget = Budget::new(a.decode_budget_mib.saturating_mul(1 << 20), MAX_MESSAGE);
     let idle = Duration::from_secs(a.idle_timeout_secs.max(1));
     let (health, health_svc) = tonic_health::server::health_reporter();
@@ -229,9 +236,25 @@ pub async fn serve(
         }
     });
 
+    // `--fsync interval`: the log of every experiment forced to the disk once an interval.
+    let r4 = registry.clone();
+    let syncer = tokio::spawn(async move {
+        if r4.opts.fsync != Fsync::Interval || !r4.opts.wal {
+            return;
+        }
+        let mut t = tokio::time::interval(Fsync::INTERVAL);
+        loop {
+            t.tick().await;
+            for e in r4.running() {
+                let _ = e.tx.try_send(Cmd::Sync);
+            }
+        }
+    });
+
     shutdown.await;
     eprintln!("learner: shutting down, writing checkpoints");
     ticker.abort();
+    syncer.abort();
     health
         .set_service_status("", tonic_health::ServingStatus::NotServing)
         .await;

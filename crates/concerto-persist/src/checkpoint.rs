@@ -11,8 +11,7 @@
 //!   segments with their row ranges and CRCs) | u64 length | SAC state bytes
 //!   ([`concerto_sac::Sac::state_bytes`]: actor, critics, targets, optimiser states, log α,
 //!   counters; the random streams derive from those counters) | u32 CRC-32 of everything before.
-//!   Written to `state.tmp`, fsynced, renamed into place, directory fsynced: a crash mid-write
-//!   leaves the previous `state.bin`.
+//!   Written with [`write_atomically`]: a crash mid-write leaves the previous `state.bin`.
 //! - `replay-<first row, 20 digits>.seg` — rows `first .. first + rows` in push order (row `r` sits
 //!   in ring slot `r % capacity`): `CCKRSEG\0` | u32 version (1) | u32 obs_dim | u32 act_dim |
 //!   u32 0 | u64 first | u64 rows | per row `obs, action, reward, next_obs, done` as little-endian
@@ -27,6 +26,10 @@
 //! every segment the new `state.bin` does not list (those whose rows the ring has all overwritten,
 //! and leftovers of a checkpoint that died before its `state.bin`). Restore reads only the segments
 //! `state.bin` lists, so segments beyond its row count are ignored.
+//!
+//! Every failure to read what was written is [`Damage`] naming the file (and the byte offset where
+//! one applies); a missing `state.bin` or segment is damage too, because an experiment is
+//! checkpointed when it is created.
 //!
 //! Restore rebuilds the ring exactly — each row in the slot it had, same write head, same length —
 //! so sampling after a restore is what the uninterrupted ring would have drawn. A CRC mismatch, a
@@ -47,21 +50,20 @@
 //! wraps over them.
 
 use std::collections::BTreeMap;
-
-use concerto_experiment::WorkerReport;
 use std::fs::File;
-use std::io::{BufReader, Read, Write};
+use std::io::{BufReader, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result, bail, ensure};
+use concerto_experiment::WorkerReport;
 use concerto_learner::{Learner, LearnerCheckpoint, LearnerConfig, LearnerCounters, Ledger};
 use concerto_sac::{Device, ObsLayout, ReplayBuffer, ReplayMark, ReplayRestore, SacConfig};
 use serde::{Deserialize, Serialize};
 
+use crate::{Damage, PersistError, sync_dir, write_atomically};
+
 /// The checkpoint folder inside an experiment directory.
 pub const DIR: &str = "checkpoint";
 const STATE: &str = "state.bin";
-const STATE_TMP: &str = "state.tmp";
 const LEGACY: &str = "checkpoint.bin";
 const STATE_MAGIC: &[u8; 8] = b"CCKSTATE";
 const SEG_MAGIC: &[u8; 8] = b"CCKRSEG\0";
@@ -166,11 +168,24 @@ fn parse_segment_name(name: &str) -> Option<u64> {
         .ok()
 }
 
-/// Make renames and deletions in `dir` durable.
-fn sync_dir(dir: &Path) -> Result<()> {
-    File::open(dir)
-        .and_then(|d| d.sync_all())
-        .with_context(|| format!("cannot sync directory {}", dir.display()))
+type Result<T, E = PersistError> = std::result::Result<T, E>;
+
+fn damaged(path: &Path, offset: Option<u64>, what: impl Into<String>) -> PersistError {
+    Damage::new(path, offset, what).into()
+}
+
+/// `Err(damage)` unless `cond`.
+fn check(
+    cond: bool,
+    path: &Path,
+    offset: Option<u64>,
+    what: impl FnOnce() -> String,
+) -> Result<()> {
+    if cond {
+        Ok(())
+    } else {
+        Err(damaged(path, offset, what()))
+    }
 }
 
 fn row_bytes(od: u64, ad: u64) -> Option<u64> {
@@ -195,14 +210,28 @@ impl Checkpointer {
         }
         let legacy = experiment_dir.join(LEGACY);
         if legacy.exists() {
-            bail!(
+            return Err(PersistError::Invalid(format!(
                 "{} is a checkpoint in the old single-file format (CCKPT001), which this learner \
                  does not read; move it and the wal/ folder next to it away to restart the \
                  experiment from nothing",
                 legacy.display()
-            );
+            )));
         }
         Ok(false)
+    }
+
+    /// Check the checkpoint in `experiment_dir` whole — `state.bin` and every replay segment it
+    /// lists, CRCs included — without building a learner (`learner repair`); returns its header.
+    pub fn verify(experiment_dir: &Path) -> Result<Header> {
+        let dir = experiment_dir.join(DIR);
+        let state = dir.join(STATE);
+        let (header, _) = read_state(&state)?;
+        check_segment_list(&header, &state)?;
+        let dims = (header.obs_dim, header.act_dim);
+        for s in &header.segments {
+            read_segment(&segment_path(&dir, s.first), s, dims, None)?;
+        }
+        Ok(header)
     }
 
     /// Restore the learner of `experiment_dir` (built from the same configuration as the one that
@@ -218,19 +247,19 @@ impl Checkpointer {
         let dir = experiment_dir.join(DIR);
         let state = dir.join(STATE);
         let (header, sac_state) = read_state(&state)?;
-        check_segment_list(&header).with_context(|| format!("{}", state.display()))?;
+        check_segment_list(&header, &state)?;
         let ck = LearnerCheckpoint {
             counters: header.counters.clone(),
             sac_state,
             replay: header.replay,
         };
         let learner = Learner::restore(cfg, sac_cfg, layout, device, &ck, |r| {
+            let dims = (r.obs_dim(), r.act_dim());
             for s in &header.segments {
-                read_segment(&segment_path(&dir, s.first), s, r)?;
+                read_segment(&segment_path(&dir, s.first), s, dims, Some(&mut *r))?;
             }
-            Ok::<(), anyhow::Error>(())
-        })
-        .with_context(|| format!("restoring {}", state.display()))?;
+            Ok::<(), PersistError>(())
+        })?;
         let w = Checkpointer {
             dir,
             last: Some((header.clone(), ck.sac_state)),
@@ -266,22 +295,23 @@ impl Checkpointer {
             return Ok(Written::default());
         }
         let mark = ck.replay;
-        ensure!(
-            replay.mark() == mark,
-            "the replay ring moved between the learner checkpoint and its write"
-        );
+        if replay.mark() != mark {
+            return Err(PersistError::Invalid(
+                "the replay ring moved between the learner checkpoint and its write".into(),
+            ));
+        }
         header.take_learner(ck);
         let (prev_total, prev_segments) = match &self.last {
             Some((h, _)) => (h.replay.total, h.segments.clone()),
             None => (0, Vec::new()),
         };
-        ensure!(
-            mark.total >= prev_total,
-            "replay went back from {prev_total} to {} rows since the last checkpoint",
-            mark.total
-        );
-        std::fs::create_dir_all(&self.dir)
-            .with_context(|| format!("cannot create {}", self.dir.display()))?;
+        if mark.total < prev_total {
+            return Err(PersistError::Invalid(format!(
+                "replay went back from {prev_total} to {} rows since the last checkpoint",
+                mark.total
+            )));
+        }
+        std::fs::create_dir_all(&self.dir).map_err(PersistError::io("cannot create", &self.dir))?;
         let oldest = mark.oldest();
         let mut out = Written {
             written: true,
@@ -297,10 +327,8 @@ impl Checkpointer {
             out.rows = seg.rows;
             out.bytes += bytes;
             header.segments.push(seg);
-            sync_dir(&self.dir)?;
         }
         out.bytes += write_state(&self.dir, &header, &ck.sac_state)?;
-        sync_dir(&self.dir)?;
         let keep: Vec<u64> = header.segments.iter().map(|s| s.first).collect();
         self.last = Some((header, ck.sac_state.clone()));
         // The new checkpoint is in place; what follows only frees space, and whatever is left over
@@ -308,7 +336,7 @@ impl Checkpointer {
         match self.sweep(&keep) {
             Ok(n) => out.deleted = n,
             Err(e) => {
-                tracing::warn!(dir = %self.dir.display(), "deleting old replay segments: {e:#}")
+                tracing::warn!(dir = %self.dir.display(), "deleting old replay segments: {e}")
             }
         }
         Ok(out)
@@ -317,8 +345,10 @@ impl Checkpointer {
     /// Delete every segment (and temporary file) not in `keep`.
     fn sweep(&self, keep: &[u64]) -> Result<usize> {
         let mut n = 0;
-        for e in std::fs::read_dir(&self.dir)? {
-            let e = e?;
+        let rd =
+            std::fs::read_dir(&self.dir).map_err(PersistError::io("cannot list", &self.dir))?;
+        for e in rd {
+            let e = e.map_err(PersistError::io("cannot list", &self.dir))?;
             let name = e.file_name().to_string_lossy().to_string();
             let stale = match parse_segment_name(&name) {
                 Some(first) => !keep.contains(&first),
@@ -326,7 +356,7 @@ impl Checkpointer {
             };
             if stale {
                 std::fs::remove_file(e.path())
-                    .with_context(|| format!("cannot delete {}", e.path().display()))?;
+                    .map_err(PersistError::io("cannot delete", &e.path()))?;
                 n += 1;
             }
         }
@@ -337,68 +367,73 @@ impl Checkpointer {
     }
 }
 
-/// Write rows `from .. total` of `replay` as a segment; returns its listing and size.
+/// Write rows `from .. total` of `replay` as a segment (atomically, as every file here is);
+/// returns its listing and size. Rows are streamed in chunks of `CHUNK_ROWS`.
 fn write_segment(dir: &Path, replay: &ReplayBuffer, from: u64) -> Result<(Segment, u64)> {
     let mark = replay.mark();
     let (od, ad) = (mark.obs_dim as usize, mark.act_dim as usize);
     let rows = mark.total - from;
     let path = segment_path(dir, from);
-    let tmp = path.with_extension("seg.tmp");
-    let mut f = File::create(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
+    let mut tmp = path.clone().into_os_string();
+    tmp.push(".tmp");
+    let tmp = PathBuf::from(tmp);
+    let f = File::create(&tmp).map_err(PersistError::io("cannot create", &tmp))?;
+    let mut f = BufWriter::with_capacity(1 << 20, f);
     let mut crc = crc32fast::Hasher::new();
     let mut len = 0u64;
-    let mut put = |f: &mut File, b: &[u8]| -> Result<()> {
+    let mut put = |f: &mut BufWriter<File>, b: &[u8]| -> Result<()> {
         crc.update(b);
         len += b.len() as u64;
         f.write_all(b)
-            .with_context(|| format!("writing {}", tmp.display()))
+            .map_err(PersistError::io("cannot write", &tmp))
     };
+    let dim =
+        |n: usize| u32::try_from(n).map_err(|_| PersistError::Invalid(format!("dimension {n}")));
     let mut head = Vec::with_capacity(SEG_HEAD as usize);
     head.extend_from_slice(SEG_MAGIC);
     head.extend_from_slice(&VERSION.to_le_bytes());
-    head.extend_from_slice(&u32::try_from(od)?.to_le_bytes());
-    head.extend_from_slice(&u32::try_from(ad)?.to_le_bytes());
+    head.extend_from_slice(&dim(od)?.to_le_bytes());
+    head.extend_from_slice(&dim(ad)?.to_le_bytes());
     head.extend_from_slice(&0u32.to_le_bytes());
     head.extend_from_slice(&from.to_le_bytes());
     head.extend_from_slice(&rows.to_le_bytes());
     put(&mut f, &head)?;
-    let mut buf: Vec<u8> = Vec::with_capacity(CHUNK_ROWS * (2 * od + ad + 2) * 4);
+    let mut buf: Vec<f32> = Vec::with_capacity(CHUNK_ROWS * (2 * od + ad + 2));
     let mut written = 0u64;
     for run in replay.rows_since(from) {
         for start in (0..run.len()).step_by(CHUNK_ROWS) {
             buf.clear();
             for k in start..(start + CHUNK_ROWS).min(run.len()) {
-                let fields: [&[f32]; 5] = [
-                    &run.obs[k * od..(k + 1) * od],
-                    &run.act[k * ad..(k + 1) * ad],
-                    &run.rew[k..k + 1],
-                    &run.next_obs[k * od..(k + 1) * od],
-                    &run.done[k..k + 1],
-                ];
-                for v in fields.into_iter().flatten() {
-                    buf.extend_from_slice(&v.to_le_bytes());
-                }
+                buf.extend_from_slice(&run.obs[k * od..(k + 1) * od]);
+                buf.extend_from_slice(&run.act[k * ad..(k + 1) * ad]);
+                buf.push(run.rew[k]);
+                buf.extend_from_slice(&run.next_obs[k * od..(k + 1) * od]);
+                buf.push(run.done[k]);
                 written += 1;
             }
-            put(&mut f, &buf)?;
+            put(&mut f, bytemuck::cast_slice(&buf))?;
         }
     }
-    ensure!(
-        written == rows,
-        "replay lent {written} rows, expected {rows}"
-    );
+    if written != rows {
+        return Err(PersistError::Invalid(format!(
+            "replay lent {written} rows, expected {rows}"
+        )));
+    }
     let body = len;
     crc.update(&body.to_le_bytes());
     let sum = crc.finalize();
     let mut trailer = body.to_le_bytes().to_vec();
     trailer.extend_from_slice(&sum.to_le_bytes());
     f.write_all(&trailer)
-        .with_context(|| format!("writing {}", tmp.display()))?;
+        .map_err(PersistError::io("cannot write", &tmp))?;
+    let f = f
+        .into_inner()
+        .map_err(|e| PersistError::io("cannot write", &tmp)(e.into_error()))?;
     f.sync_all()
-        .with_context(|| format!("syncing {}", tmp.display()))?;
+        .map_err(PersistError::io("cannot sync", &tmp))?;
     drop(f);
-    std::fs::rename(&tmp, &path)
-        .with_context(|| format!("cannot rename {} into place", tmp.display()))?;
+    std::fs::rename(&tmp, &path).map_err(PersistError::io("cannot rename into place", &path))?;
+    sync_dir(dir)?;
     let seg = Segment {
         first: from,
         rows,
@@ -407,10 +442,10 @@ fn write_segment(dir: &Path, replay: &ReplayBuffer, from: u64) -> Result<(Segmen
     Ok((seg, body + SEG_TRAILER))
 }
 
-/// Write `state.bin` through `state.tmp`; returns its size.
+/// Write `state.bin` (through the one atomic write); returns its size.
 fn write_state(dir: &Path, header: &Header, sac_state: &[u8]) -> Result<u64> {
-    let tmp = dir.join(STATE_TMP);
-    let h = serde_json::to_vec(header)?;
+    let h = serde_json::to_vec(header)
+        .map_err(|e| PersistError::Invalid(format!("encoding the checkpoint header: {e}")))?;
     let mut b = Vec::with_capacity(8 + 4 + 8 + h.len() + 8 + sac_state.len() + 4);
     b.extend_from_slice(STATE_MAGIC);
     b.extend_from_slice(&VERSION.to_le_bytes());
@@ -420,17 +455,240 @@ fn write_state(dir: &Path, header: &Header, sac_state: &[u8]) -> Result<u64> {
     b.extend_from_slice(sac_state);
     let sum = crc32fast::hash(&b);
     b.extend_from_slice(&sum.to_le_bytes());
-    {
-        let mut f =
-            File::create(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
-        f.write_all(&b)
-            .with_context(|| format!("writing {}", tmp.display()))?;
-        f.sync_all()
-            .with_context(|| format!("syncing {}", tmp.display()))?;
-    }
-    std::fs::rename(&tmp, dir.join(STATE))
-        .with_context(|| format!("cannot rename {} into place", tmp.display()))?;
+    write_atomically(&dir.join(STATE), &b)?;
     Ok(b.len() as u64)
+}
+
+fn read_state(path: &Path) -> Result<(Header, Vec<u8>)> {
+    let size = match std::fs::metadata(path) {
+        Ok(m) => m.len(),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Err(damaged(path, None, "the learner state is missing"));
+        }
+        Err(e) => return Err(PersistError::io("cannot open", path)(e)),
+    };
+    check(size <= MAX_STATE_BYTES, path, None, || {
+        format!("{size} bytes is too large for a learner state")
+    })?;
+    let b = std::fs::read(path).map_err(PersistError::io("cannot read", path))?;
+    check(b.len() >= 8 + 4 + 4, path, Some(b.len() as u64), || {
+        "truncated".into()
+    })?;
+    let (body, tail) = b.split_at(b.len() - 4);
+    let stored = u32::from_le_bytes([tail[0], tail[1], tail[2], tail[3]]);
+    let mut c = Cursor::new(body);
+    check(
+        c.take(8) == Some(STATE_MAGIC.as_slice()),
+        path,
+        Some(0),
+        || "not a concerto learner state".into(),
+    )?;
+    check(crc32fast::hash(body) == stored, path, None, || {
+        "CRC mismatch (the file is damaged)".into()
+    })?;
+    let version = c.u32();
+    check(version == Some(VERSION), path, Some(8), || {
+        format!("version {version:?}, this learner reads {VERSION}")
+    })?;
+    let at = |c: &Cursor<'_>| Some(c.pos as u64);
+    let hl = c.u64().ok_or_else(|| damaged(path, at(&c), "truncated"))?;
+    let h = c
+        .take(hl)
+        .ok_or_else(|| damaged(path, at(&c), format!("header length {hl} beyond the file")))?;
+    let header: Header =
+        serde_json::from_slice(h).map_err(|e| damaged(path, Some(20), format!("header: {e}")))?;
+    let sl = c.u64().ok_or_else(|| damaged(path, at(&c), "truncated"))?;
+    let sac = c
+        .take(sl)
+        .ok_or_else(|| {
+            damaged(
+                path,
+                at(&c),
+                format!("SAC state length {sl} beyond the file"),
+            )
+        })?
+        .to_vec();
+    check(c.pos == body.len(), path, at(&c), || {
+        "trailing bytes after the SAC state".into()
+    })?;
+    Ok((header, sac))
+}
+
+/// The header's segment list must cover the ring's live rows exactly, contiguously.
+fn check_segment_list(h: &Header, state: &Path) -> Result<()> {
+    let m = &h.replay;
+    check(
+        m.obs_dim as usize == h.obs_dim && m.act_dim as usize == h.act_dim,
+        state,
+        None,
+        || {
+            format!(
+                "shapes {}/{} differ from the replay's {}/{}",
+                h.obs_dim, h.act_dim, m.obs_dim, m.act_dim
+            )
+        },
+    )?;
+    check(m.len <= m.total && m.len <= m.capacity, state, None, || {
+        format!("inconsistent replay mark {m:?}")
+    })?;
+    let (lo, hi) = (m.oldest(), m.total);
+    let mut at: Option<u64> = None;
+    for s in &h.segments {
+        let end = s.first.checked_add(s.rows);
+        check(
+            s.rows >= 1 && s.rows <= m.capacity && end.is_some_and(|e| e <= hi),
+            state,
+            None,
+            || {
+                format!(
+                    "replay segment {} ({} rows) lies outside rows 0..{hi}",
+                    s.first, s.rows
+                )
+            },
+        )?;
+        match at {
+            None => check(s.first <= lo && lo < s.first + s.rows, state, None, || {
+                format!(
+                    "the first replay segment starts at row {}, the oldest live row is {lo}",
+                    s.first
+                )
+            })?,
+            Some(a) => check(s.first == a, state, None, || {
+                format!(
+                    "replay segment {} does not follow the previous one (ends at {a})",
+                    s.first
+                )
+            })?,
+        }
+        at = Some(s.first + s.rows);
+    }
+    let covered = at.unwrap_or(lo);
+    check(covered == hi, state, None, || {
+        format!("replay segments cover rows {lo}..{covered}, the ring holds {lo}..{hi}")
+    })
+}
+
+/// Stream one listed segment of `(obs, action)` dimensions `dims` into the ring `r` (its rows below
+/// the ring's oldest live row are read for the CRC only; without a ring, all are). Errors name
+/// the file.
+fn read_segment(
+    path: &Path,
+    s: &Segment,
+    (od, ad): (usize, usize),
+    mut r: Option<&mut ReplayRestore<'_>>,
+) -> Result<()> {
+    let overflow = || damaged(path, None, "size overflow");
+    let rb = row_bytes(od as u64, ad as u64).ok_or_else(overflow)?;
+    let body = s
+        .rows
+        .checked_mul(rb)
+        .and_then(|d| d.checked_add(SEG_HEAD))
+        .ok_or_else(overflow)?;
+    let expected = body + SEG_TRAILER;
+    let f = match File::open(path) {
+        Ok(f) => f,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Err(damaged(path, None, "replay segment is missing"));
+        }
+        Err(e) => return Err(PersistError::io("cannot open", path)(e)),
+    };
+    let size = f
+        .metadata()
+        .map_err(PersistError::io("cannot stat", path))?
+        .len();
+    check(size >= expected, path, Some(size), || {
+        format!("replay segment is truncated: {size} bytes, expected {expected}")
+    })?;
+    check(size == expected, path, Some(expected), || {
+        format!("replay segment has {size} bytes, expected {expected}")
+    })?;
+    let read_err = PersistError::io("cannot read", path);
+    let mut f = BufReader::with_capacity(1 << 20, f);
+    let mut crc = crc32fast::Hasher::new();
+    let mut head = [0u8; SEG_HEAD as usize];
+    if let Err(e) = f.read_exact(&mut head) {
+        return Err(read_err(e));
+    }
+    crc.update(&head);
+    let mut c = Cursor::new(&head);
+    let fields = (
+        c.take(8),
+        c.u32(),
+        c.u32(),
+        c.u32(),
+        c.u32(),
+        c.u64(),
+        c.u64(),
+    );
+    check(
+        fields
+            == (
+                Some(SEG_MAGIC.as_slice()),
+                Some(VERSION),
+                Some(od as u32),
+                Some(ad as u32),
+                Some(0),
+                Some(s.first),
+                Some(s.rows),
+            ),
+        path,
+        Some(0),
+        || {
+            format!(
+                "the replay segment does not hold rows {}..{} of {od}/{ad}-dimensional transitions",
+                s.first,
+                s.first + s.rows
+            )
+        },
+    )?;
+    let width = 2 * od + ad + 2;
+    let mut vals: Vec<f32> = vec![0.0; CHUNK_ROWS * width];
+    // A bad row is reported only if the CRC holds (a damaged file is the likelier story).
+    let mut bad_row: Option<(u64, String)> = None;
+    let mut row = s.first;
+    let end = s.first + s.rows;
+    while row < end {
+        let n = (end - row).min(CHUNK_ROWS as u64) as usize;
+        let chunk = &mut vals[..n * width];
+        let bytes: &mut [u8] = bytemuck::cast_slice_mut(chunk);
+        if let Err(e) = f.read_exact(bytes) {
+            return Err(PersistError::io("cannot read", path)(e));
+        }
+        crc.update(bytes);
+        for v in chunk.chunks_exact(width) {
+            if let Some(r) = r
+                .as_mut()
+                .filter(|r| bad_row.is_none() && row >= r.next_row())
+            {
+                let (obs, rest) = v.split_at(od);
+                let (act, rest) = rest.split_at(ad);
+                let (reward, rest) = (rest[0], &rest[1..]);
+                let (next_obs, done) = rest.split_at(od);
+                if let Err(e) = r.put_row(obs, act, reward, next_obs, done[0]) {
+                    bad_row = Some((row, e.to_string()));
+                }
+            }
+            row += 1;
+        }
+    }
+    let mut trailer = [0u8; SEG_TRAILER as usize];
+    if let Err(e) = f.read_exact(&mut trailer) {
+        return Err(PersistError::io("cannot read", path)(e));
+    }
+    crc.update(&trailer[..8]);
+    let computed = crc.finalize();
+    let mut c = Cursor::new(&trailer);
+    let (len, sum) = (c.u64(), c.u32());
+    check(
+        sum == Some(computed) && computed == s.crc && len == Some(body),
+        path,
+        None,
+        || "replay segment: CRC mismatch (the file is damaged)".into(),
+    )?;
+    if let Some((row, e)) = bad_row {
+        return Err(damaged(path, None, format!("row {row}: {e}")));
+    }
+    Ok(())
 }
 
 /// Bounded little-endian reader over a byte slice (every length checked against what is there).
@@ -440,6 +698,9 @@ struct Cursor<'a> {
 }
 
 impl<'a> Cursor<'a> {
+    fn new(b: &'a [u8]) -> Self {
+        Cursor { b, pos: 0 }
+    }
     fn take(&mut self, n: u64) -> Option<&'a [u8]> {
         let n = usize::try_from(n).ok()?;
         let end = self.pos.checked_add(n)?;
@@ -453,219 +714,6 @@ impl<'a> Cursor<'a> {
     fn u64(&mut self) -> Option<u64> {
         Some(u64::from_le_bytes(self.take(8)?.try_into().ok()?))
     }
-}
-
-fn read_state(path: &Path) -> Result<(Header, Vec<u8>)> {
-    let what = || path.display().to_string();
-    let size = std::fs::metadata(path)
-        .with_context(|| format!("cannot open {}", what()))?
-        .len();
-    ensure!(
-        size <= MAX_STATE_BYTES,
-        "{}: {size} bytes is too large for a learner state",
-        what()
-    );
-    let b = std::fs::read(path).with_context(|| format!("cannot read {}", what()))?;
-    ensure!(b.len() >= 8 + 4 + 4, "{}: truncated", what());
-    let (body, tail) = b.split_at(b.len() - 4);
-    let stored = u32::from_le_bytes(tail.try_into()?);
-    let mut c = Cursor { b: body, pos: 0 };
-    ensure!(
-        c.take(8) == Some(STATE_MAGIC.as_slice()),
-        "{} is not a concerto learner state",
-        what()
-    );
-    ensure!(
-        crc32fast::hash(body) == stored,
-        "{}: CRC mismatch (the file is damaged)",
-        what()
-    );
-    let version = c.u32().context("truncated")?;
-    ensure!(
-        version == VERSION,
-        "{}: version {version}, this learner reads {VERSION}",
-        what()
-    );
-    let hl = c.u64().with_context(|| format!("{}: truncated", what()))?;
-    let h = c
-        .take(hl)
-        .with_context(|| format!("{}: header length {hl} beyond the file", what()))?;
-    let header: Header =
-        serde_json::from_slice(h).with_context(|| format!("{}: header", what()))?;
-    let sl = c.u64().with_context(|| format!("{}: truncated", what()))?;
-    let sac = c
-        .take(sl)
-        .with_context(|| format!("{}: SAC state length {sl} beyond the file", what()))?
-        .to_vec();
-    ensure!(
-        c.pos == body.len(),
-        "{}: trailing bytes after the SAC state",
-        what()
-    );
-    Ok((header, sac))
-}
-
-/// The header's segment list must cover the ring's live rows exactly, contiguously.
-fn check_segment_list(h: &Header) -> Result<()> {
-    let m = &h.replay;
-    ensure!(
-        m.obs_dim as usize == h.obs_dim && m.act_dim as usize == h.act_dim,
-        "shapes {}/{} differ from the replay's {}/{}",
-        h.obs_dim,
-        h.act_dim,
-        m.obs_dim,
-        m.act_dim
-    );
-    ensure!(
-        m.len <= m.total && m.len <= m.capacity,
-        "inconsistent replay mark {m:?}"
-    );
-    let (lo, hi) = (m.oldest(), m.total);
-    let mut at: Option<u64> = None;
-    for s in &h.segments {
-        let end = s.first.checked_add(s.rows);
-        ensure!(
-            s.rows >= 1 && s.rows <= m.capacity && end.is_some_and(|e| e <= hi),
-            "replay segment {} ({} rows) lies outside rows 0..{hi}",
-            s.first,
-            s.rows
-        );
-        match at {
-            None => ensure!(
-                s.first <= lo && lo < s.first + s.rows,
-                "the first replay segment starts at row {}, the oldest live row is {lo}",
-                s.first
-            ),
-            Some(a) => ensure!(
-                s.first == a,
-                "replay segment {} does not follow the previous one (ends at {a})",
-                s.first
-            ),
-        }
-        at = Some(s.first + s.rows);
-    }
-    ensure!(
-        at.unwrap_or(lo) == hi,
-        "replay segments cover rows {lo}..{}, the ring holds {lo}..{hi}",
-        at.unwrap_or(lo)
-    );
-    Ok(())
-}
-
-/// Stream one listed segment into the ring (its rows below the ring's oldest live row are read for
-/// the CRC only). Errors name the file.
-fn read_segment(path: &Path, s: &Segment, r: &mut ReplayRestore<'_>) -> Result<()> {
-    let what = || path.display().to_string();
-    let (od, ad) = (r.obs_dim(), r.act_dim());
-    let rb = row_bytes(od as u64, ad as u64).context("row size overflow")?;
-    let body = s
-        .rows
-        .checked_mul(rb)
-        .and_then(|d| d.checked_add(SEG_HEAD))
-        .with_context(|| format!("{}: size overflow", what()))?;
-    let expected = body + SEG_TRAILER;
-    let f = match File::open(path) {
-        Ok(f) => f,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-            bail!("replay segment {} is missing", what())
-        }
-        Err(e) => return Err(e).with_context(|| format!("cannot open {}", what())),
-    };
-    let size = f
-        .metadata()
-        .with_context(|| format!("cannot stat {}", what()))?
-        .len();
-    ensure!(
-        size >= expected,
-        "replay segment {} is truncated: {size} bytes, expected {expected}",
-        what()
-    );
-    ensure!(
-        size == expected,
-        "replay segment {} has {size} bytes, expected {expected}",
-        what()
-    );
-    let mut f = BufReader::with_capacity(1 << 20, f);
-    let mut crc = crc32fast::Hasher::new();
-    let mut head = [0u8; SEG_HEAD as usize];
-    f.read_exact(&mut head)
-        .with_context(|| format!("reading {}", what()))?;
-    crc.update(&head);
-    let mut c = Cursor { b: &head, pos: 0 };
-    let fields = (
-        c.take(8),
-        c.u32(),
-        c.u32(),
-        c.u32(),
-        c.u32(),
-        c.u64(),
-        c.u64(),
-    );
-    ensure!(
-        fields
-            == (
-                Some(SEG_MAGIC.as_slice()),
-                Some(VERSION),
-                Some(od as u32),
-                Some(ad as u32),
-                Some(0),
-                Some(s.first),
-                Some(s.rows)
-            ),
-        "replay segment {} does not hold rows {}..{} of {od}/{ad}-dimensional transitions",
-        what(),
-        s.first,
-        s.first + s.rows
-    );
-    let width = 2 * od + ad + 2;
-    let mut bytes = vec![0u8; CHUNK_ROWS * rb as usize];
-    let mut vals: Vec<f32> = Vec::with_capacity(CHUNK_ROWS * width);
-    // A bad row is reported only if the CRC holds (a damaged file is the likelier story).
-    let mut bad_row: Option<anyhow::Error> = None;
-    let mut row = s.first;
-    let end = s.first + s.rows;
-    while row < end {
-        let n = (end - row).min(CHUNK_ROWS as u64) as usize;
-        let chunk = &mut bytes[..n * rb as usize];
-        f.read_exact(chunk)
-            .with_context(|| format!("reading {}", what()))?;
-        crc.update(chunk);
-        vals.clear();
-        vals.extend(
-            chunk
-                .chunks_exact(4)
-                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])),
-        );
-        for v in vals.chunks_exact(width) {
-            if bad_row.is_none() && row >= r.next_row() {
-                let (obs, rest) = v.split_at(od);
-                let (act, rest) = rest.split_at(ad);
-                let (reward, rest) = (rest[0], &rest[1..]);
-                let (next_obs, done) = rest.split_at(od);
-                if let Err(e) = r.put_row(obs, act, reward, next_obs, done[0]) {
-                    bad_row = Some(anyhow::anyhow!("row {row}: {e}"));
-                }
-            }
-            row += 1;
-        }
-    }
-    let mut trailer = [0u8; SEG_TRAILER as usize];
-    f.read_exact(&mut trailer)
-        .with_context(|| format!("reading {}", what()))?;
-    let (len, sum) = trailer.split_at(8);
-    crc.update(len);
-    let computed = crc.finalize();
-    let len = u64::from_le_bytes(len.try_into()?);
-    let sum = u32::from_le_bytes(sum.try_into()?);
-    ensure!(
-        computed == sum && sum == s.crc && len == body,
-        "replay segment {}: CRC mismatch (the file is damaged)",
-        what()
-    );
-    if let Some(e) = bad_row {
-        return Err(e.context(format!("replay segment {}", what())));
-    }
-    Ok(())
 }
 
 #[cfg(test)]
