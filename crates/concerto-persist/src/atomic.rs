@@ -1,7 +1,7 @@
 //! The one way a file is replaced: whole or not at all, and durable once this returns.
 
 use std::fs::File;
-use std::io::Write;
+use std::io::{BufWriter, Write};
 use std::path::Path;
 
 use crate::PersistError;
@@ -16,22 +16,37 @@ pub fn sync_dir(dir: &Path) -> Result<(), PersistError> {
 /// Replace `path` by `bytes`: written to `path.tmp`, fsynced, renamed over `path`, its directory
 /// fsynced. A crash at any point leaves either the old file or the new one.
 pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), PersistError> {
+    write_atomically_with(path, |w| {
+        w.write_all(bytes)
+            .map_err(PersistError::io("cannot write", path))
+    })
+}
+
+/// [`write_atomically`] of whatever `fill` writes (streamed through a buffer: a file of any
+/// size); `fill`'s value is returned once the file is in place.
+pub fn write_atomically_with<T>(
+    path: &Path,
+    fill: impl FnOnce(&mut BufWriter<File>) -> Result<T, PersistError>,
+) -> Result<T, PersistError> {
     let mut tmp = path.as_os_str().to_owned();
     tmp.push(".tmp");
     let tmp = std::path::PathBuf::from(tmp);
-    {
-        let mut f = File::create(&tmp).map_err(PersistError::io("cannot create", &tmp))?;
-        f.write_all(bytes)
-            .map_err(PersistError::io("cannot write", &tmp))?;
-        f.sync_all()
-            .map_err(PersistError::io("cannot sync", &tmp))?;
-    }
+    let f = File::create(&tmp).map_err(PersistError::io("cannot create", &tmp))?;
+    let mut w = BufWriter::with_capacity(1 << 20, f);
+    let value = fill(&mut w)?;
+    let f = w
+        .into_inner()
+        .map_err(|e| PersistError::io("cannot write", &tmp)(e.into_error()))?;
+    f.sync_all()
+        .map_err(PersistError::io("cannot sync", &tmp))?;
+    drop(f);
     std::fs::rename(&tmp, path).map_err(PersistError::io("cannot rename into place", path))?;
     sync_dir(
         path.parent()
             .filter(|p| !p.as_os_str().is_empty())
             .unwrap_or(Path::new(".")),
-    )
+    )?;
+    Ok(value)
 }
 
 #[cfg(test)]

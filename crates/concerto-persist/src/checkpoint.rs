@@ -54,11 +54,13 @@ use std::fs::File;
 use std::io::{BufReader, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
 
+use bytes::Buf;
 use concerto_experiment::WorkerReport;
 use concerto_learner::{Learner, LearnerCheckpoint, LearnerConfig, LearnerCounters, Ledger};
 use concerto_sac::{Device, ObsLayout, ReplayBuffer, ReplayMark, ReplayRestore, SacConfig};
 use serde::{Deserialize, Serialize};
 
+use crate::atomic::write_atomically_with;
 use crate::{Damage, PersistError, sync_dir, write_atomically};
 
 /// The checkpoint folder inside an experiment directory.
@@ -367,79 +369,69 @@ impl Checkpointer {
     }
 }
 
-/// Write rows `from .. total` of `replay` as a segment (atomically, as every file here is);
-/// returns its listing and size. Rows are streamed in chunks of `CHUNK_ROWS`.
+/// Write rows `from .. total` of `replay` as a segment (atomically, as every file here is,
+/// streamed in chunks of `CHUNK_ROWS`); returns its listing and size.
 fn write_segment(dir: &Path, replay: &ReplayBuffer, from: u64) -> Result<(Segment, u64)> {
     let mark = replay.mark();
     let (od, ad) = (mark.obs_dim as usize, mark.act_dim as usize);
     let rows = mark.total - from;
     let path = segment_path(dir, from);
-    let mut tmp = path.clone().into_os_string();
-    tmp.push(".tmp");
-    let tmp = PathBuf::from(tmp);
-    let f = File::create(&tmp).map_err(PersistError::io("cannot create", &tmp))?;
-    let mut f = BufWriter::with_capacity(1 << 20, f);
-    let mut crc = crc32fast::Hasher::new();
-    let mut len = 0u64;
-    let mut put = |f: &mut BufWriter<File>, b: &[u8]| -> Result<()> {
-        crc.update(b);
-        len += b.len() as u64;
-        f.write_all(b)
-            .map_err(PersistError::io("cannot write", &tmp))
-    };
     let dim =
         |n: usize| u32::try_from(n).map_err(|_| PersistError::Invalid(format!("dimension {n}")));
-    let mut head = Vec::with_capacity(SEG_HEAD as usize);
-    head.extend_from_slice(SEG_MAGIC);
-    head.extend_from_slice(&VERSION.to_le_bytes());
-    head.extend_from_slice(&dim(od)?.to_le_bytes());
-    head.extend_from_slice(&dim(ad)?.to_le_bytes());
-    head.extend_from_slice(&0u32.to_le_bytes());
-    head.extend_from_slice(&from.to_le_bytes());
-    head.extend_from_slice(&rows.to_le_bytes());
-    put(&mut f, &head)?;
-    let mut buf: Vec<f32> = Vec::with_capacity(CHUNK_ROWS * (2 * od + ad + 2));
-    let mut written = 0u64;
-    for run in replay.rows_since(from) {
-        for start in (0..run.len()).step_by(CHUNK_ROWS) {
-            buf.clear();
-            for k in start..(start + CHUNK_ROWS).min(run.len()) {
-                buf.extend_from_slice(&run.obs[k * od..(k + 1) * od]);
-                buf.extend_from_slice(&run.act[k * ad..(k + 1) * ad]);
-                buf.push(run.rew[k]);
-                buf.extend_from_slice(&run.next_obs[k * od..(k + 1) * od]);
-                buf.push(run.done[k]);
-                written += 1;
+    let (od32, ad32) = (dim(od)?, dim(ad)?);
+    write_atomically_with(&path, |f| {
+        let mut crc = crc32fast::Hasher::new();
+        let mut len = 0u64;
+        let mut put = |f: &mut BufWriter<File>, b: &[u8]| -> Result<()> {
+            crc.update(b);
+            len += b.len() as u64;
+            f.write_all(b)
+                .map_err(PersistError::io("cannot write", &path))
+        };
+        let mut head = Vec::with_capacity(SEG_HEAD as usize);
+        head.extend_from_slice(SEG_MAGIC);
+        head.extend_from_slice(&VERSION.to_le_bytes());
+        head.extend_from_slice(&od32.to_le_bytes());
+        head.extend_from_slice(&ad32.to_le_bytes());
+        head.extend_from_slice(&0u32.to_le_bytes());
+        head.extend_from_slice(&from.to_le_bytes());
+        head.extend_from_slice(&rows.to_le_bytes());
+        put(f, &head)?;
+        let mut buf: Vec<f32> = Vec::with_capacity(CHUNK_ROWS * (2 * od + ad + 2));
+        let mut written = 0u64;
+        for run in replay.rows_since(from) {
+            for start in (0..run.len()).step_by(CHUNK_ROWS) {
+                buf.clear();
+                for k in start..(start + CHUNK_ROWS).min(run.len()) {
+                    buf.extend_from_slice(&run.obs[k * od..(k + 1) * od]);
+                    buf.extend_from_slice(&run.act[k * ad..(k + 1) * ad]);
+                    buf.push(run.rew[k]);
+                    buf.extend_from_slice(&run.next_obs[k * od..(k + 1) * od]);
+                    buf.push(run.done[k]);
+                    written += 1;
+                }
+                put(f, bytemuck::cast_slice(&buf))?;
             }
-            put(&mut f, bytemuck::cast_slice(&buf))?;
         }
-    }
-    if written != rows {
-        return Err(PersistError::Invalid(format!(
-            "replay lent {written} rows, expected {rows}"
-        )));
-    }
-    let body = len;
-    crc.update(&body.to_le_bytes());
-    let sum = crc.finalize();
-    let mut trailer = body.to_le_bytes().to_vec();
-    trailer.extend_from_slice(&sum.to_le_bytes());
-    f.write_all(&trailer)
-        .map_err(PersistError::io("cannot write", &tmp))?;
-    let f = f
-        .into_inner()
-        .map_err(|e| PersistError::io("cannot write", &tmp)(e.into_error()))?;
-    f.sync_all()
-        .map_err(PersistError::io("cannot sync", &tmp))?;
-    drop(f);
-    std::fs::rename(&tmp, &path).map_err(PersistError::io("cannot rename into place", &path))?;
-    sync_dir(dir)?;
-    let seg = Segment {
-        first: from,
-        rows,
-        crc: sum,
-    };
-    Ok((seg, body + SEG_TRAILER))
+        if written != rows {
+            return Err(PersistError::Invalid(format!(
+                "replay lent {written} rows, expected {rows}"
+            )));
+        }
+        let body = len;
+        crc.update(&body.to_le_bytes());
+        let sum = crc.finalize();
+        let mut trailer = body.to_le_bytes().to_vec();
+        trailer.extend_from_slice(&sum.to_le_bytes());
+        f.write_all(&trailer)
+            .map_err(PersistError::io("cannot write", &path))?;
+        let seg = Segment {
+            first: from,
+            rows,
+            crc: sum,
+        };
+        Ok((seg, body + SEG_TRAILER))
+    })
 }
 
 /// Write `state.bin` (through the one atomic write); returns its size.
@@ -490,7 +482,7 @@ fn read_state(path: &Path) -> Result<(Header, Vec<u8>)> {
     check(version == Some(VERSION), path, Some(8), || {
         format!("version {version:?}, this learner reads {VERSION}")
     })?;
-    let at = |c: &Cursor<'_>| Some(c.pos as u64);
+    let at = |c: &Cursor<'_>| Some(c.pos() as u64);
     let hl = c.u64().ok_or_else(|| damaged(path, at(&c), "truncated"))?;
     let h = c
         .take(hl)
@@ -508,7 +500,7 @@ fn read_state(path: &Path) -> Result<(Header, Vec<u8>)> {
             )
         })?
         .to_vec();
-    check(c.pos == body.len(), path, at(&c), || {
+    check(c.pos() == body.len(), path, at(&c), || {
         "trailing bytes after the SAC state".into()
     })?;
     Ok((header, sac))
@@ -691,28 +683,33 @@ fn read_segment(
     Ok(())
 }
 
-/// Bounded little-endian reader over a byte slice (every length checked against what is there).
+/// Little-endian reads over a byte slice with `bytes::Buf` (every length checked against what is
+/// left), keeping the offset for the damage reports.
 struct Cursor<'a> {
     b: &'a [u8],
-    pos: usize,
+    len: usize,
 }
 
 impl<'a> Cursor<'a> {
     fn new(b: &'a [u8]) -> Self {
-        Cursor { b, pos: 0 }
+        Cursor { b, len: b.len() }
+    }
+    fn pos(&self) -> usize {
+        self.len - self.b.remaining()
     }
     fn take(&mut self, n: u64) -> Option<&'a [u8]> {
-        let n = usize::try_from(n).ok()?;
-        let end = self.pos.checked_add(n)?;
-        let s = self.b.get(self.pos..end)?;
-        self.pos = end;
-        Some(s)
+        let n = usize::try_from(n)
+            .ok()
+            .filter(|&n| n <= self.b.remaining())?;
+        let (head, rest) = self.b.split_at(n);
+        self.b = rest;
+        Some(head)
     }
     fn u32(&mut self) -> Option<u32> {
-        Some(u32::from_le_bytes(self.take(4)?.try_into().ok()?))
+        self.b.try_get_u32_le().ok()
     }
     fn u64(&mut self) -> Option<u64> {
-        Some(u64::from_le_bytes(self.take(8)?.try_into().ok()?))
+        self.b.try_get_u64_le().ok()
     }
 }
 

@@ -13,6 +13,9 @@ pub trait Disk {
     fn sync(&self, f: &mut Self::File) -> io::Result<()>;
     /// Force `dir`'s entries (a created file) to the disk.
     fn sync_dir(&self, dir: &Path) -> io::Result<()>;
+    /// Something that fsyncs `f` from another thread (`--fsync interval` does that in the
+    /// background); `None`: this disk cannot, the caller fsyncs in place.
+    fn background_sync(&self, f: &Self::File) -> Option<Box<dyn FnMut() -> io::Result<()> + Send>>;
 }
 
 /// The operating system's files.
@@ -29,5 +32,9 @@ impl Disk for OsDisk {
     }
     fn sync_dir(&self, dir: &Path) -> io::Result<()> {
         File::open(dir)?.sync_all()
+    }
+    fn background_sync(&self, f: &File) -> Option<Box<dyn FnMut() -> io::Result<()> + Send>> {
+        let f = f.try_clone().ok()?;
+        Some(Box::new(move || f.sync_data()))
     }
 }

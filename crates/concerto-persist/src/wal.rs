@@ -19,6 +19,8 @@
 //! When the log reaches the disk is the operator's [`Fsync`] choice.
 
 use std::io::{BufReader, BufWriter, Read, Write};
+
+use bytes::{Buf, BufMut};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -117,9 +119,9 @@ impl<R: Read> Reader<R> {
         }
         let mut h = [0u8; HEAD];
         self.fill(&mut h)?;
-        let word = |i: usize| u32::from_le_bytes([h[i], h[i + 1], h[i + 2], h[i + 3]]);
-        let len = word(0) as u64;
-        let (check, sum) = (word(4), word(8));
+        let mut hb = &h[..];
+        let len = u64::from(hb.get_u32_le());
+        let (check, sum) = (hb.get_u32_le(), hb.get_u32_le());
         if check != !(len as u32) {
             return Ok(if rest_zero(at) {
                 Step::Torn(at)
@@ -384,6 +386,31 @@ pub fn repair(dir: &Path, plan: &RepairPlan) -> Result<(), PersistError> {
     crate::sync_dir(dir)
 }
 
+/// `--fsync interval`'s background fsync: one thread per log, one fsync at a time; a request
+/// while one runs is dropped (the log stays dirty, the next tick asks again).
+struct Background {
+    tx: std::sync::mpsc::SyncSender<Box<dyn FnMut() -> std::io::Result<()> + Send>>,
+}
+
+impl Background {
+    fn start(dir: &Path) -> Option<Background> {
+        let (tx, rx) =
+            std::sync::mpsc::sync_channel::<Box<dyn FnMut() -> std::io::Result<()> + Send>>(0);
+        let dir = dir.display().to_string();
+        std::thread::Builder::new()
+            .name("wal-fsync".into())
+            .spawn(move || {
+                for mut sync in rx {
+                    if let Err(e) = sync() {
+                        tracing::error!(wal = %dir, "write-ahead log fsync failed: {e}");
+                    }
+                }
+            })
+            .ok()?;
+        Some(Background { tx })
+    }
+}
+
 /// The log's writer.
 pub struct Wal<D: Disk = OsDisk> {
     disk: D,
@@ -395,6 +422,7 @@ pub struct Wal<D: Disk = OsDisk> {
     /// Appended since the last fsync.
     dirty: bool,
     last_sync: Instant,
+    background: Option<Background>,
 }
 
 impl Wal<OsDisk> {
@@ -427,7 +455,11 @@ impl<D: Disk> Wal<D> {
             fsync,
             dirty: false,
             last_sync: Instant::now(),
+            background: None,
         };
+        if enabled && fsync == Fsync::Interval {
+            w.background = Background::start(dir);
+        }
         if enabled {
             w.start(segment)?;
         }
@@ -485,9 +517,10 @@ impl<D: Disk> Wal<D> {
                 PersistError::Invalid(format!("a write-ahead record of {} bytes", bytes.len()))
             })?;
         let mut head = [0u8; HEAD];
-        head[..4].copy_from_slice(&len.to_le_bytes());
-        head[4..8].copy_from_slice(&(!len).to_le_bytes());
-        head[8..].copy_from_slice(&crc32fast::hash(bytes).to_le_bytes());
+        let mut hb = &mut head[..];
+        hb.put_u32_le(len);
+        hb.put_u32_le(!len);
+        hb.put_u32_le(crc32fast::hash(bytes));
         out.write_all(&head)
             .and_then(|()| out.write_all(bytes))
             .and_then(|()| out.flush())
@@ -495,19 +528,37 @@ impl<D: Disk> Wal<D> {
         self.dirty = true;
         match self.fsync {
             Fsync::Always => self.sync()?,
-            Fsync::Interval if self.last_sync.elapsed() >= Fsync::INTERVAL => self.sync()?,
+            Fsync::Interval if self.last_sync.elapsed() >= Fsync::INTERVAL => {
+                self.sync_pending()?
+            }
             _ => {}
         }
         Ok(())
     }
 
-    /// [`Fsync::Interval`]: fsync what was appended since the last fsync (called about once an
-    /// interval, so an idle log is on disk within it too).
+    /// [`Fsync::Interval`]: fsync what was appended since the last fsync — on the background
+    /// thread where the disk allows it, so ingestion does not wait for the disk — (called about
+    /// once an interval, so an idle log is on disk within it too).
     pub fn sync_pending(&mut self) -> Result<(), PersistError> {
-        if self.fsync == Fsync::Interval && self.dirty {
-            self.sync()?;
+        if self.fsync != Fsync::Interval || !self.dirty {
+            return Ok(());
         }
-        Ok(())
+        let job = match (&self.background, self.out.as_ref()) {
+            (Some(_), Some(out)) => self.disk.background_sync(out.get_ref()),
+            _ => None,
+        };
+        match (job, &self.background) {
+            (Some(job), Some(bg)) => {
+                // The bytes are the OS's already (every append flushes): a sync from here on
+                // covers them. Busy: the next tick asks again.
+                if bg.tx.try_send(job).is_ok() {
+                    self.dirty = false;
+                    self.last_sync = Instant::now();
+                }
+                Ok(())
+            }
+            _ => self.sync(),
+        }
     }
 
     /// Start segment `segment + 1`; returns the new segment number (records of older segments are

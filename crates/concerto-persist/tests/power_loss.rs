@@ -99,6 +99,9 @@ impl Disk for SimDisk {
         }
         Ok(())
     }
+    fn background_sync(&self, _: &SimFile) -> Option<Box<dyn FnMut() -> io::Result<()> + Send>> {
+        None
+    }
 }
 
 impl SimDisk {

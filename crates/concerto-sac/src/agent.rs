@@ -427,7 +427,10 @@ impl Sac {
     /// streams are derived from `(seed, counter)` (see `rng.rs`), so a restored agent
     /// continues bit-exactly. Little-endian binary, versioned by a magic header.
     pub fn state_bytes(&self) -> Vec<u8> {
-        let mut out = MAGIC.to_vec();
+        use bytes::BufMut;
+        let floats: usize = self.vectors().iter().map(|v| v.len()).sum();
+        let mut out = Vec::with_capacity(MAGIC.len() + 8 * 20 + 4 * floats);
+        out.put_slice(MAGIC);
         let u = [
             self.obs_dim as u64,
             self.act_dim as u64,
@@ -441,12 +444,12 @@ impl Sac {
             self.skipped,
         ];
         for v in u {
-            out.extend_from_slice(&v.to_le_bytes());
+            out.put_u64_le(v);
         }
         for v in self.vectors() {
-            out.extend_from_slice(&(v.len() as u64).to_le_bytes());
-            for x in v {
-                out.extend_from_slice(&x.to_le_bytes());
+            out.put_u64_le(v.len() as u64);
+            for &x in v {
+                out.put_f32_le(x);
             }
         }
         out
@@ -471,14 +474,16 @@ impl Sac {
     /// Restores a [`Sac::state_bytes`] checkpoint into an agent built with the same config,
     /// layout and action size. All-or-nothing: on error the agent is unchanged.
     pub fn load_state_bytes(&mut self, bytes: &[u8]) -> Result<(), SacError> {
+        use bytes::Buf;
         let ck = |m: &str| SacError::Checkpoint(m.to_string());
-        let mut r = Reader { bytes, pos: 0 };
-        if r.take(MAGIC.len()).ok_or_else(|| ck("truncated"))? != MAGIC {
+        let mut r: &[u8] = bytes;
+        if !r.starts_with(MAGIC) {
             return Err(ck("not a concerto-sac checkpoint (bad magic / version)"));
         }
+        r.advance(MAGIC.len());
         let mut u = [0u64; 10];
         for x in &mut u {
-            *x = r.u64().ok_or_else(|| ck("truncated header"))?;
+            *x = r.try_get_u64_le().map_err(|_| ck("truncated header"))?;
         }
         if u[0] != self.obs_dim as u64 || u[1] != self.act_dim as u64 {
             return Err(ck("checkpoint was made for another obs / action size"));
@@ -486,23 +491,23 @@ impl Sac {
         let expected: Vec<usize> = self.vectors().iter().map(|v| v.len()).collect();
         let mut vs: Vec<Vec<f32>> = Vec::with_capacity(expected.len());
         for &n in &expected {
-            let len = r.u64().ok_or_else(|| ck("truncated vector length"))? as usize;
-            if len != n {
+            let len = r
+                .try_get_u64_le()
+                .map_err(|_| ck("truncated vector length"))?;
+            if len != n as u64 {
                 return Err(ck("checkpoint was made for another network architecture"));
             }
-            let raw = r
-                .take(n.checked_mul(4).ok_or_else(|| ck("bad length"))?)
-                .ok_or_else(|| ck("truncated vector"))?;
-            let v: Vec<f32> = raw
-                .chunks_exact(4)
-                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                .collect();
+            // The length matches this agent's own vector, so it is checked before allocating.
+            if r.remaining() < n.checked_mul(4).ok_or_else(|| ck("bad length"))? {
+                return Err(ck("truncated vector"));
+            }
+            let v: Vec<f32> = (0..n).map(|_| r.get_f32_le()).collect();
             if v.iter().any(|x| !x.is_finite()) {
                 return Err(ck("checkpoint holds non-finite values"));
             }
             vs.push(v);
         }
-        if r.pos != bytes.len() {
+        if r.has_remaining() {
             return Err(ck("trailing bytes after checkpoint"));
         }
         let mut it = vs.into_iter();
@@ -527,23 +532,5 @@ impl Sac {
         self.skipped = u[9];
         self.policy = None;
         Ok(())
-    }
-}
-
-struct Reader<'a> {
-    bytes: &'a [u8],
-    pos: usize,
-}
-
-impl<'a> Reader<'a> {
-    fn take(&mut self, n: usize) -> Option<&'a [u8]> {
-        let end = self.pos.checked_add(n)?;
-        let s = self.bytes.get(self.pos..end)?;
-        self.pos = end;
-        Some(s)
-    }
-    fn u64(&mut self) -> Option<u64> {
-        let s = self.take(8)?;
-        Some(u64::from_le_bytes(s.try_into().ok()?))
     }
 }

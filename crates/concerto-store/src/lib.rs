@@ -42,7 +42,12 @@ fn key(v: u64) -> [u8; 8] {
 }
 
 fn f32s_to_bytes(w: &[f32]) -> Vec<u8> {
-    w.iter().flat_map(|v| v.to_le_bytes()).collect()
+    use bytes::BufMut;
+    let mut out = Vec::with_capacity(4 * w.len());
+    for &v in w {
+        out.put_f32_le(v);
+    }
+    out
 }
 
 fn bytes_to_f32s(b: &[u8]) -> Result<Vec<f32>, StoreError> {
@@ -52,9 +57,9 @@ fn bytes_to_f32s(b: &[u8]) -> Result<Vec<f32>, StoreError> {
             b.len()
         )));
     }
-    Ok(b.chunks_exact(4)
-        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-        .collect())
+    use bytes::Buf;
+    let mut r = b;
+    Ok((0..b.len() / 4).map(|_| r.get_f32_le()).collect())
 }
 
 impl PolicyStore {

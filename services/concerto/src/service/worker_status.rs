@@ -64,18 +64,11 @@ impl WorkerStatusFile {
         self.bench_wall_seconds = bench.wall_micros.load(Ordering::Relaxed) as f64 * 1e-6;
     }
 
-    /// Write the status file, whole or not at all.
+    /// Write the status file, whole or not at all (a failure is logged: the bench goes on).
     pub fn write(&self, path: &Option<PathBuf>) {
         let Some(p) = path else { return };
-        match serde_json::to_vec_pretty(self) {
-            Ok(b) => {
-                // A reader sees the old file or the new one (a status file needs no fsync).
-                let tmp = p.with_extension("tmp");
-                if let Err(e) = std::fs::write(&tmp, b).and_then(|()| std::fs::rename(&tmp, p)) {
-                    tracing::warn!("status file {}: {e}", p.display());
-                }
-            }
-            Err(e) => tracing::warn!("status file: {e}"),
+        if let Err(e) = concerto_persist::json::write(p, self) {
+            tracing::warn!("status file: {e}");
         }
     }
 
