@@ -510,13 +510,16 @@ fn restart_with_a_broken_experiment() -> Result<()> {
                 ),
             );
         }
+        // A file that is not what was written is damage; a spec that no longer validates fails.
+        let state = match how {
+            Break::InvalidSpec => "failed",
+            _ => "damaged",
+        };
         let page = scrape(l.metrics_port).unwrap_or_default();
-        let failed = raw::sample(&page, "concerto_experiments{state=\"failed\"}");
+        let n = raw::sample(&page, &format!("concerto_experiments{{state=\"{state}\"}}"));
         c.check(
-            failed == Some(1.0),
-            format!(
-                "{how:?}: metrics `concerto_experiments{{state=\"failed\"}} 1`; got {failed:?}"
-            ),
+            n == Some(1.0),
+            format!("{how:?}: metrics `concerto_experiments{{state=\"{state}\"}} 1`; got {n:?}"),
         );
         l.proc.kill9();
     }
