@@ -245,7 +245,7 @@ impl RunSpec {
             .validate()
             .map_err(|e| SpecError::new("plant_toml [plant]", e))?;
         file.realism
-            .validate()
+            .check_perturbation_range(&file.plant)
             .map_err(|e| SpecError::new("plant_toml [realism]", e))?;
         check(
             file.realism.actuation_delay_steps <= limits.max_delay_steps,
@@ -302,8 +302,9 @@ impl RunSpec {
                 limits.max_delay_steps
             ),
         )?;
+        // Every draw has the same σs; the check covers every factor any worker can draw.
         d.draw(self.seed, 0)
-            .perturb_params(&file.plant)
+            .check_perturbation_range(&file.plant)
             .map_err(|e| SpecError::new("realism_toml", e))?;
         Ok(Some(d))
     }
@@ -556,6 +557,79 @@ mod tests {
             assert_eq!(e.field, "realism_toml", "{realism}: {e}");
             assert!(e.to_string().contains(needle), "{realism}: {e}");
         }
+    }
+
+    /// Every float that reaches the plant or the optimiser is bounded at creation, and a
+    /// distribution's whole range is checked, not one draw: the values a hostile client sent
+    /// (each accepted before, then failing every worker or the restore) are refused naming
+    /// their field.
+    #[test]
+    fn values_no_plant_or_optimiser_survives_are_refused_at_creation() {
+        let custom = |f: f64| RunSpec {
+            condition: NamedCondition::Custom,
+            frequency_hz: Some(f),
+            amplitudes_deg: Some([60.0; 4]),
+            ..RunSpec::new(NamedCondition::Hz40Standard)
+        };
+        let config = |toml: &str| RunSpec {
+            config_toml: toml.into(),
+            ..RunSpec::new(NamedCondition::Hz40Standard)
+        };
+        let cases: Vec<(RunSpec, &str, &str)> = vec![
+            (
+                spec("angle_noise_deg = 1e300", ""),
+                "realism_toml",
+                "angle_noise_deg",
+            ),
+            (
+                spec("", "[realism]\nangle_noise_deg = 1e300\n"),
+                "plant_toml [realism]",
+                "angle_noise_deg",
+            ),
+            (
+                spec("", "[plant]\nj_motor = 1e300\n"),
+                "plant_toml [plant]",
+                "j_motor",
+            ),
+            (
+                spec("[perturb]\nj_motor = 2000\n", ""),
+                "realism_toml",
+                "j_motor",
+            ),
+            (
+                spec("", "[realism]\n[realism.perturb]\nj_motor = 2000\n"),
+                "plant_toml [realism]",
+                "j_motor",
+            ),
+            (
+                spec("torque_limit = [0.1, 1e300]", ""),
+                "realism_toml",
+                "torque_limit",
+            ),
+            (custom(1e9), "condition", "frequency"),
+            (
+                config("[sac]\nreward_scale = 1e300\n"),
+                "config_toml [sac]",
+                "reward_scale",
+            ),
+            (
+                config("[sac]\nlr_actor = 1e300\nlr_critic = 1e300\n"),
+                "config_toml [sac]",
+                "lr_actor",
+            ),
+        ];
+        for (s, field, needle) in cases {
+            let e = s.resolve(&Limits::default()).unwrap_err();
+            assert_eq!(e.field, field, "{needle}: {e}");
+            assert!(e.to_string().contains(needle), "{needle}: {e}");
+        }
+        // The largest σ allowed: every corner of its range is a plant, so every worker's draw is.
+        let ok = spec("[perturb]\nj_motor = 1.0\nc_t = 1.0\n", "");
+        let r = ok.resolve(&Limits::default()).unwrap();
+        for w in 0..64 {
+            concerto_plant::BenchRealism::perturb_params(&r.bench_for(w), &r.params).unwrap();
+        }
+        custom(100.0).resolve(&Limits::default()).unwrap();
     }
 
     /// The angle filter is part of the observation: the learner's actor, the host contract and

@@ -13,6 +13,13 @@ use serde::{Deserialize, Serialize};
 
 use crate::{Aggregate, ResolvedRun, Summary};
 
+/// Env steps one transition can stand for in a worker's claim (an interleaved transition spans
+/// two 0.5 ms slots; a supervisor takeover or a classical-only stretch a few more).
+pub const MAX_ENV_STEPS_PER_TRANSITION: u64 = 64;
+/// Env steps a claim may exceed its transitions' account by (steps before the first and after
+/// the last transition of a batch).
+pub const ENV_STEPS_SLACK: u64 = 4096;
+
 /// What a bench says of itself with each batch (eq 99's running average and its progress figures).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct WorkerReport {
@@ -197,9 +204,12 @@ impl Session {
         self.failed.as_deref()
     }
 
-    /// Env steps summed over the workers' latest reports (each bench counts its own).
+    /// Env steps summed over the workers' latest reports (each bench counts its own), saturating:
+    /// no claim wraps the sum.
     pub fn env_steps(&self) -> u64 {
-        self.reports.values().map(|r| r.env_steps).sum()
+        self.reports
+            .values()
+            .fold(0u64, |a, r| a.saturating_add(r.env_steps))
     }
 
     /// Whether the run has reached its `max_env_steps`.
@@ -333,7 +343,9 @@ impl Session {
             Err(e) => return Err(self.fail(format!("ingesting a validated batch: {e}"))),
         };
         self.ledger.record(b.worker, b.sequence, n);
-        self.reports.insert(b.worker, b.report.clone());
+        let mut report = b.report.clone();
+        report.env_steps = report.env_steps.min(self.step_claim_bound(b.worker, n));
+        self.reports.insert(b.worker, report);
         Ok(Taken::Stored {
             worker: b.worker,
             sequence: b.sequence,
@@ -355,6 +367,16 @@ impl Session {
                 Ok(self.ack(worker, sequence, accepted, false))
             }
         }
+    }
+
+    /// The most env steps a worker's report may claim with a batch of `n` transitions: its last
+    /// claim plus what `n` transitions can account for ([`MAX_ENV_STEPS_PER_TRANSITION`] each,
+    /// and [`ENV_STEPS_SLACK`] for the steps around them). A larger claim is cut to it, so one
+    /// batch cannot finish an experiment it did not fly.
+    fn step_claim_bound(&self, worker: u32, n: usize) -> u64 {
+        let last = self.reports.get(&worker).map_or(0, |r| r.env_steps);
+        last.saturating_add((n as u64).saturating_mul(MAX_ENV_STEPS_PER_TRANSITION))
+            .saturating_add(ENV_STEPS_SLACK)
     }
 
     /// A bench's latest report without a batch (its steps after its last transition).
@@ -409,5 +431,91 @@ impl Session {
             self.run.spec.seed,
             self.run.condition.name.as_str(),
         ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use concerto_plant::NamedCondition;
+
+    use super::*;
+    use crate::{Limits, RunSpec};
+
+    struct NoFx;
+    impl Effects for NoFx {
+        fn publish(&mut self, _: &Publication) -> Result<(), String> {
+            Ok(())
+        }
+    }
+
+    fn session(max_env_steps: Option<u64>) -> Session {
+        let mut spec = RunSpec::new(NamedCondition::Hz40Standard);
+        spec.max_env_steps = max_env_steps;
+        spec.config_toml =
+            "[sac]\nlearning_starts = 1000000\nreplay_capacity = 1000\nbatch_size = 16\n".into();
+        let run = spec.resolve(&Limits::default()).unwrap();
+        Session::new(run, &concerto_sac::cpu_device()).unwrap()
+    }
+
+    fn push(s: &mut Session, worker: u32, sequence: u64, env_steps: u64, n: usize) -> Ack {
+        let od = s.learner().obs_dim();
+        let (obs, act, rew, done) = (
+            vec![0.1f32; n * od],
+            vec![0.0f32; n * 4],
+            vec![0.0f32; n],
+            vec![false; n],
+        );
+        let report = WorkerReport {
+            env_steps,
+            ..WorkerReport::default()
+        };
+        let b = BatchIn {
+            worker,
+            sequence,
+            policy_version: 1,
+            flat: FlatBatch {
+                count: n,
+                obs: &obs,
+                action: &act,
+                reward: &rew,
+                next_obs: &obs,
+                done: &done,
+            },
+            report: &report,
+        };
+        s.step(&b, &mut NoFx).unwrap()
+    }
+
+    #[test]
+    fn one_batch_cannot_claim_more_steps_than_its_transitions_account_for() {
+        let mut s = session(Some(450_000));
+        let a = push(&mut s, 0, 1, 1_000_000_000_000_000_000, 32);
+        let bound = 32 * MAX_ENV_STEPS_PER_TRANSITION + ENV_STEPS_SLACK;
+        assert_eq!(s.env_steps(), bound);
+        assert!(!a.finished && !s.finished());
+        // An honest claim is taken as it is.
+        push(&mut s, 1, 1, 100, 32);
+        assert_eq!(s.env_steps(), bound + 100);
+    }
+
+    #[test]
+    fn claims_of_many_workers_saturate_instead_of_wrapping() {
+        let mut s = session(Some(450_000));
+        s.report(
+            0,
+            WorkerReport {
+                env_steps: 1 << 63,
+                ..WorkerReport::default()
+            },
+        );
+        s.report(
+            1,
+            WorkerReport {
+                env_steps: 1 << 63,
+                ..WorkerReport::default()
+            },
+        );
+        assert_eq!(s.env_steps(), u64::MAX);
+        assert!(s.finished());
     }
 }

@@ -23,9 +23,21 @@ pub struct BenchRealism {
     /// Motor torque limit |u| ≤ this, N·m.
     pub torque_limit: Option<f64>,
     /// Multiplicative perturbation: parameter name → σ; the parameter is scaled by exp(σ·z), z ~ N(0, 1)
-    /// (log-normal, so a positive parameter stays positive).
+    /// truncated to ±[`PERTURB_Z_LIMIT`] (log-normal, so a positive parameter stays positive, and
+    /// bounded, so every factor a bench can draw is known when the spec is checked).
     pub perturb: BTreeMap<String, f64>,
 }
+
+/// Largest σ of noise on a measured angle, degrees (an encoder's is a small fraction of one).
+pub const MAX_ANGLE_NOISE_DEG: f64 = 5.0;
+/// Largest σ of a parameter's log-normal perturbation (a factor of e^±4 at the truncation).
+pub const MAX_PERTURB_SIGMA: f64 = 1.0;
+/// |z| of a perturbation draw is at most this many σ.
+pub const PERTURB_Z_LIMIT: f64 = 4.0;
+/// Most parameters one bench may perturb (every corner of their ranges is checked: 2^n).
+pub const MAX_PERTURBED: usize = 12;
+/// Largest torque limit, N·m (the plant's torques are far below it).
+pub const MAX_TORQUE_LIMIT: f64 = 100.0;
 
 impl Default for BenchRealism {
     fn default() -> Self {
@@ -49,30 +61,58 @@ impl BenchRealism {
     }
 
     pub fn validate(&self) -> Result<(), PlantError> {
-        if !(self.angle_noise_deg.is_finite() && self.angle_noise_deg >= 0.0) {
+        if !(self.angle_noise_deg.is_finite()
+            && (0.0..=MAX_ANGLE_NOISE_DEG).contains(&self.angle_noise_deg))
+        {
             return Err(PlantError::invalid(
                 "realism.angle_noise_deg",
                 self.angle_noise_deg,
-                "must be a non-negative number",
+                format!("must be a σ in [0, {MAX_ANGLE_NOISE_DEG}] degrees"),
             ));
         }
         if let Some(l) = self.torque_limit
-            && !(l.is_finite() && l > 0.0)
+            && !(l.is_finite() && l > 0.0 && l <= MAX_TORQUE_LIMIT)
         {
             return Err(PlantError::invalid(
                 "realism.torque_limit",
                 l,
-                "must be positive",
+                format!("must be in (0, {MAX_TORQUE_LIMIT}] N·m"),
+            ));
+        }
+        if self.perturb.len() > MAX_PERTURBED {
+            return Err(PlantError::invalid(
+                "realism.perturb",
+                self.perturb.len() as f64,
+                format!("at most {MAX_PERTURBED} parameters may be perturbed"),
             ));
         }
         for (k, s) in &self.perturb {
-            if !(s.is_finite() && *s >= 0.0) {
+            if !(s.is_finite() && (0.0..=MAX_PERTURB_SIGMA).contains(s)) {
                 return Err(PlantError::invalid(
                     format!("realism.perturb.{k}"),
                     *s,
-                    "must be a non-negative σ",
+                    format!("must be a σ in [0, {MAX_PERTURB_SIGMA}]"),
                 ));
             }
+        }
+        Ok(())
+    }
+
+    /// Every parameter set a bench with these σs can draw is a valid plant: each corner of the
+    /// perturbed parameters' ranges (factors e^(±σ·PERTURB_Z_LIMIT)) is checked, names included.
+    pub fn check_perturbation_range(&self, params: &PlantParams) -> Result<(), PlantError> {
+        self.validate()?;
+        let names: Vec<(&String, f64)> = self.perturb.iter().map(|(k, s)| (k, *s)).collect();
+        for corner in 0u32..(1 << names.len()) {
+            let factors = names
+                .iter()
+                .enumerate()
+                .map(|(i, (name, sigma))| {
+                    let sign = if corner >> i & 1 == 1 { 1.0 } else { -1.0 };
+                    ((*name).clone(), (sign * sigma * PERTURB_Z_LIMIT).exp())
+                })
+                .collect();
+            self.perturb_with(params, &factors)?;
         }
         Ok(())
     }
@@ -85,6 +125,7 @@ impl BenchRealism {
             .iter()
             .map(|(name, sigma)| {
                 let z: f64 = StandardNormal.sample(&mut rng);
+                let z = z.clamp(-PERTURB_Z_LIMIT, PERTURB_Z_LIMIT);
                 (name.clone(), (sigma * z).exp())
             })
             .collect()
@@ -97,15 +138,24 @@ impl BenchRealism {
         if self.perturb.is_empty() {
             return Ok(params.clone());
         }
+        self.perturb_with(params, &self.perturbation_factors())
+    }
+
+    /// `params` with each named parameter times its factor.
+    fn perturb_with(
+        &self,
+        params: &PlantParams,
+        factors: &BTreeMap<String, f64>,
+    ) -> Result<PlantParams, PlantError> {
         let mut value = serde_json::to_value(params)
             .map_err(|_| PlantError::UnknownPerturbation(String::new()))?;
         let map = value
             .as_object_mut()
             .ok_or_else(|| PlantError::UnknownPerturbation(String::new()))?;
-        for (name, factor) in self.perturbation_factors() {
-            let v = map.get_mut(&name).and_then(|v| v.as_f64().map(|x| (v, x)));
+        for (name, &factor) in factors {
+            let v = map.get_mut(name).and_then(|v| v.as_f64().map(|x| (v, x)));
             let Some((slot, x)) = v else {
-                return Err(PlantError::UnknownPerturbation(name));
+                return Err(PlantError::UnknownPerturbation(name.clone()));
             };
             *slot = serde_json::json!(x * factor);
         }

@@ -111,13 +111,20 @@ impl Condition {
         Ok(c)
     }
 
-    /// Frequency positive, every amplitude in (0°, 90°) in magnitude, phases finite.
+    /// Highest flapping frequency of a custom condition, Hz (Table 1's go to 60 Hz; a 0.5 ms
+    /// control slot is 1/20 of a 100 Hz period).
+    pub const MAX_FREQUENCY_HZ: f64 = 100.0;
+
+    /// Frequency in (0, 100] Hz, every amplitude in (0°, 90°) in magnitude, phases finite.
     pub fn validate(&self) -> Result<(), PlantError> {
-        if !self.frequency_hz.is_finite() || self.frequency_hz <= 0.0 {
+        if !(self.frequency_hz.is_finite()
+            && self.frequency_hz > 0.0
+            && self.frequency_hz <= Self::MAX_FREQUENCY_HZ)
+        {
             return Err(PlantError::invalid(
                 "frequency",
                 self.frequency_hz,
-                "must be a positive number of Hz",
+                format!("must be in (0, {}] Hz", Self::MAX_FREQUENCY_HZ),
             ));
         }
         for (i, a) in self.amplitudes_deg.iter().enumerate() {
@@ -141,7 +148,7 @@ impl Condition {
             }
         }
         for (i, p) in self.phases_rad.iter().enumerate() {
-            if !p.is_finite() {
+            if !(p.is_finite() && p.abs() <= 1e3) {
                 return Err(PlantError::invalid(
                     format!("phases[{}]", i + 1),
                     *p,

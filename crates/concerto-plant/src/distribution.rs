@@ -42,13 +42,13 @@ impl From<Range> for [f64; 2] {
 }
 
 impl Range {
-    fn check(&self, field: &str, min: f64) -> Result<(), PlantError> {
+    fn check(&self, field: &str, min: f64, max: f64) -> Result<(), PlantError> {
         for v in [self.lo, self.hi] {
-            if !(v.is_finite() && v >= min) {
+            if !(v.is_finite() && v >= min && v <= max) {
                 return Err(PlantError::invalid(
                     field,
                     v,
-                    "must be a finite number >= its minimum",
+                    format!("must be a number in [{min}, {max}]"),
                 ));
             }
         }
@@ -108,10 +108,14 @@ fn mix(seed: u64, identity: u64) -> u64 {
 impl BenchDistribution {
     pub fn validate(&self) -> Result<(), PlantError> {
         if let Some(r) = &self.angle_noise_deg {
-            r.check("angle_noise_deg", 0.0)?;
+            r.check("angle_noise_deg", 0.0, crate::bench::MAX_ANGLE_NOISE_DEG)?;
         }
         if let Some(r) = &self.torque_limit {
-            r.check("torque_limit", f64::MIN_POSITIVE)?;
+            r.check(
+                "torque_limit",
+                f64::MIN_POSITIVE,
+                crate::bench::MAX_TORQUE_LIMIT,
+            )?;
         }
         if let Some([lo, hi]) = self.actuation_delay_steps
             && lo > hi

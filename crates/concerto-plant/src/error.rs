@@ -8,7 +8,7 @@ pub enum PlantError {
     InvalidParameter {
         field: String,
         value: String,
-        reason: &'static str,
+        reason: std::borrow::Cow<'static, str>,
     },
     /// The state turned non-finite during a step. The episode must stop: NaN never propagates.
     #[error("plant state became non-finite at step {step} (wing {wing})")]
@@ -24,11 +24,15 @@ pub enum PlantError {
 }
 
 impl PlantError {
-    pub(crate) fn invalid(field: impl Into<String>, value: f64, reason: &'static str) -> Self {
+    pub(crate) fn invalid(
+        field: impl Into<String>,
+        value: f64,
+        reason: impl Into<std::borrow::Cow<'static, str>>,
+    ) -> Self {
         PlantError::InvalidParameter {
             field: field.into(),
             value: format!("{value}"),
-            reason,
+            reason: reason.into(),
         }
     }
 }

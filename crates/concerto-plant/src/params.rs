@@ -105,13 +105,17 @@ impl Default for PlantParams {
     }
 }
 
+/// How far from the modelled bench a parameter may be (a factor, or ± this × its magnitude).
+pub const BOUND_FACTOR: f64 = 1000.0;
+
 impl PlantParams {
     /// The spec's parameter set (the default); the conformance vectors are computed with it.
     pub fn spec() -> Self {
         Self::default()
     }
 
-    /// Check every field; the error names the first bad one.
+    /// Check every field (finite, signs, within [`BOUND_FACTOR`] of the bench's values); the
+    /// error names the first bad one.
     pub fn validate(&self) -> Result<(), PlantError> {
         let positive = [
             ("j_motor", self.j_motor),
@@ -128,12 +132,24 @@ impl PlantParams {
             ("sigma", self.sigma),
             ("theta_tat", self.theta_tat),
         ];
+        let spec = serde_json::to_value(PlantParams::spec()).unwrap_or_default();
+        let spec_of =
+            |name: &str| -> f64 { spec.get(name).and_then(|x| x.as_f64()).unwrap_or(1.0) };
         for (name, v) in positive {
             if !v.is_finite() {
                 return Err(PlantError::invalid(name, v, "must be finite"));
             }
             if v <= 0.0 {
                 return Err(PlantError::invalid(name, v, "must be positive"));
+            }
+            // Beyond a factor of 1000 from the bench the model describes, it is another machine.
+            let s = spec_of(name);
+            if v < s / BOUND_FACTOR || v > s * BOUND_FACTOR {
+                return Err(PlantError::invalid(
+                    name,
+                    v,
+                    format!("must be within a factor of {BOUND_FACTOR} of the bench's {s}"),
+                ));
             }
         }
         let finite = [
@@ -146,8 +162,13 @@ impl PlantParams {
             ("tandem_scale", self.tandem_scale),
         ];
         for (name, v) in finite {
-            if !v.is_finite() {
-                return Err(PlantError::invalid(name, v, "must be finite"));
+            let bound = BOUND_FACTOR * spec_of(name).abs().max(1.0);
+            if !(v.is_finite() && v.abs() <= bound) {
+                return Err(PlantError::invalid(
+                    name,
+                    v,
+                    format!("must be a number within ±{bound}"),
+                ));
             }
         }
         if self.b > self.r {

@@ -455,6 +455,13 @@ impl Sac {
         out
     }
 
+    /// Every weight, moment and log α is finite (a state [`Sac::load_state_bytes`] accepts).
+    pub fn is_finite(&self) -> bool {
+        self.vectors()
+            .iter()
+            .all(|v| v.iter().all(|x| x.is_finite()))
+    }
+
     /// The flat vectors of a checkpoint, in file order.
     fn vectors(&self) -> [&Vec<f32>; 10] {
         [

@@ -153,8 +153,36 @@ impl SacConfig {
         if finite.iter().any(|x| !x.is_finite()) {
             return bad("all numeric hyper-parameters must be finite");
         }
-        if self.lr_actor < 0.0 || self.lr_critic < 0.0 || self.lr_alpha < 0.0 {
-            return bad("learning rates must be >= 0");
+        // Bounds beyond which training can only diverge (a checkpoint of non-finite weights is
+        // refused at restore): the presets sit far inside them.
+        let lr = [self.lr_actor, self.lr_critic, self.lr_alpha];
+        if lr.iter().any(|l| !(0.0..=1.0).contains(l)) {
+            return bad("learning rates lr_actor, lr_critic, lr_alpha must be in [0, 1]");
+        }
+        if !(self.reward_scale > 0.0 && self.reward_scale <= 1e4) {
+            return bad("reward_scale must be in (0, 10000]");
+        }
+        if self.terminal_penalty.abs() > 1e8 {
+            return bad("terminal_penalty must be within ±1e8");
+        }
+        if self.alpha_init > 1e3 {
+            return bad("alpha_init must be <= 1000");
+        }
+        if self.target_entropy.abs() > 1e3 {
+            return bad("target_entropy must be within ±1000");
+        }
+        if self.log_std_min < -50.0 || self.log_std_max > 10.0 {
+            return bad("log_std_min must be >= -50 and log_std_max <= 10");
+        }
+        if !(self.adam_eps > 0.0 && self.adam_eps <= 1.0) {
+            return bad("adam_eps must be in (0, 1]");
+        }
+        let betas = [self.adam_betas, self.lion_betas];
+        if betas.iter().flatten().any(|b| !(0.0..1.0).contains(b)) {
+            return bad("adam_betas and lion_betas must be in [0, 1)");
+        }
+        if self.updates_per_transition > 1e3 {
+            return bad("updates_per_transition must be <= 1000");
         }
         if self.batch_size == 0 {
             return bad("batch_size must be >= 1");

@@ -146,6 +146,9 @@ pub struct Options {
     pub panic_experiment: Option<String>,
     /// How long a worker's lease outlives its last unary push (`identity.rs`).
     pub lease_ttl: std::time::Duration,
+    /// Experiments this learner holds at most, failed and damaged ones included
+    /// (`--max-experiments`).
+    pub max_experiments: usize,
 }
 
 pub fn experiment_dir(data: &Path, id: &str) -> PathBuf {
@@ -375,6 +378,11 @@ impl Core {
         let _span = tracing::info_span!("checkpoint", experiment = %self.id).entered();
         let t = Instant::now();
         let l = self.session.learner();
+        // A state the restore would refuse is never written: the last good checkpoint stays.
+        anyhow::ensure!(
+            l.sac().is_finite(),
+            "the learner's weights are no longer finite (training diverged); not checkpointed"
+        );
         let ck = l.checkpoint();
         let book = self.session.book();
         let mut header = Header::new(ck.counters.clone(), book.ledger, 0, book.reports);

@@ -235,12 +235,31 @@ async fn apply(a: &ApplyArgs) -> Result<()> {
             .map_err(|err| anyhow::anyhow!("{}: experiment `{}`: {err}", a.farm.display(), e.id))?;
     }
     let c = client(&a.connect).await?;
-    let existing: std::collections::BTreeSet<String> = c
-        .experiments()
+    let listed = c
+        .experiment_service()
+        .list_experiments(v1::ListExperimentsRequest {})
         .await?
+        .into_inner();
+    let existing: std::collections::BTreeSet<String> = listed
+        .experiments
         .into_iter()
         .map(|r| r.experiment_id)
         .collect();
+    // The learner's bound, checked before anything is created.
+    let new = entries
+        .iter()
+        .filter(|e| !existing.contains(&e.id))
+        .map(|e| e.id.as_str())
+        .collect::<std::collections::BTreeSet<_>>()
+        .len();
+    let max = listed.max_experiments as usize;
+    anyhow::ensure!(
+        max == 0 || existing.len() + new <= max,
+        "{}: {new} new experiments beside the {} the learner holds would be {}, beyond its --max-experiments {max}; nothing was created",
+        a.farm.display(),
+        existing.len(),
+        existing.len() + new
+    );
     let (mut created, mut same, mut refused) = (0, 0, 0);
     for e in &entries {
         let r = c

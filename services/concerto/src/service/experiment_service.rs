@@ -108,7 +108,7 @@ impl ExperimentService for Experiments {
                     };
                     v1::ExperimentRow {
                         experiment_id: e.id.clone(),
-                        spec: Some(spec_proto::to_proto(&e.run.spec)),
+                        spec: Some(spec_proto::row_proto(&e.run.spec)),
                         state: if s.finished { "finished" } else { "running" }.into(),
                         env_steps: s.env_steps,
                         best_avg_reward: nan(s.aggregate.best_avg_reward),
@@ -128,7 +128,7 @@ impl ExperimentService for Experiments {
                     damaged,
                 } => v1::ExperimentRow {
                     experiment_id: id,
-                    spec: spec.as_deref().map(spec_proto::to_proto),
+                    spec: spec.as_deref().map(spec_proto::row_proto),
                     state: if damaged { "damaged" } else { "failed" }.into(),
                     best_avg_reward: f64::NAN,
                     pid_1000hz_cost: f64::NAN,
@@ -137,7 +137,10 @@ impl ExperimentService for Experiments {
                 },
             })
             .collect();
-        Ok(Response::new(v1::ListExperimentsResponse { experiments }))
+        Ok(Response::new(v1::ListExperimentsResponse {
+            experiments,
+            max_experiments: self.0.opts.max_experiments as u32,
+        }))
     }
 
     #[tracing::instrument(skip_all)]

@@ -7,8 +7,16 @@
 //! connection dropped, keep-alive gave up on the peer) frees it at once. A registration alone
 //! holds nothing, so a process that registered and died before pushing blocks no one.
 //!
-//! A batch without a lease (0: a sender that never registered, or one written before leases) is
-//! taken as the ledger alone says; only senders that carry leases are kept apart.
+//! A lease is minted by the learner: a random nonce and a MAC of (worker id, nonce) under the
+//! experiment's key (`lease.key`, 32 random bytes written at creation), so a batch's lease is
+//! checked without any state — also after a learner restart, when the lease table is empty — and
+//! a made-up lease, or one minted for another id, is refused (FAILED_PRECONDITION). A batch
+//! without a lease (0: a sender that never registered) is taken only while nobody holds the id.
+//! A batch's lease is recorded only once the batch is stored: a refused batch takes no lease.
+//!
+//! Names are durable, but a name that never delivered a batch is reclaimed when the table is full
+//! and it was registered more than a lease period ago (or before the learner's restart): many
+//! registrations that never push cannot lock an experiment's names for good.
 //!
 //! Why: two live processes on one id would have each other's batches acknowledged as duplicates and
 //! thrown away unseen. With leases the second one is refused at registration (ALREADY_EXISTS) and a
@@ -64,9 +72,17 @@ pub enum IdentityError {
     )]
     IdOfName { id: u32, name: String },
     #[error(
-        "the lease on worker id {id} is not this sender's (another process registered it): register again"
+        "the lease on worker id {id} is not this sender's (another process registered the id since): register again"
     )]
     LeaseLost { id: u32 },
+    #[error(
+        "the lease on worker id {id} was not issued by this learner for that id: register to get one"
+    )]
+    NotIssued { id: u32 },
+    #[error(
+        "worker id {id} is held by a live worker: a batch without its lease is refused (register, and push with the lease)"
+    )]
+    HeldWithoutLease { id: u32 },
     #[error("recording the worker name: {0}")]
     Io(String),
 }
@@ -85,12 +101,32 @@ struct NamesFile {
 }
 
 /// The names and leases of one experiment.
-#[derive(Debug)]
 pub struct Identities {
     names: BTreeMap<String, u32>,
+    /// When each name was registered by this process (names read from disk have none: they
+    /// count as registered long ago).
+    registered: HashMap<String, Instant>,
     leases: HashMap<u32, Lease>,
     path: Option<PathBuf>,
     ttl: Duration,
+    key: ring::hmac::Key,
+}
+
+impl std::fmt::Debug for Identities {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Identities")
+            .field("names", &self.names.len())
+            .field("leases", &self.leases.len())
+            .finish_non_exhaustive()
+    }
+}
+
+const KEY_FILE: &str = "lease.key";
+/// Bits of a lease that are its nonce; the rest are the MAC's.
+const NONCE_BITS: u32 = 24;
+
+fn random_key() -> [u8; 32] {
+    rand::random()
 }
 
 /// What a registration gets.
@@ -134,22 +170,51 @@ impl Identities {
             },
             None => BTreeMap::new(),
         };
+        let key = match dir {
+            Some(d) => read_key(d)?,
+            None => random_key(),
+        };
         Ok(Self {
             names,
+            registered: HashMap::new(),
             leases: HashMap::new(),
             path,
             ttl,
+            key: ring::hmac::Key::new(ring::hmac::HMAC_SHA256, &key),
         })
     }
 
-    /// Write the empty names file of a new experiment in `dir`.
+    /// Write the empty names file and the lease key of a new experiment in `dir`.
     pub fn create(dir: &Path) -> Result<(), PersistError> {
+        concerto_persist::write_atomically(&dir.join(KEY_FILE), &random_key())?;
         json::write(
             &dir.join(FILE),
             &NamesFile {
                 names: BTreeMap::new(),
             },
         )
+    }
+
+    /// A new lease on `id`: a random nonce and the MAC of (id, nonce).
+    fn mint(&self, id: u32) -> u64 {
+        let nonce = (rand::random::<u64>() >> (64 - NONCE_BITS)).max(1);
+        (nonce << (64 - NONCE_BITS)) | self.tag(id, nonce)
+    }
+
+    fn tag(&self, id: u32, nonce: u64) -> u64 {
+        let mut msg = [0u8; 12];
+        msg[..4].copy_from_slice(&id.to_le_bytes());
+        msg[4..].copy_from_slice(&nonce.to_le_bytes());
+        let t = ring::hmac::sign(&self.key, &msg);
+        let mut b = [0u8; 8];
+        b.copy_from_slice(&t.as_ref()[..8]);
+        u64::from_le_bytes(b) >> NONCE_BITS
+    }
+
+    /// Whether `lease` was minted by this experiment for `id`.
+    pub fn issued(&self, id: u32, lease: u64) -> bool {
+        let nonce = lease >> (64 - NONCE_BITS);
+        nonce != 0 && lease & ((1 << (64 - NONCE_BITS)) - 1) == self.tag(id, nonce)
     }
 
     /// The name a worker id was given, if it was given one.
@@ -180,7 +245,6 @@ impl Identities {
         previous: u64,
         used: impl Fn(u32) -> bool,
         now: Instant,
-        token: u64,
     ) -> Result<Granted, IdentityError> {
         let (id, new_name) = match who {
             Who::Fixed(id) => {
@@ -198,7 +262,7 @@ impl Identities {
                     Some(&id) => (id, None),
                     None => {
                         if self.names.len() >= MAX_NAMES {
-                            return Err(IdentityError::TooManyNames);
+                            self.reclaim_names(&used, now)?;
                         }
                         let taken: std::collections::HashSet<u32> =
                             self.names.values().copied().collect();
@@ -211,6 +275,12 @@ impl Identities {
                     }
                 }
             }
+        };
+        // A previous lease counts only if this learner minted it for this id.
+        let previous = if self.issued(id, previous) {
+            previous
+        } else {
+            0
         };
         if let Some(l) = self.leases.get(&id)
             && self.holds(l, now)
@@ -231,13 +301,18 @@ impl Identities {
                 self.names.remove(name);
                 return Err(e);
             }
+            self.registered.insert(name.to_string(), now);
         }
         // A reconnecting holder keeps its token, so the batches it still has to resend stay
         // valid, also after a learner restart (leases are not durable); its open streams count on.
         let lease = match self.leases.get(&id) {
             Some(l) if previous != 0 && l.token == previous => l.clone(),
             _ => Lease {
-                token: if previous != 0 { previous } else { token },
+                token: if previous != 0 {
+                    previous
+                } else {
+                    self.mint(id)
+                },
                 streams: 0,
                 last_push: None,
             },
@@ -251,9 +326,29 @@ impl Identities {
     }
 
     /// May a batch of worker `id` carrying `lease` (0: a sender without one) be taken at `now`?
-    /// Refreshes the lease it carries. After a learner restart (leases are not durable) or after
-    /// its stream ended, a batch's lease is taken as given.
-    pub fn admit(&mut self, id: u32, lease: u64, now: Instant) -> Result<(), IdentityError> {
+    /// Changes nothing: a batch's lease is recorded by [`Identities::touch`] once it is stored.
+    pub fn check(&self, id: u32, lease: u64, now: Instant) -> Result<(), IdentityError> {
+        if lease == 0 {
+            return match self.live(id, now) {
+                true => Err(IdentityError::HeldWithoutLease { id }),
+                false => Ok(()),
+            };
+        }
+        if !self.issued(id, lease) {
+            return Err(IdentityError::NotIssued { id });
+        }
+        match self.leases.get(&id) {
+            Some(l) if l.token != lease && self.holds(l, now) => {
+                Err(IdentityError::LeaseLost { id })
+            }
+            _ => Ok(()),
+        }
+    }
+
+    /// Record that a batch of `id` carrying `lease` was taken at `now` (after
+    /// [`Identities::check`]): it holds the lease for the ttl. After a learner restart (leases
+    /// are not durable) or after its stream ended, a batch's issued lease is taken as given.
+    pub fn touch(&mut self, id: u32, lease: u64, now: Instant) -> Result<(), IdentityError> {
         if lease == 0 {
             return Ok(());
         }
@@ -262,8 +357,7 @@ impl Identities {
                 l.last_push = Some(now);
                 Ok(())
             }
-            Some(_) => Err(IdentityError::LeaseLost { id }),
-            None => self.insert(
+            _ => self.insert(
                 id,
                 Lease {
                     token: lease,
@@ -273,6 +367,49 @@ impl Identities {
                 now,
             ),
         }
+    }
+
+    /// [`Identities::check`] then [`Identities::touch`]: what a push stream does (a refused batch
+    /// ends the stream, and its end frees the lease).
+    pub fn admit(&mut self, id: u32, lease: u64, now: Instant) -> Result<(), IdentityError> {
+        self.check(id, lease, now)?;
+        self.touch(id, lease, now)
+    }
+
+    /// The names table is full: forget names that never delivered a batch (`used` does not know
+    /// their id), are not held, and were registered more than a ttl ago or before this process.
+    fn reclaim_names(
+        &mut self,
+        used: &impl Fn(u32) -> bool,
+        now: Instant,
+    ) -> Result<(), IdentityError> {
+        let ttl = self.ttl;
+        let stale: Vec<String> = self
+            .names
+            .iter()
+            .filter(|(name, id)| {
+                !used(**id)
+                    && !self.live(**id, now)
+                    && self
+                        .registered
+                        .get(*name)
+                        .is_none_or(|t| now.saturating_duration_since(*t) >= ttl)
+            })
+            .map(|(n, _)| n.clone())
+            .collect();
+        if stale.is_empty() {
+            return Err(IdentityError::TooManyNames);
+        }
+        for n in &stale {
+            self.names.remove(n);
+            self.registered.remove(n);
+        }
+        self.save()?;
+        tracing::info!(
+            reclaimed = stale.len(),
+            "worker names that never delivered a batch reclaimed"
+        );
+        Ok(())
     }
 
     /// Keep `lease` for `id`, dropping leases nobody holds any more when the table is full.
@@ -326,6 +463,23 @@ impl Identities {
     }
 }
 
+/// The experiment's lease key; written if an experiment from before leases were minted lacks one
+/// (its old leases are then refused and its workers register again).
+fn read_key(dir: &Path) -> Result<[u8; 32], PersistError> {
+    let p = dir.join(KEY_FILE);
+    match std::fs::read(&p) {
+        Ok(b) => b.try_into().map_err(|b: Vec<u8>| {
+            Damage::new(&p, None, format!("{} bytes, not a 32-byte key", b.len())).into()
+        }),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            let k = random_key();
+            concerto_persist::write_atomically(&p, &k)?;
+            Ok(k)
+        }
+        Err(e) => Err(PersistError::io("cannot read", &p)(e)),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -336,6 +490,14 @@ mod tests {
         false
     }
 
+    /// Identities kept in `d` (names file and lease key), as a learner opens them.
+    fn on_disk(d: &Path) -> Identities {
+        if !d.join(FILE).exists() {
+            Identities::create(d).unwrap();
+        }
+        Identities::open(Some(d), TTL).unwrap()
+    }
+
     #[test]
     fn names_get_the_lowest_free_ids_and_keep_them_across_a_restart() {
         let d = tempfile::tempdir().unwrap();
@@ -344,15 +506,14 @@ mod tests {
             Identities::open(Some(d.path()), TTL).is_err(),
             "no names file: damage"
         );
-        Identities::create(d.path()).unwrap();
-        let mut ids = Identities::open(Some(d.path()), TTL).unwrap();
+        let mut ids = on_disk(d.path());
         // Id 0 is in the ledger (a fixed-id worker sent batches): names start above it.
-        let a = ids.register(Who::Named("a"), 0, |i| i == 0, t, 11).unwrap();
-        let b = ids.register(Who::Named("b"), 0, |i| i == 0, t, 12).unwrap();
+        let a = ids.register(Who::Named("a"), 0, |i| i == 0, t).unwrap();
+        let b = ids.register(Who::Named("b"), 0, |i| i == 0, t).unwrap();
         assert_eq!((a.worker_id, b.worker_id), (1, 2));
         drop(ids);
-        let mut again = Identities::open(Some(d.path()), TTL).unwrap();
-        let b2 = again.register(Who::Named("b"), 0, none, t, 13).unwrap();
+        let mut again = on_disk(d.path());
+        let b2 = again.register(Who::Named("b"), 0, |i| i <= 2, t).unwrap();
         assert_eq!(
             b2.worker_id, 2,
             "a restarted learner gives a name its id again"
@@ -364,110 +525,166 @@ mod tests {
     fn a_second_live_process_is_refused_and_a_freed_lease_is_taken() {
         let mut ids = Identities::open(None, TTL).unwrap();
         let t = Instant::now();
-        let g = ids.register(Who::Named("h"), 0, none, t, 7).unwrap();
+        let g = ids.register(Who::Named("h"), 0, none, t).unwrap();
         ids.stream_opened(g.worker_id, g.lease);
         // Even long after its last push, an open stream holds the lease.
         let later = t + TTL * 3;
-        let e = ids
-            .register(Who::Named("h"), 0, none, later, 8)
-            .unwrap_err();
+        let e = ids.register(Who::Named("h"), 0, none, later).unwrap_err();
         assert!(matches!(e, IdentityError::Held { id: 0, .. }), "{e}");
         assert!(e.to_string().contains("`h`"));
         // The holder reconnecting with its token keeps the lease and its token.
-        let again = ids.register(Who::Named("h"), 7, none, later, 9).unwrap();
+        let again = ids.register(Who::Named("h"), g.lease, none, later).unwrap();
         assert_eq!(again, g);
         // Its stream ends (the process died): the lease is free at once for a restarted process.
         ids.stream_closed(g.worker_id, g.lease);
-        let restarted = ids.register(Who::Named("h"), 0, none, later, 10).unwrap();
+        let restarted = ids.register(Who::Named("h"), 0, none, later).unwrap();
         assert_eq!(restarted.worker_id, 0);
-        assert_eq!(restarted.lease, 10);
+        assert_ne!(restarted.lease, g.lease);
+        ids.touch(0, restarted.lease, later).unwrap();
         // The old process's batches now carry a lost lease.
         assert_eq!(
-            ids.admit(0, 7, later),
+            ids.check(0, g.lease, later),
             Err(IdentityError::LeaseLost { id: 0 })
         );
-        assert_eq!(ids.admit(0, 10, later), Ok(()));
+        assert_eq!(ids.check(0, restarted.lease, later), Ok(()));
     }
 
     #[test]
     fn a_unary_lease_lapses_after_the_ttl_and_a_registration_alone_holds_nothing() {
         let mut ids = Identities::open(None, TTL).unwrap();
         let t = Instant::now();
-        ids.register(Who::Fixed(3), 0, none, t, 5).unwrap();
+        let first = ids.register(Who::Fixed(3), 0, none, t).unwrap();
         // Registered but silent (it may have died): another process may take the id.
-        let g = ids.register(Who::Fixed(3), 0, none, t, 6).unwrap();
-        assert_eq!(g.lease, 6);
-        assert_eq!(ids.admit(3, 5, t), Err(IdentityError::LeaseLost { id: 3 }));
-        assert!(ids.admit(3, 6, t + TTL / 2).is_ok());
+        let g = ids.register(Who::Fixed(3), 0, none, t).unwrap();
+        ids.touch(3, g.lease, t).unwrap();
+        assert_eq!(
+            ids.check(3, first.lease, t),
+            Err(IdentityError::LeaseLost { id: 3 })
+        );
+        assert!(ids.admit(3, g.lease, t + TTL / 2).is_ok());
         assert!(matches!(
-            ids.register(Who::Fixed(3), 0, none, t + TTL, 7),
+            ids.register(Who::Fixed(3), 0, none, t + TTL),
             Err(IdentityError::Held { .. })
         ));
-        // A sender without a lease is left to the ledger.
-        assert_eq!(ids.admit(3, 0, t + TTL), Ok(()));
-        let g = ids
-            .register(Who::Fixed(3), 0, none, t + TTL * 2, 7)
-            .unwrap();
-        assert_eq!(g.lease, 7);
+        // While it is held, a batch without a lease is refused; after the ttl it is taken.
+        assert_eq!(
+            ids.check(3, 0, t + TTL),
+            Err(IdentityError::HeldWithoutLease { id: 3 })
+        );
+        assert_eq!(ids.check(3, 0, t + TTL * 2), Ok(()));
+        ids.register(Who::Fixed(3), 0, none, t + TTL * 2).unwrap();
+    }
+
+    #[test]
+    fn a_made_up_lease_or_one_minted_for_another_id_is_refused_and_checking_records_nothing() {
+        let mut ids = Identities::open(None, TTL).unwrap();
+        let t = Instant::now();
+        let g = ids.register(Who::Fixed(1), 0, none, t).unwrap();
+        for forged in [1, 42, u64::MAX, g.lease ^ 1] {
+            assert_eq!(
+                ids.check(1, forged, t),
+                Err(IdentityError::NotIssued { id: 1 }),
+                "{forged}"
+            );
+        }
+        assert_eq!(
+            ids.check(2, g.lease, t),
+            Err(IdentityError::NotIssued { id: 2 })
+        );
+        // A forged previous lease buys nothing at registration either.
+        ids.touch(1, g.lease, t).unwrap();
+        assert!(matches!(
+            ids.register(Who::Fixed(1), 77, none, t),
+            Err(IdentityError::Held { .. })
+        ));
+        // check is read-only: a thousand checked (then refused) batches take no lease.
+        for id in 100..1100 {
+            let l = ids.register(Who::Fixed(id), 0, none, t).unwrap().lease;
+            ids.check(id, l, t).unwrap();
+        }
+        assert!(!ids.live(100, t));
     }
 
     #[test]
     fn fixed_ids_of_names_and_bad_names_are_refused() {
         let mut ids = Identities::open(None, TTL).unwrap();
         let t = Instant::now();
-        ids.register(Who::Named("bench-a"), 0, none, t, 1).unwrap();
+        ids.register(Who::Named("bench-a"), 0, none, t).unwrap();
         assert!(matches!(
-            ids.register(Who::Fixed(0), 0, none, t + TTL * 2, 2),
+            ids.register(Who::Fixed(0), 0, none, t + TTL * 2),
             Err(IdentityError::IdOfName { id: 0, .. })
         ));
         let long = "x".repeat(MAX_NAME_LEN + 1);
         for bad in ["", "a b", "naïve", long.as_str()] {
-            let e = ids.register(Who::Named(bad), 0, none, t, 3).unwrap_err();
+            let e = ids.register(Who::Named(bad), 0, none, t).unwrap_err();
             assert!(matches!(e, IdentityError::BadName(_)), "{bad:?}: {e}");
             assert!(bad.len() < 2 || !e.to_string().contains(bad), "no echo");
         }
     }
 
     #[test]
-    fn the_number_of_names_is_bounded() {
-        let mut ids = Identities::open(None, TTL).unwrap();
+    fn the_number_of_names_is_bounded_and_names_that_never_delivered_are_reclaimed() {
+        let d = tempfile::tempdir().unwrap();
+        let mut ids = on_disk(d.path());
         let t = Instant::now();
         for i in 0..MAX_NAMES {
-            ids.register(Who::Named(&format!("w{i}")), 0, none, t, 1)
+            ids.register(Who::Named(&format!("w{i}")), 0, none, t)
                 .unwrap();
         }
+        // Within a lease period of their registration, names are kept.
         assert_eq!(
-            ids.register(Who::Named("one-more"), 0, none, t, 1),
+            ids.register(Who::Named("one-more"), 0, none, t),
             Err(IdentityError::TooManyNames)
         );
+        // Names whose worker delivered (here: ids below 10 are in the ledger) are never taken.
+        let delivered = |i: u32| i < 10;
+        let g = ids
+            .register(Who::Named("one-more"), 0, delivered, t + TTL)
+            .unwrap();
+        assert!(g.worker_id >= 10, "{g:?}");
+        assert_eq!(ids.name_of(3), Some("w3"));
+        // After a restart (registration times are not kept) room is made at once.
+        drop(ids);
+        let mut fresh = on_disk(d.path());
+        fresh
+            .register(Who::Named("after-restart"), 0, delivered, t)
+            .unwrap();
+        assert_eq!(fresh.name_of(3), Some("w3"));
     }
 
     #[test]
     fn the_number_of_leases_is_bounded_and_stale_ones_make_room() {
         let mut ids = Identities::open(None, TTL).unwrap();
         let t = Instant::now();
+        let lease =
+            |ids: &mut Identities, id| ids.register(Who::Fixed(id), 0, none, t).unwrap().lease;
         for i in 0..MAX_LEASES as u32 {
-            ids.admit(i, 1 + i as u64, t).unwrap();
+            let l = lease(&mut ids, i);
+            ids.touch(i, l, t).unwrap();
         }
-        assert_eq!(ids.admit(9999, 5, t), Err(IdentityError::TooManyLeases));
+        let l = ids.mint(9999);
+        assert_eq!(ids.admit(9999, l, t), Err(IdentityError::TooManyLeases));
         // After the TTL nobody holds them: a new one takes a place.
-        assert_eq!(ids.admit(9999, 5, t + TTL), Ok(()));
+        assert_eq!(ids.admit(9999, l, t + TTL), Ok(()));
         assert!(ids.live(9999, t + TTL));
     }
 
     #[test]
-    fn a_batch_lease_after_a_learner_restart_is_taken_as_given() {
-        let mut ids = Identities::open(None, TTL).unwrap();
+    fn an_issued_lease_after_a_learner_restart_is_taken_as_given() {
+        let d = tempfile::tempdir().unwrap();
         let t = Instant::now();
-        assert_eq!(ids.admit(4, 99, t), Ok(()));
-        assert!(ids.live(4, t));
-        assert_eq!(ids.admit(4, 98, t), Err(IdentityError::LeaseLost { id: 4 }));
-        // Senders that never registered (no lease) are taken while nobody holds the id.
-        assert_eq!(ids.admit(5, 0, t), Ok(()));
+        let g = on_disk(d.path())
+            .register(Who::Named("w"), 0, none, t)
+            .unwrap();
+        // A new process (the learner restarted): the table is empty, the key is the same.
+        let mut fresh = on_disk(d.path());
+        assert_eq!(fresh.admit(g.worker_id, g.lease, t), Ok(()));
+        assert!(fresh.live(g.worker_id, t));
         // A worker re-registering after the restart keeps the token its unsent batches carry.
-        let mut fresh = Identities::open(None, TTL).unwrap();
-        let g = fresh.register(Who::Named("w"), 42, none, t, 1).unwrap();
-        assert_eq!(g.lease, 42);
-        assert_eq!(fresh.admit(g.worker_id, 42, t), Ok(()));
+        let mut other = on_disk(d.path());
+        let again = other.register(Who::Named("w"), g.lease, none, t).unwrap();
+        assert_eq!(again, g);
+        // Senders that never registered (no lease) are taken while nobody holds the id.
+        assert_eq!(fresh.check(5, 0, t), Ok(()));
     }
 }

@@ -73,6 +73,7 @@ async fn bench(a: IngestBench) -> Result<()> {
         lease_secs: 30,
         decode_budget_mib: 256,
         max_replay_mib: 2048,
+        max_experiments: 256,
     };
     let server = tokio::spawn(serve(largs, listener, async move {
         let _ = stop_rx.await;

@@ -67,10 +67,11 @@ async fn hand_over(
     }
 }
 
-/// Refuse a batch whose lease another process holds now (nothing of it is stored).
-fn admit_lease(exp: &Experiment, b: &v1::TransitionBatch) -> Result<(), Status> {
+/// Refuse a batch whose lease this learner did not issue for its worker id, or that another
+/// process holds now (nothing of it is stored).
+fn check_lease(exp: &Experiment, b: &v1::TransitionBatch) -> Result<(), Status> {
     exp.identities()
-        .admit(b.worker_id, b.lease, Instant::now())
+        .check(b.worker_id, b.lease, Instant::now())
         .map_err(|e| identity_status(&e))
 }
 
@@ -110,7 +111,6 @@ impl LearnerService for Learners {
                 req.lease,
                 |id| status.ledger.workers.contains_key(&id),
                 Instant::now(),
-                rand::random::<u64>().max(1),
             )
             .map_err(|e| identity_status(&e))?;
         let e = status.ledger.entry(g.worker_id);
@@ -138,7 +138,8 @@ impl LearnerService for Learners {
     async fn push(&self, r: Request<v1::TransitionBatch>) -> Result<Response<v1::PushAck>, Status> {
         let b = r.into_inner();
         let exp = self.registry.get(&b.experiment_id)?;
-        admit_lease(&exp, &b)?;
+        check_lease(&exp, &b)?;
+        let (worker, lease) = (b.worker_id, b.lease);
         // The decoded batch stays in the decode budget until its thread has stored it.
         let permit = self
             .budget
@@ -150,7 +151,12 @@ impl LearnerService for Learners {
         let r = tokio::time::timeout(CORE_DEADLINE, rx).await.map_err(|_| {
             Status::unavailable("learner busy: batch not stored within 30 s; resend")
         })?;
-        Ok(Response::new(answer(&exp, r.ok())?))
+        let ack = answer(&exp, r.ok())?;
+        // Only a batch that was taken holds the lease: a refused one takes none.
+        if let Err(e) = exp.identities().touch(worker, lease, Instant::now()) {
+            tracing::warn!(experiment = %exp.id, worker, "lease not recorded: {e}");
+        }
+        Ok(Response::new(ack))
     }
 
     type PushStreamStream = BoxStream<v1::PushAck>;
@@ -205,7 +211,13 @@ impl LearnerService for Learners {
                         return;
                     }
                 };
-                if let Err(s) = admit_lease(&e, &msg) {
+                // A stream's lease is recorded with its first batch; a refused batch ends the
+                // stream, and the stream's end frees the lease.
+                let admitted = e
+                    .identities()
+                    .admit(msg.worker_id, msg.lease, Instant::now())
+                    .map_err(|e| identity_status(&e));
+                if let Err(s) = admitted {
                     let _ = pending_tx.send(Err(s)).await;
                     return;
                 }

@@ -39,6 +39,8 @@ pub struct Metrics {
     worker_env_steps: IntGaugeVec,
     worker_transitions_accepted: IntCounterVec,
     experiments: IntGaugeVec,
+    /// The learner-wide bounds (`--max-experiments`, ...), by name.
+    pub bounds: IntGaugeVec,
 }
 
 fn counter(r: &Registry, name: &str, help: &str, labels: &[&str]) -> Result<IntCounterVec> {
@@ -184,6 +186,12 @@ impl Metrics {
                 "Experiments on this learner by state: running, failed (could not be restored, or stopped by an error) or damaged (one of its files is not what was written); calls to a failed or damaged one answer FAILED_PRECONDITION.",
                 &["state"],
             )?,
+            bounds: int_gauge(
+                &r,
+                "concerto_learner_bound",
+                "The learner-wide bounds a client is refused (RESOURCE_EXHAUSTED) beyond, by flag: max_experiments.",
+                &["bound"],
+            )?,
             registry: r,
         })
     }
@@ -211,7 +219,6 @@ impl Metrics {
         }
     }
 
-    /// An experiment that failed before its thread started (e.g. it could not be restored).
     /// An experiment that could not be restored: `damaged` (one of its files is not what was
     /// written) or `failed`.
     pub fn experiment_failed_to_open(&self, damaged: bool) {

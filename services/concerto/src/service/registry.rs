@@ -45,6 +45,10 @@ pub enum RegistryError {
     Invalid(#[from] SpecError),
     #[error("experiment `{0}` exists with another spec")]
     Exists(String),
+    #[error(
+        "the learner holds {0} experiments, its --max-experiments; no more can be created (delete an experiment's directory, or run another learner)"
+    )]
+    Full(usize),
     #[error("{0}")]
     Unavailable(String),
     #[error("{0}")]
@@ -65,6 +69,7 @@ impl From<RegistryError> for Status {
                 Status::failed_precondition(m)
             }
             RegistryError::Exists(_) => Status::already_exists(m),
+            RegistryError::Full(_) => Status::resource_exhausted(m),
             RegistryError::Internal(_) => Status::internal(m),
         }
     }
@@ -77,9 +82,10 @@ pub fn identity_status(e: &IdentityError) -> Status {
         IdentityError::BadName(_) => Status::invalid_argument(m),
         IdentityError::TooManyNames | IdentityError::TooManyLeases => Status::resource_exhausted(m),
         IdentityError::Held { .. } => Status::already_exists(m),
-        IdentityError::IdOfName { .. } | IdentityError::LeaseLost { .. } => {
-            Status::failed_precondition(m)
-        }
+        IdentityError::IdOfName { .. }
+        | IdentityError::LeaseLost { .. }
+        | IdentityError::NotIssued { .. }
+        | IdentityError::HeldWithoutLease { .. } => Status::failed_precondition(m),
         IdentityError::Io(_) => Status::unavailable(m),
     }
 }
@@ -337,6 +343,10 @@ impl Registry {
             }
             Some(_) => return Err(RegistryError::Exists(id)),
             None => {}
+        }
+        let held = self.entries.read().unwrap_or_else(|e| e.into_inner()).len();
+        if held >= self.opts.max_experiments {
+            return Err(RegistryError::Full(self.opts.max_experiments));
         }
         let dir = core::experiment_dir(&self.data, &id);
         if dir.exists() {

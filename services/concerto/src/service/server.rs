@@ -71,14 +71,19 @@ pub struct LearnerArgs {
     /// HTTP/2 MAX_CONCURRENT_STREAMS of every connection.
     #[arg(long, default_value_t = 64)]
     pub max_streams_per_connection: u32,
-    /// A worker's lease on its id lasts this long after its last unary push or registration (an
-    /// open push stream holds it for as long as it is open); meanwhile another process
-    /// registering that id is refused.
+    /// A worker's lease on its id lasts this long after its last stored unary push (an open push
+    /// stream holds it for as long as it is open; a registration alone holds nothing); meanwhile
+    /// another process registering that id is refused. Also how long a name that never
+    /// delivered a batch is kept when the names table is full.
     #[arg(long, default_value_t = 30)]
     pub lease_secs: u64,
     /// Learner-wide MiB of request messages being received and decoded at once.
     #[arg(long, default_value_t = 256)]
     pub decode_budget_mib: usize,
+    /// Experiments this learner holds at most (failed and damaged ones included); a create beyond
+    /// it is RESOURCE_EXHAUSTED. Each running experiment costs a thread and its replay ring.
+    #[arg(long, default_value_t = 256)]
+    pub max_experiments: usize,
     /// Largest replay ring one experiment may ask for, MiB.
     #[arg(long, default_value_t = 2048)]
     pub max_replay_mib: u64,
@@ -133,7 +138,12 @@ pub async fn serve(
         fsync: a.fsync,
         panic_experiment: std::env::var("CONCERTO_FAULT_PANIC_EXPERIMENT").ok(),
         lease_ttl: Duration::from_secs(a.lease_secs),
+        max_experiments: a.max_experiments,
     };
+    metrics
+        .bounds
+        .with_label_values(&["max_experiments"])
+        .set(i64::try_from(a.max_experiments).unwrap_or(i64::MAX));
     let limits = Limits {
         max_replay_bytes: a.max_replay_mib.saturating_mul(1 << 20),
         ..Limits::default()

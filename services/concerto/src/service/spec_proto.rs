@@ -99,6 +99,17 @@ pub fn to_proto(s: &RunSpec) -> v1::ExperimentSpec {
     }
 }
 
+/// The spec as `ListExperiments` shows it: without its TOML texts, so that a list stays small
+/// whatever the experiments hold (`GetExperiment` has the resolved configuration).
+pub fn row_proto(s: &RunSpec) -> v1::ExperimentSpec {
+    v1::ExperimentSpec {
+        config_toml: String::new(),
+        plant_toml: String::new(),
+        realism_toml: String::new(),
+        ..to_proto(s)
+    }
+}
+
 /// [`HostContract`](concerto_experiment::HostContract) → `RegisterResponse.observation`.
 pub fn observation_proto(h: &concerto_experiment::HostContract) -> v1::ObservationSpec {
     let sup = h.supervisor.as_ref();
