@@ -24,14 +24,18 @@ fn list(url: &str) -> anyhow::Result<Vec<Value>> {
     Ok(serde_json::from_str(&out)?)
 }
 
-/// The experiment list once the learner serves (it restores first).
+/// The experiment list once the learner has restored every experiment (until then, some rows
+/// say `restoring`).
 fn list_retry(url: &str) -> anyhow::Result<Vec<Value>> {
     let t = Instant::now();
     loop {
         match list(url) {
-            Ok(v) => return Ok(v),
+            Ok(v) if v.iter().all(|r| r["state"] != "restoring") => return Ok(v),
+            Ok(v) if t.elapsed() > Duration::from_secs(60) => {
+                anyhow::bail!("still restoring: {v:?}")
+            }
             Err(e) if t.elapsed() > Duration::from_secs(60) => return Err(e),
-            Err(_) => std::thread::sleep(Duration::from_millis(200)),
+            _ => std::thread::sleep(Duration::from_millis(200)),
         }
     }
 }
@@ -438,5 +442,53 @@ fn generated_ids_never_repeat_across_a_restart() -> anyhow::Result<()> {
     assert!(![&a, &b, &c].contains(&&d), "{d}");
     assert_eq!(list(&learner.url)?.len(), 4);
     learner.proc.kill9();
+    Ok(())
+}
+
+#[test]
+fn an_experiment_serves_while_another_still_replays_its_log() -> anyhow::Result<()> {
+    let _g = serial();
+    let dir = scratch("slow-restore");
+    let data = dir.join("data");
+    let (port, mport) = (free_port(), free_port());
+    let mut learner = start_learner(&data, port, mport, 3600.0, &dir.join("l1.log"))?;
+    // `slow` owes many updates per transition on wide critics: replaying its log takes a while.
+    let slow_cfg = dir.join("slow.toml");
+    std::fs::write(
+        &slow_cfg,
+        "[sac]\nlearning_starts = 64\nupdates_per_transition = 6.0\nbatch_size = 256\ncritic_hidden = [256, 256]\nreplay_capacity = 100000\n",
+    )?;
+    create_experiment(&learner.url, "slow", &slow_cfg, 1)?;
+    create_experiment(&learner.url, "fast", &small_config(&dir), 2)?;
+    let mut w = spawn(
+        "worker",
+        &worker_args(&learner.url, "slow", 0, 1200, &dir),
+        &dir.join("w.log"),
+    )?;
+    assert!(w.wait(Duration::from_secs(300))?, "the worker finished");
+    let before = status(&learner.url, "slow")?;
+    learner.proc.kill9();
+    let learner = start_learner(&data, port, mport, 3600.0, &dir.join("l2.log"))?;
+    let t = Instant::now();
+    let fast = status_retry(&learner.url, "fast", Duration::from_secs(60))?;
+    let fast_after = t.elapsed();
+    let slow_then = status(&learner.url, "slow");
+    let slow = status_retry(&learner.url, "slow", Duration::from_secs(300))?;
+    let slow_after = t.elapsed();
+    println!(
+        "fast served after {fast_after:?}, slow after {slow_after:?} ({} updates replayed)",
+        u(&slow, "updates")
+    );
+    assert_eq!(fast["experiment_id"], "fast");
+    let e = slow_then
+        .expect_err("slow still restoring when fast serves")
+        .to_string();
+    assert!(e.contains("being restored"), "{e}");
+    assert_eq!(
+        u(&slow, "transitions_accepted"),
+        u(&before, "transitions_accepted")
+    );
+    assert_eq!(u(&slow, "updates"), u(&before, "updates"));
+    drop(learner);
     Ok(())
 }

@@ -135,6 +135,13 @@ impl ExperimentService for Experiments {
                     reason,
                     ..Default::default()
                 },
+                Row::Restoring(id) => v1::ExperimentRow {
+                    experiment_id: id,
+                    state: "restoring".into(),
+                    best_avg_reward: f64::NAN,
+                    pid_1000hz_cost: f64::NAN,
+                    ..Default::default()
+                },
             })
             .collect();
         Ok(Response::new(v1::ListExperimentsResponse {
@@ -149,10 +156,11 @@ impl ExperimentService for Experiments {
         _r: Request<v1::AssignWorkerRequest>,
     ) -> Result<Response<v1::AssignWorkerResponse>, Status> {
         let chosen = self.0.assign()?;
+        let rows = self.0.rows()?;
+        // An experiment still being restored may have work left: the farm is not finished.
         let farm_finished = chosen.is_none()
-            && self
-                .0
-                .rows()?
+            && !rows.iter().any(|r| matches!(r, Row::Restoring(_)))
+            && rows
                 .iter()
                 .any(|r| matches!(r, Row::Live(e) if e.status().finished));
         Ok(Response::new(v1::AssignWorkerResponse {

@@ -8,7 +8,7 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, RwLock};
+use std::sync::{Arc, Mutex, RwLock};
 
 use concerto_experiment::{Limits, RunSpec, SessionError, SpecError, truncate};
 use thiserror::Error;
@@ -25,8 +25,12 @@ pub const MAX_ID: usize = 128;
 
 #[derive(Debug, Error)]
 pub enum RegistryError {
-    #[error("the learner is restoring its checkpoints; retry shortly")]
+    #[error("the learner is listing its experiments; retry shortly")]
     NotReady,
+    #[error(
+        "experiment `{0}` is being restored (its checkpoint loaded and its log replayed); retry shortly"
+    )]
+    Restoring(String),
     #[error("experiment_id is empty")]
     EmptyId,
     #[error("experiment_id is {0} bytes; at most {MAX_ID} of [A-Za-z0-9_-] are accepted")]
@@ -59,7 +63,9 @@ impl From<RegistryError> for Status {
     fn from(e: RegistryError) -> Status {
         let m = e.to_string();
         match e {
-            RegistryError::NotReady | RegistryError::Unavailable(_) => Status::unavailable(m),
+            RegistryError::NotReady
+            | RegistryError::Restoring(_)
+            | RegistryError::Unavailable(_) => Status::unavailable(m),
             RegistryError::EmptyId
             | RegistryError::IdTooLong(_)
             | RegistryError::IdCharacter(_)
@@ -119,6 +125,8 @@ pub fn check_id(id: &str) -> Result<(), RegistryError> {
 /// One experiment as [`Registry::rows`] lists it.
 pub enum Row {
     Live(Arc<Experiment>),
+    /// Found at start, its checkpoint and log not restored yet.
+    Restoring(String),
     Failed {
         id: String,
         spec: Option<Box<RunSpec>>,
@@ -132,7 +140,7 @@ impl Row {
     pub fn id(&self) -> &str {
         match self {
             Row::Live(e) => &e.id,
-            Row::Failed { id, .. } => id,
+            Row::Failed { id, .. } | Row::Restoring(id) => id,
         }
     }
 }
@@ -140,6 +148,8 @@ impl Row {
 #[derive(Clone)]
 enum Entry {
     Running(Arc<Experiment>),
+    /// Found at start; its restore is under way (each experiment serves once its own is done).
+    Restoring,
     Failed {
         /// Boxed: a spec is large beside an `Arc`, and failed entries are rare.
         spec: Option<Box<RunSpec>>,
@@ -215,6 +225,7 @@ impl Registry {
         check_id(id)?;
         match self.entry(id) {
             None => Err(RegistryError::NotFound(id.to_string())),
+            Some(Entry::Restoring) => Err(RegistryError::Restoring(id.to_string())),
             Some(Entry::Failed {
                 reason,
                 damaged: true,
@@ -269,6 +280,7 @@ impl Registry {
                         damaged: false,
                     },
                 },
+                Entry::Restoring => Row::Restoring(id.clone()),
                 Entry::Failed {
                     spec,
                     reason,
@@ -341,6 +353,7 @@ impl Registry {
             Some(Entry::Failed { spec: Some(s), .. }) if *s == spec => {
                 return Err(self.get(&id).err().unwrap_or(RegistryError::Exists(id)));
             }
+            Some(Entry::Restoring) => return Err(RegistryError::Restoring(id)),
             Some(_) => return Err(RegistryError::Exists(id)),
             None => {}
         }
@@ -398,14 +411,17 @@ impl Registry {
         }
     }
 
-    /// Open every experiment under DATA/experiments. One that cannot be restored is kept as failed
-    /// (logged, counted, answered FAILED_PRECONDITION); it never stops the others.
-    pub fn restore_all(&self) -> anyhow::Result<()> {
+    /// List every experiment under DATA/experiments (each is then `Restoring`; leftovers of a
+    /// creation that did not finish are deleted) and return what [`Registry::restore_each`] has
+    /// to open. The caller marks the registry ready in between, so that each experiment serves as
+    /// soon as its own restore is done, whatever the others' logs hold.
+    pub fn list_for_restore(&self) -> anyhow::Result<Vec<(String, PathBuf)>> {
         let root = self.data.join("experiments");
         if !root.exists() {
-            return Ok(());
+            return Ok(Vec::new());
         }
         let mut highest = 0;
+        let mut work = Vec::new();
         for e in std::fs::read_dir(&root)? {
             let dir = e?.path();
             let Some(id) = dir.file_name().and_then(|n| n.to_str()).map(str::to_string) else {
@@ -422,32 +438,57 @@ impl Registry {
                 continue;
             }
             highest = highest.max(generated_suffix(&id).unwrap_or(0));
-            let (spec, r) = self.restore_one(&id, &dir);
-            match r {
-                Ok(exp) => self.insert(id, Entry::Running(exp)),
-                Err(e) => {
-                    let damaged = e.chain().any(|c| damage_in(c).is_some());
-                    // Reasons go to clients: paths are shown relative to the data directory.
-                    let reason = truncate(&format!("{e:#}"), 512)
-                        .replace(&*self.data.to_string_lossy(), "DATA");
-                    let state = if damaged { "damaged" } else { "failed" };
-                    tracing::error!(experiment = %id, state, "cannot restore: {reason}");
-                    eprintln!("learner: experiment `{id}` cannot be restored ({state}): {reason}");
-                    self.metrics.experiment_failed_to_open(damaged);
-                    self.insert(
-                        id,
-                        Entry::Failed {
-                            spec: spec.map(Box::new),
-                            reason,
-                            damaged,
-                        },
-                    );
-                }
-            }
+            self.insert(id.clone(), Entry::Restoring);
+            work.push((id, dir));
         }
         self.next_id.fetch_max(highest + 1, Ordering::Relaxed);
         sync_dir(&root)?;
-        Ok(())
+        work.sort();
+        Ok(work)
+    }
+
+    /// Open the listed experiments, as many at once as there are cores. One that cannot be
+    /// restored is kept as failed or damaged (logged, counted, answered FAILED_PRECONDITION); it
+    /// never stops the others.
+    pub fn restore_each(&self, work: Vec<(String, PathBuf)>) {
+        let queue = Mutex::new(work.into_iter());
+        let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+        std::thread::scope(|s| {
+            for _ in 0..threads {
+                s.spawn(|| {
+                    loop {
+                        let next = queue.lock().unwrap_or_else(|e| e.into_inner()).next();
+                        let Some((id, dir)) = next else { return };
+                        self.restore_into_place(id, &dir);
+                    }
+                });
+            }
+        });
+    }
+
+    fn restore_into_place(&self, id: String, dir: &Path) {
+        let (spec, r) = self.restore_one(&id, dir);
+        match r {
+            Ok(exp) => self.insert(id, Entry::Running(exp)),
+            Err(e) => {
+                let damaged = e.chain().any(|c| damage_in(c).is_some());
+                // Reasons go to clients: paths are shown relative to the data directory.
+                let reason =
+                    truncate(&format!("{e:#}"), 512).replace(&*self.data.to_string_lossy(), "DATA");
+                let state = if damaged { "damaged" } else { "failed" };
+                tracing::error!(experiment = %id, state, "cannot restore: {reason}");
+                eprintln!("learner: experiment `{id}` cannot be restored ({state}): {reason}");
+                self.metrics.experiment_failed_to_open(damaged);
+                self.insert(
+                    id,
+                    Entry::Failed {
+                        spec: spec.map(Box::new),
+                        reason,
+                        damaged,
+                    },
+                );
+            }
+        }
     }
 
     fn restore_one(

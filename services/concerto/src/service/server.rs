@@ -212,10 +212,13 @@ pub async fn serve(
         },
     ));
 
-    // Restore while answering NOT_SERVING.
+    // Restore each experiment; each answers as soon as its own restore is done (until then
+    // UNAVAILABLE), and health says SERVING once all are.
     let r2 = registry.clone();
-    tokio::task::spawn_blocking(move || r2.restore_all()).await??;
+    let work = tokio::task::spawn_blocking(move || r2.list_for_restore()).await??;
     registry.set_ready();
+    let r2 = registry.clone();
+    tokio::task::spawn_blocking(move || r2.restore_each(work)).await?;
     for name in [
         "",
         "concerto.v1.ExperimentService",
