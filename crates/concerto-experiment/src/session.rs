@@ -150,6 +150,9 @@ pub struct Session {
     learner: Learner,
     ledger: Ledger,
     reports: BTreeMap<u32, WorkerReport>,
+    /// The sum of the reports' env steps, kept as they change (u128: no sum of u64 claims
+    /// overflows it), so a batch costs the same whatever the number of workers.
+    env_total: u128,
     failed: Option<String>,
 }
 
@@ -172,11 +175,13 @@ impl Session {
 
     /// A session around a restored learner and its bookkeeping.
     pub fn from_parts(run: ResolvedRun, learner: Learner, book: SessionBook) -> Session {
+        let env_total = book.reports.values().map(|r| u128::from(r.env_steps)).sum();
         Session {
             run,
             learner,
             ledger: book.ledger,
             reports: book.reports,
+            env_total,
             failed: None,
         }
     }
@@ -207,9 +212,15 @@ impl Session {
     /// Env steps summed over the workers' latest reports (each bench counts its own), saturating:
     /// no claim wraps the sum.
     pub fn env_steps(&self) -> u64 {
-        self.reports
-            .values()
-            .fold(0u64, |a, r| a.saturating_add(r.env_steps))
+        u64::try_from(self.env_total).unwrap_or(u64::MAX)
+    }
+
+    /// Replace `worker`'s report, keeping the env-step sum.
+    fn set_report(&mut self, worker: u32, r: WorkerReport) {
+        self.env_total += u128::from(r.env_steps);
+        if let Some(old) = self.reports.insert(worker, r) {
+            self.env_total -= u128::from(old.env_steps);
+        }
     }
 
     /// Whether the run has reached its `max_env_steps`.
@@ -345,7 +356,7 @@ impl Session {
         self.ledger.record(b.worker, b.sequence, n);
         let mut report = b.report.clone();
         report.env_steps = report.env_steps.min(self.step_claim_bound(b.worker, n));
-        self.reports.insert(b.worker, report);
+        self.set_report(b.worker, report);
         Ok(Taken::Stored {
             worker: b.worker,
             sequence: b.sequence,
@@ -381,7 +392,29 @@ impl Session {
 
     /// A bench's latest report without a batch (its steps after its last transition).
     pub fn report(&mut self, worker: u32, r: WorkerReport) {
-        self.reports.insert(worker, r);
+        self.set_report(worker, r);
+    }
+
+    /// Bring `s` (a [`Session::status`] taken earlier) up to date after a batch of `worker`
+    /// only: the counters, and that worker's ledger entry and report. Costs the same whatever
+    /// the number of workers; `s.aggregate` is left as it was (recompute it from `s.reports`
+    /// when it is read: [`Aggregate::of`]).
+    pub fn update_status(&self, s: &mut SessionStatus, worker: u32) {
+        let sac = self.learner.sac();
+        s.updates = sac.num_updates();
+        s.skipped_updates = sac.num_skipped();
+        s.policy_version = self.learner.version();
+        s.replay_size = sac.replay().len() as u64;
+        s.accepted = self.learner.accepted();
+        s.env_steps = self.env_steps();
+        s.finished = self.finished();
+        s.pace = self.learner.pace_stats();
+        if let Some(e) = self.ledger.workers.get(&worker) {
+            s.ledger.workers.insert(worker, e.clone());
+        }
+        if let Some(r) = self.reports.get(&worker) {
+            s.reports.insert(worker, r.clone());
+        }
     }
 
     pub fn status(&self) -> SessionStatus {
@@ -496,6 +529,20 @@ mod tests {
         // An honest claim is taken as it is.
         push(&mut s, 1, 1, 100, 32);
         assert_eq!(s.env_steps(), bound + 100);
+    }
+
+    #[test]
+    fn a_status_updated_per_batch_equals_a_fresh_one() {
+        let mut s = session(None);
+        let mut snap = s.status();
+        for (w, seq) in [(0, 1), (1, 1), (0, 2), (5, 1), (1, 2)] {
+            push(&mut s, w, seq, seq * 70, 32);
+            s.update_status(&mut snap, w);
+        }
+        let mut fresh = s.status();
+        fresh.aggregate = snap.aggregate.clone();
+        assert_eq!(snap, fresh);
+        assert_eq!(Aggregate::of(snap.reports.values()), s.status().aggregate);
     }
 
     #[test]

@@ -47,8 +47,9 @@ pub enum Cmd {
     ),
     /// Wake the thread for a due checkpoint (the flag, not the message, is what makes it happen).
     Checkpoint,
-    /// `--fsync interval`: force what the log holds to the disk.
-    Sync,
+    /// Once a second: `--fsync interval` forces what the log holds to the disk, and a status
+    /// left partly refreshed by the last batches is refreshed whole.
+    Tick,
     Shutdown(oneshot::Sender<Result<()>>),
 }
 
@@ -123,11 +124,16 @@ impl Experiment {
         f64::from_bits(self.updates_per_second.load(Ordering::Relaxed))
     }
 
+    /// The status as of the last acknowledged batch (its aggregate over the benches' reports
+    /// computed now: the experiment thread keeps the reports, not their aggregate, current).
     pub fn status(&self) -> SessionStatus {
-        self.snapshot
+        let mut s = self
+            .snapshot
             .lock()
             .unwrap_or_else(|e| e.into_inner())
-            .clone()
+            .clone();
+        s.aggregate = concerto_experiment::Aggregate::of(s.reports.values());
+        s
     }
 }
 
@@ -278,6 +284,8 @@ struct Core {
     /// `[learner] pace = "realtime"`.
     realtime: bool,
     last_refresh: Instant,
+    /// Metrics and rates lag the snapshot (batches came within [`REFRESH_EVERY`] of a refresh).
+    stale: bool,
     /// (start of the current window, updates then) of the updates/s estimate.
     rate_from: (Instant, u64),
     /// Updates/s over the last window, as f64 bits (read by `GetExperiment`).
@@ -350,8 +358,22 @@ impl Core {
         }
     }
 
+    /// After a batch of `worker`: that worker's entries and the counters in the snapshot (the
+    /// same cost whatever the number of workers), and a whole [`Core::refresh`] (metrics,
+    /// rates) at most every [`REFRESH_EVERY`].
+    fn refresh_after(&mut self, worker: u32) {
+        if self.last_refresh.elapsed() >= REFRESH_EVERY {
+            self.refresh();
+            return;
+        }
+        let mut snap = self.snapshot.lock().unwrap_or_else(|e| e.into_inner());
+        self.session.update_status(&mut snap, worker);
+        self.stale = true;
+    }
+
     fn refresh(&mut self) {
         self.last_refresh = Instant::now();
+        self.stale = false;
         let (from, then) = self.rate_from;
         let updates = self.session.learner().sac().num_updates();
         let dt = from.elapsed();
@@ -450,13 +472,16 @@ impl Core {
                     // the experiment's summary written.
                     self.finish_logged();
                 }
-                self.refresh();
+                self.refresh_after(b.worker_id);
                 let _ = reply.send(r);
             }
             Cmd::Checkpoint => {}
-            Cmd::Sync => {
+            Cmd::Tick => {
                 if let Err(e) = self.wal.sync_pending() {
                     tracing::error!(experiment = %self.id, "write-ahead log fsync failed: {e}");
+                }
+                if self.stale {
+                    self.refresh();
                 }
             }
             Cmd::Shutdown(reply) => {
@@ -681,6 +706,7 @@ fn open(
         final_written: dir.join("summary.json").exists(),
         realtime: cfg.learner.pace == concerto_learner::Pace::Realtime,
         last_refresh: Instant::now(),
+        stale: false,
         rate_from: (Instant::now(), updates_at_open),
         updates_per_second: Arc::new(AtomicU64::new(0)),
     };

@@ -26,6 +26,10 @@ pub struct IngestBench {
     /// Transitions per batch.
     #[arg(long, default_value_t = 1024)]
     pub batch: usize,
+    /// Distinct worker ids the batches carry, spread over the local workers' streams (each
+    /// stream cycles through its share); default: one per local worker.
+    #[arg(long)]
+    pub worker_ids: Option<u32>,
     /// Also measure without the write-ahead log.
     #[arg(long)]
     pub no_wal: bool,
@@ -122,11 +126,15 @@ async fn bench(a: IngestBench) -> Result<()> {
     let od = reg.obs_dim as usize;
     let n = a.batch;
     let accepted = Arc::new(AtomicU64::new(0));
+    let batches = Arc::new(AtomicU64::new(0));
+    let ids_per_stream = (a.worker_ids.unwrap_or(a.workers) / a.workers.max(1)).max(1);
+    let streams = a.workers;
     let mut tasks = Vec::new();
     let deadline = Instant::now() + Duration::from_secs_f64(1.0 + a.seconds);
     for w in 0..a.workers {
         let ch = ep.connect().await.context("connect")?;
         let accepted = accepted.clone();
+        let batches = batches.clone();
         let id = id.clone();
         tasks.push(tokio::spawn(async move {
             let template = v1::TransitionBatch {
@@ -148,14 +156,19 @@ async fn bench(a: IngestBench) -> Result<()> {
             let (tx, rx) = tokio::sync::mpsc::channel(8);
             let mut client = LearnerServiceClient::new(ch).max_encoding_message_size(64 << 20);
             let feeder = tokio::spawn(async move {
+                // Round r sends sequence r + 1 for each of this stream's worker ids.
                 let mut seq = 1;
-                while Instant::now() < deadline {
-                    let mut b = template.clone();
-                    b.sequence = seq;
-                    seq += 1;
-                    if tx.send(b).await.is_err() {
-                        break;
+                'rounds: while Instant::now() < deadline {
+                    for k in 0..ids_per_stream {
+                        let mut b = template.clone();
+                        b.worker_id = w + k * streams;
+                        b.sequence = seq;
+                        b.env_steps = seq * n as u64 * 2;
+                        if tx.send(b).await.is_err() {
+                            break 'rounds;
+                        }
                     }
+                    seq += 1;
                 }
             });
             let mut acks = client
@@ -164,16 +177,27 @@ async fn bench(a: IngestBench) -> Result<()> {
                 .into_inner();
             while let Some(ack) = acks.message().await? {
                 accepted.fetch_add(u64::from(ack.accepted), Ordering::Relaxed);
+                batches.fetch_add(1, Ordering::Relaxed);
             }
             let _ = feeder.await;
             Ok::<(), anyhow::Error>(())
         }));
     }
     tokio::time::sleep(Duration::from_secs(1)).await;
-    let (t0, a0) = (Instant::now(), accepted.load(Ordering::Relaxed));
+    let (t0, a0, b0) = (
+        Instant::now(),
+        accepted.load(Ordering::Relaxed),
+        batches.load(Ordering::Relaxed),
+    );
     tokio::time::sleep(Duration::from_secs_f64(a.seconds)).await;
-    let (dt, a1) = (t0.elapsed().as_secs_f64(), accepted.load(Ordering::Relaxed));
+    let (dt, a1, b1) = (
+        t0.elapsed().as_secs_f64(),
+        accepted.load(Ordering::Relaxed),
+        batches.load(Ordering::Relaxed),
+    );
     let tps = (a1 - a0) as f64 / dt;
+    let bps = (b1 - b0) as f64 / dt;
+    let ids = ids_per_stream * streams;
     for t in tasks {
         let _ = t.await;
     }
@@ -184,11 +208,11 @@ async fn bench(a: IngestBench) -> Result<()> {
         let fsync = a.fsync.to_string();
         println!(
             "{}",
-            serde_json::json!({ "transitions_per_second": tps, "wal": !a.no_wal, "fsync": fsync })
+            serde_json::json!({ "transitions_per_second": tps, "batches_per_second": bps, "worker_ids": ids, "wal": !a.no_wal, "fsync": fsync })
         );
     } else {
         println!(
-            "ingest: {tps:.0} transitions/s from {} workers over loopback gRPC (batch {n}, {od} obs floats, write-ahead log {})",
+            "ingest: {tps:.0} transitions/s, {bps:.0} batches/s from {} workers over loopback gRPC ({ids} worker ids, batch {n}, {od} obs floats, write-ahead log {})",
             a.workers,
             if a.no_wal {
                 "off".to_string()

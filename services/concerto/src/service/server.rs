@@ -249,17 +249,15 @@ pub async fn serve(
         }
     });
 
-    // `--fsync interval`: the log of every experiment forced to the disk once an interval.
+    // Once an fsync interval: `--fsync interval` forces every experiment's log to the disk, and
+    // statuses left partly refreshed by a burst of batches are refreshed whole.
     let r4 = registry.clone();
     let syncer = tokio::spawn(async move {
-        if r4.opts.fsync != Fsync::Interval || !r4.opts.wal {
-            return;
-        }
         let mut t = tokio::time::interval(Fsync::INTERVAL);
         loop {
             t.tick().await;
             for e in r4.running() {
-                let _ = e.tx.try_send(Cmd::Sync);
+                let _ = e.tx.try_send(Cmd::Tick);
             }
         }
     });
