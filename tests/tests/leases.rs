@@ -271,7 +271,14 @@ fn no_step_claim_wraps_the_sum_or_finishes_an_experiment_it_did_not_fly() -> Res
         let a = rt.block_on(push(&s, &batch(&s, w, 1, g.lease, 32, 1 << 63)))?;
         assert!(!a.finished, "{a:?}");
     }
+    // A batch labelled with a version the experiment never published: refused, nothing stored.
+    let mut b = batch(&s, 1, 2, g.lease, 32, 100);
+    b.policy_version = 999;
+    let r = rt.block_on(push(&s, &b));
+    assert_eq!(code(&r), Some(Code::InvalidArgument), "{r:?}");
+    assert!(r.unwrap_err().message().contains("never published"));
     let st = status(&rt, &s)?;
+    assert_eq!(st.transitions_accepted, 96);
     assert_eq!(
         st.env_steps,
         3 * bound,

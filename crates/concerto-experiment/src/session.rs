@@ -38,6 +38,10 @@ pub struct BatchIn<'a> {
     pub worker: u32,
     pub sequence: u64,
     pub policy_version: u64,
+    /// Re-ingested from the write-ahead log at a restore: it was checked against the learner
+    /// of its time when first taken (its policy version may be ahead of the restored learner,
+    /// which has not replayed up to it yet).
+    pub from_log: bool,
     pub flat: FlatBatch<'a>,
     pub report: &'a WorkerReport,
 }
@@ -345,6 +349,15 @@ impl Session {
                 "count is 0; a batch carries at least one transition",
             ));
         }
+        // Versions only grow and each is published before a worker can fly it: a batch from a
+        // later one was not flown by any policy of this experiment.
+        let latest = self.learner.version();
+        if b.policy_version > latest && !b.from_log {
+            return Err(reject(&format!(
+                "policy_version {} was never published (the latest is {latest})",
+                b.policy_version
+            )));
+        }
         b.flat
             .validate(self.learner.obs_dim(), 4)
             .map_err(|e| reject(&e.to_string()))?;
@@ -505,7 +518,8 @@ mod tests {
         let b = BatchIn {
             worker,
             sequence,
-            policy_version: 1,
+            policy_version: 0,
+            from_log: false,
             flat: FlatBatch {
                 count: n,
                 obs: &obs,
@@ -543,6 +557,32 @@ mod tests {
         fresh.aggregate = snap.aggregate.clone();
         assert_eq!(snap, fresh);
         assert_eq!(Aggregate::of(snap.reports.values()), s.status().aggregate);
+    }
+
+    #[test]
+    fn a_batch_of_a_version_never_published_is_refused() {
+        let mut s = session(None);
+        let od = s.learner().obs_dim();
+        let (obs, act, rew, done) = (vec![0.1f32; od], vec![0.0f32; 4], vec![0.0f32], vec![false]);
+        let report = WorkerReport::default();
+        let b = BatchIn {
+            worker: 0,
+            sequence: 1,
+            policy_version: 999,
+            from_log: false,
+            flat: FlatBatch {
+                count: 1,
+                obs: &obs,
+                action: &act,
+                reward: &rew,
+                next_obs: &obs,
+                done: &done,
+            },
+            report: &report,
+        };
+        let e = s.step(&b, &mut NoFx).unwrap_err();
+        assert!(e.to_string().contains("never published"), "{e}");
+        assert_eq!(s.learner().accepted(), 0, "nothing stored");
     }
 
     #[test]

@@ -307,6 +307,7 @@ impl Core {
             worker: b.worker_id,
             sequence: b.sequence,
             policy_version: b.policy_version,
+            from_log: replaying,
             flat,
             report: &report,
         };

@@ -238,6 +238,7 @@ impl Embedded {
             worker: id,
             sequence: b.sequence,
             policy_version: t.policy_version,
+            from_log: false,
             flat: FlatBatch {
                 count: 1,
                 obs: &t.obs,
