@@ -503,7 +503,13 @@ mod tests {
         Session::new(run, &concerto_sac::cpu_device()).unwrap()
     }
 
-    fn push(s: &mut Session, worker: u32, sequence: u64, env_steps: u64, n: usize) -> Ack {
+    /// A batch of `n` transitions of `worker`, flown by policy `version`, claiming `env_steps`.
+    fn offer(
+        s: &mut Session,
+        (worker, sequence, version): (u32, u64, u64),
+        env_steps: u64,
+        n: usize,
+    ) -> Result<Ack, SessionError> {
         let od = s.learner().obs_dim();
         let (obs, act, rew, done) = (
             vec![0.1f32; n * od],
@@ -518,7 +524,7 @@ mod tests {
         let b = BatchIn {
             worker,
             sequence,
-            policy_version: 0,
+            policy_version: version,
             from_log: false,
             flat: FlatBatch {
                 count: n,
@@ -530,7 +536,11 @@ mod tests {
             },
             report: &report,
         };
-        s.step(&b, &mut NoFx).unwrap()
+        s.step(&b, &mut NoFx)
+    }
+
+    fn push(s: &mut Session, worker: u32, sequence: u64, env_steps: u64, n: usize) -> Ack {
+        offer(s, (worker, sequence, 0), env_steps, n).unwrap()
     }
 
     #[test]
@@ -562,25 +572,7 @@ mod tests {
     #[test]
     fn a_batch_of_a_version_never_published_is_refused() {
         let mut s = session(None);
-        let od = s.learner().obs_dim();
-        let (obs, act, rew, done) = (vec![0.1f32; od], vec![0.0f32; 4], vec![0.0f32], vec![false]);
-        let report = WorkerReport::default();
-        let b = BatchIn {
-            worker: 0,
-            sequence: 1,
-            policy_version: 999,
-            from_log: false,
-            flat: FlatBatch {
-                count: 1,
-                obs: &obs,
-                action: &act,
-                reward: &rew,
-                next_obs: &obs,
-                done: &done,
-            },
-            report: &report,
-        };
-        let e = s.step(&b, &mut NoFx).unwrap_err();
+        let e = offer(&mut s, (0, 1, 999), 2, 1).unwrap_err();
         assert!(e.to_string().contains("never published"), "{e}");
         assert_eq!(s.learner().accepted(), 0, "nothing stored");
     }
