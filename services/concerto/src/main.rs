@@ -55,6 +55,28 @@ enum Command {
     Experiment(service::experiment::ExperimentCommand),
 }
 
+impl Command {
+    /// Commands whose output is read by other tools (`| head`, `| jq`): a reader that goes away
+    /// ends them as it ends `cat`. The long-running roles keep Rust's default (a write error).
+    fn prints_for_a_pipe(&self) -> bool {
+        !matches!(
+            self,
+            Command::Learner(_) | Command::Worker(_) | Command::Train(_)
+        )
+    }
+}
+
+/// Restore SIGPIPE's default action (Rust ignores it, so `println!` to a closed pipe panics):
+/// the process ends silently with the signal, like the Unix tools. Sockets are unaffected
+/// (the standard library sends with MSG_NOSIGNAL).
+fn end_quietly_on_a_closed_pipe() {
+    #[cfg(unix)]
+    // SAFETY: called once at start, before any thread is spawned; SIG_DFL is a valid handler.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -66,6 +88,9 @@ fn main() -> ExitCode {
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     let cli = Cli::parse();
+    if cli.command.prints_for_a_pipe() {
+        end_quietly_on_a_closed_pipe();
+    }
     let result = match cli.command {
         Command::Simulate(a) => simulate::run(a),
         Command::Baseline(a) => baseline::run(a),
