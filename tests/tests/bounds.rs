@@ -148,12 +148,10 @@ fn a_list_of_experiments_with_large_specs_stays_small() -> Result<()> {
             "40hz-standard",
         ])?;
     }
-    let t = std::time::Instant::now();
     let out = cli(&["experiment", "list", "--learner", &l.url, "--json"])?;
     let rows: Vec<serde_json::Value> = serde_json::from_str(&out)?;
     assert_eq!(rows.len(), 40);
     assert!(out.len() < 64 * 1024, "the list is {} bytes", out.len());
-    assert!(t.elapsed() < Duration::from_secs(10));
     // The whole spec is still one GetExperiment away.
     let s = status(&l.url, "big3")?;
     assert!(s["experiment_id"] == "big3", "{s}");

@@ -413,15 +413,7 @@ impl Session {
     /// the number of workers; `s.aggregate` is left as it was (recompute it from `s.reports`
     /// when it is read: [`Aggregate::of`]).
     pub fn update_status(&self, s: &mut SessionStatus, worker: u32) {
-        let sac = self.learner.sac();
-        s.updates = sac.num_updates();
-        s.skipped_updates = sac.num_skipped();
-        s.policy_version = self.learner.version();
-        s.replay_size = sac.replay().len() as u64;
-        s.accepted = self.learner.accepted();
-        s.env_steps = self.env_steps();
-        s.finished = self.finished();
-        s.pace = self.learner.pace_stats();
+        self.fill_counters(s);
         if let Some(e) = self.ledger.workers.get(&worker) {
             s.ledger.workers.insert(worker, e.clone());
         }
@@ -431,20 +423,27 @@ impl Session {
     }
 
     pub fn status(&self) -> SessionStatus {
-        let sac = self.learner.sac();
-        SessionStatus {
-            updates: sac.num_updates(),
-            skipped_updates: sac.num_skipped(),
-            policy_version: self.learner.version(),
-            replay_size: sac.replay().len() as u64,
-            accepted: self.learner.accepted(),
+        let mut s = SessionStatus {
             aggregate: Aggregate::of(self.reports.values()),
             ledger: self.ledger.clone(),
             reports: self.reports.clone(),
-            env_steps: self.env_steps(),
-            finished: self.finished(),
-            pace: self.learner.pace_stats(),
-        }
+            ..SessionStatus::default()
+        };
+        self.fill_counters(&mut s);
+        s
+    }
+
+    /// The counters of a status (everything but the ledger, the reports and their aggregate).
+    fn fill_counters(&self, s: &mut SessionStatus) {
+        let sac = self.learner.sac();
+        s.updates = sac.num_updates();
+        s.skipped_updates = sac.num_skipped();
+        s.policy_version = self.learner.version();
+        s.replay_size = sac.replay().len() as u64;
+        s.accepted = self.learner.accepted();
+        s.env_steps = self.env_steps();
+        s.finished = self.finished();
+        s.pace = self.learner.pace_stats();
     }
 
     /// SAC's current actor, scored from rest as the baselines are (`steps` steps; 4000 in

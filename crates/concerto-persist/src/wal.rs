@@ -78,14 +78,6 @@ pub struct SegmentEnd {
     pub torn: Option<Torn>,
 }
 
-/// Where a segment is damaged (the first bad record) and what was read before it.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct Damaged {
-    pub damage: Damage,
-    /// Whole records before the damage.
-    pub records: u64,
-}
-
 enum Step {
     Record(u64, Vec<u8>),
     End,
@@ -464,10 +456,6 @@ impl<D: Disk> Wal<D> {
             w.start(segment)?;
         }
         Ok(w)
-    }
-
-    pub fn fsync(&self) -> Fsync {
-        self.fsync
     }
 
     fn start(&mut self, segment: u64) -> Result<(), PersistError> {

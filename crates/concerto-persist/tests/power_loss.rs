@@ -186,7 +186,8 @@ fn with_fsync_never_a_power_cut_loses_acknowledged_records() {
     let lost = (0..50)
         .filter(|&seed| {
             let (acked, _, got) = run(Fsync::Never, seed);
-            // What survives is always a prefix of what was written, never damage.
+            // Without a single fsync not even the segment's directory entry survives the cut
+            // here (the worst a disk may do): what survives is at most a prefix, never damage.
             assert!(
                 acked.starts_with(&got) || got.len() == acked.len() + 1,
                 "seed {seed}"

@@ -62,6 +62,19 @@ fn bytes_to_f32s(b: &[u8]) -> Result<Vec<f32>, StoreError> {
     Ok((0..b.len() / 4).map(|_| r.get_f32_le()).collect())
 }
 
+impl StoreError {
+    /// Another process has the store open (sled locks its directory): not damage, and not to be
+    /// touched until that process is gone.
+    pub fn is_locked(&self) -> bool {
+        match self {
+            StoreError::Open { source, .. } | StoreError::Sled(source) => {
+                source.to_string().contains("could not acquire lock")
+            }
+            _ => false,
+        }
+    }
+}
+
 impl PolicyStore {
     /// Open (or create) the store in directory `path`.
     pub fn open(path: &Path) -> Result<Self, StoreError> {

@@ -438,10 +438,10 @@ impl Core {
             .and_then(|t| t.elapsed().ok())
             .map_or(0.0, |d| d.as_secs_f64());
         let summary = self.session.summary(wall)?;
-        write_json(&self.dir.join("config.json"), &self.session.run().config)?;
-        write_json(&self.dir.join("summary.json"), &summary)?;
+        json::write(&self.dir.join("config.json"), &self.session.run().config)?;
+        json::write(&self.dir.join("summary.json"), &summary)?;
         let lineage: Vec<serde_json::Value> = self.store.list()?;
-        write_json(&self.dir.join("lineage.json"), &lineage)?;
+        json::write(&self.dir.join("lineage.json"), &lineage)?;
         self.checkpoint()?;
         self.final_written = true;
         self.metrics.set_finished();
@@ -636,13 +636,19 @@ fn open(
     if restore && !policies.is_dir() {
         return Err(Damage::new(&policies, None, "the policy store is missing").into());
     }
-    let store = PolicyStore::open(&policies).map_err(|e| {
-        Damage::new(
-            &policies,
-            None,
-            format!("the policy store does not open: {e}"),
-        )
-    })?;
+    let store = match PolicyStore::open(&policies) {
+        Ok(s) => s,
+        // Another process (a second learner on this data directory) holds it: not damage.
+        Err(e) if e.is_locked() => return Err(e.into()),
+        Err(e) => {
+            return Err(Damage::new(
+                &policies,
+                None,
+                format!("the policy store does not open: {e}"),
+            )
+            .into());
+        }
+    };
     // The store keeps the spec the experiment was created with: an experiment.json that parses
     // but says something else was changed or damaged.
     if restore
@@ -804,9 +810,4 @@ fn replay_log(core: &mut Core, wal_dir: &Path, segs: &[u64]) -> Result<u64> {
         tracing::info!(experiment = %core.id, batches = replayed, "write-ahead log replayed");
     }
     Ok(replayed)
-}
-
-/// `value` as pretty JSON in `path`, whole or not at all.
-fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
-    Ok(json::write(path, value)?)
 }

@@ -130,7 +130,7 @@ pub fn run(a: RepairArgs) -> Result<()> {
     let store = if policies.is_dir() {
         match PolicyStore::open(&policies) {
             Ok(s) => Some(s),
-            Err(e) if e.to_string().contains("could not acquire lock") => bail!(
+            Err(e) if e.is_locked() => bail!(
                 "the policy store {} is in use: stop the learner before repairing its experiments",
                 policies.display()
             ),
