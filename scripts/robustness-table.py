@@ -16,7 +16,7 @@ worst are over the benches it survives, and the row says on how many. Evaluation
 wings' true angles too (`median_true_improvement_pct`) get a column with the same figures free of
 the sensor noise.
 
-A second table checks issue 14's bars per training kind and scoring, condition by condition: every
+A second table checks the robustness target (docs/robustness.md) per training kind and scoring, condition by condition: every
 seed's median and worst bench ≥ 90 %, ≤ 2 points lost on the nominal bench, 0 damage events.
 
 A randomised matrix run with NOMINAL=0 (scripts/robustness-matrix.sh) has no nominal runs of its own:

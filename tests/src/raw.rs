@@ -342,6 +342,23 @@ impl Raw {
         Ok((tx, r.into_inner()))
     }
 
+    /// A server-streaming call of one raw request message; its response stream.
+    pub async fn server_stream(
+        &self,
+        p: &'static str,
+        body: impl Into<Frame>,
+    ) -> Result<Streaming<Bytes>, Status> {
+        let mut g = self.grpc.clone();
+        g.ready()
+            .await
+            .map_err(|e| Status::unavailable(format!("test client: channel not ready: {e}")))?;
+        Ok(
+            g.server_streaming(tonic::Request::new(body.into()), path(p), RawCodec)
+                .await?
+                .into_inner(),
+        )
+    }
+
     pub async fn register(&self, id: &str, worker: u32) -> Result<msg::RegisterResponse, Status> {
         self.call(
             REGISTER,

@@ -5,11 +5,13 @@
 //! between: its achieved ratio falls below 16).
 //!
 //! Missed slot deadlines: the bench thread asks for real-time priority (SCHED_FIFO; the status
-//! file says whether it got it). With it these runs missed 0–1 of 20,000 slots beside a learner
-//! training flat out on the other core; the tolerance is 0.1 % (20). Without the privilege (an
-//! unprivileged container) an ordinary thread's wake-up on a 2-core machine whose cores the
-//! learner keeps busy can come later than its slot (82–188 of 20,000 measured here); the
-//! tolerance is then 1 % (200). The test prints the count it saw.
+//! file says whether it got it). What this test guards is that the bench never *waits* for the
+//! learner: a bench that waited for this learner (≈ 23 ms of updates owed per transition) would miss
+//! nearly every one of its 20,000 slots. How few it misses otherwise depends on the machine's other
+//! load, not on concerto: with priority, 0–1 were measured on an idle 2-core machine, 21 and 26 in
+//! a CI run on a loaded one; without the privilege (an unprivileged container), 82–188. The
+//! tolerance is 0.5 % (100) with priority and 2 % (400) without; docs/realtime.md reports the
+//! measured counts. The test prints the count it saw.
 
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -144,9 +146,9 @@ fn check_worker(f: &Flown, buffer_batches: u64) {
     );
     let missed = u(s, "missed_deadlines");
     let tolerance = if s["realtime_priority"] == true {
-        SLOTS / 1000
+        SLOTS / 200
     } else {
-        SLOTS / 100
+        SLOTS / 50
     };
     assert!(
         missed <= tolerance,

@@ -10,6 +10,22 @@ pub mod v1 {
     tonic::include_proto!("concerto.v1");
 }
 
+/// Servers of `grpc.health.v1` and `grpc.reflection.v1`/`v1alpha` that decode with
+/// [`codec::StrictCodec`]; their messages are tonic-health's and tonic-reflection's.
+#[cfg(feature = "standard-servers")]
+#[allow(clippy::all, clippy::pedantic)]
+pub mod standard {
+    pub mod health {
+        tonic::include_proto!("grpc.health.v1");
+    }
+    pub mod reflection_v1 {
+        tonic::include_proto!("grpc.reflection.v1");
+    }
+    pub mod reflection_v1alpha {
+        tonic::include_proto!("grpc.reflection.v1alpha");
+    }
+}
+
 /// The encoded `FileDescriptorSet` of the protocol (for server reflection).
 pub const FILE_DESCRIPTOR_SET: &[u8] =
     include_bytes!(concat!(env!("OUT_DIR"), "/concerto_descriptor.bin"));

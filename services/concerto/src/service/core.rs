@@ -465,6 +465,13 @@ impl Core {
     /// Handle one command; `false` ends the thread.
     fn handle(&mut self, cmd: Cmd) -> bool {
         match cmd {
+            Cmd::Ingest(_, permit, reply) if reply.is_closed() => {
+                // Its sender stopped waiting (deadline, cancel, the handler's own timeout):
+                // storing it now would acknowledge to no one a batch the sender will resend or
+                // count as failed.
+                drop(permit);
+                self.metrics.batches_abandoned.inc();
+            }
             Cmd::Ingest(b, permit, reply) => {
                 let r = self.ingest(&b, false);
                 drop(permit);

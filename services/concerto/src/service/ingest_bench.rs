@@ -40,6 +40,9 @@ pub struct IngestBench {
     /// default: the OS's temporary directory. Put it on the disk whose fsync you measure.
     #[arg(long)]
     pub data_parent: Option<std::path::PathBuf>,
+    /// The learner's `--stream-window-kib`.
+    #[arg(long, default_value_t = 64)]
+    pub stream_window_kib: u32,
     #[arg(long)]
     pub json: bool,
 }
@@ -75,6 +78,7 @@ async fn bench(a: IngestBench) -> Result<()> {
         keepalive_secs: 30,
         max_streams_per_connection: 64,
         lease_secs: 30,
+        stream_window_kib: a.stream_window_kib,
         decode_budget_mib: 256,
         max_replay_mib: 2048,
         max_experiments: 256,

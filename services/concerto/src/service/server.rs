@@ -28,6 +28,7 @@ use super::limits::{Budget, BudgetLayer, IdleIo};
 use super::metrics::{self, Metrics};
 use super::policy_service::Policies;
 use super::registry::Registry;
+use super::standard;
 
 #[derive(Args, Debug, Clone)]
 pub struct LearnerArgs {
@@ -77,6 +78,12 @@ pub struct LearnerArgs {
     /// delivered a batch is kept when the names table is full.
     #[arg(long, default_value_t = 30)]
     pub lease_secs: u64,
+    /// HTTP/2 flow-control window of one stream, KiB; a connection's window is this times
+    /// `--max-streams-per-connection`, so that streams waiting for the decode budget never hold
+    /// the window of the stream being received. Larger: faster single large pushes over links
+    /// with a long round trip, more bytes buffered per connection.
+    #[arg(long, default_value_t = 64)]
+    pub stream_window_kib: u32,
     /// Learner-wide MiB of request messages being received and decoded at once.
     #[arg(long, default_value_t = 256)]
     pub decode_budget_mib: usize,
@@ -87,6 +94,16 @@ pub struct LearnerArgs {
     /// Largest replay ring one experiment may ask for, MiB.
     #[arg(long, default_value_t = 2048)]
     pub max_replay_mib: u64,
+}
+
+/// HTTP/2's largest flow-control window (2^31 − 1).
+const MAX_WINDOW: u64 = (1 << 31) - 1;
+
+/// (stream, connection) windows in bytes: the connection has room for every stream's.
+fn windows(stream_kib: u32, max_streams: u32) -> (u32, u32) {
+    let stream = (u64::from(stream_kib.max(1)) << 10).min(MAX_WINDOW);
+    let conn = (u64::from(max_streams.max(1)) * stream).min(MAX_WINDOW);
+    (stream as u32, conn as u32)
 }
 
 /// Largest request message accepted (bytes); a larger one is RESOURCE_EXHAUSTED.
@@ -151,15 +168,14 @@ pub async fn serve(
     let registry = Arc::new(Registry::new(data, opts, limits, metrics));
     let budget = Budget::new(a.decode_budget_mib.saturating_mul(1 << 20), MAX_MESSAGE);
     let idle = Duration::from_secs(a.idle_timeout_secs.max(1));
-    let (health, health_svc) = tonic_health::server::health_reporter();
+    let health = tonic_health::server::HealthReporter::new();
     health
         .set_service_status("", tonic_health::ServingStatus::NotServing)
         .await;
-    let reflection = || {
-        tonic_reflection::server::Builder::configure()
-            .register_encoded_file_descriptor_set(concerto_proto::FILE_DESCRIPTOR_SET)
-            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-    };
+    let (reflection_v1, reflection_v1alpha) = standard::reflection(&[
+        concerto_proto::FILE_DESCRIPTOR_SET,
+        tonic_health::pb::FILE_DESCRIPTOR_SET,
+    ])?;
     let token = a
         .token_file
         .as_deref()
@@ -167,9 +183,16 @@ pub async fn serve(
         .transpose()?;
     let auth = RequireToken::new(token);
     let keepalive = Duration::from_secs(a.keepalive_secs.max(1));
+    let (stream_window, connection_window) =
+        windows(a.stream_window_kib, a.max_streams_per_connection);
     let mut builder = tonic::transport::Server::builder()
         .tcp_nodelay(true)
         .max_concurrent_streams(a.max_streams_per_connection.max(1))
+        // Data buffered for a stream whose message waits for the decode budget holds the
+        // connection's window; the connection window is every stream's window, so streams that
+        // wait never stall the one being received.
+        .initial_stream_window_size(stream_window)
+        .initial_connection_window_size(connection_window)
         .http2_keepalive_interval(Some(keepalive))
         .http2_keepalive_timeout(Some(keepalive));
     if let (Some(cert), Some(key)) = (&a.tls_cert, &a.tls_key) {
@@ -187,9 +210,9 @@ pub async fn serve(
     };
     let server = builder
         .layer(BudgetLayer(budget))
-        .add_service(health_svc)
-        .add_service(reflection().build_v1()?)
-        .add_service(reflection().build_v1alpha()?)
+        .add_service(standard::health(health.clone()))
+        .add_service(reflection_v1)
+        .add_service(reflection_v1alpha)
         .add_service(InterceptedService::new(
             ExperimentServiceServer::new(Experiments(registry.clone()))
                 .max_decoding_message_size(MAX_MESSAGE),
