@@ -185,31 +185,48 @@ pub fn cli(args: &[&str]) -> Result<String> {
     Ok(String::from_utf8_lossy(&out.stdout).trim().to_string())
 }
 
-/// Create an experiment, retrying while the learner starts or restores.
-pub fn create_experiment(url: &str, id: &str, config: &Path, seed: u64) -> Result<String> {
+/// [`cli`], retried for up to 30 s while the learner is not up yet (unreachable, or listing or
+/// restoring its experiments); any other refusal is returned at once.
+pub fn cli_when_up(args: &[&str]) -> Result<String> {
     let t = Instant::now();
     loop {
-        let cfg = config.display().to_string();
-        let seed = seed.to_string();
-        match cli(&[
-            "experiment",
-            "create",
-            "--learner",
-            url,
-            "--id",
-            id,
-            "--config",
-            &cfg,
-            "--seed",
-            &seed,
-            "--condition",
-            "40hz-standard",
-        ]) {
-            Ok(id) => return Ok(id),
-            Err(e) if t.elapsed() > Duration::from_secs(30) => return Err(e),
-            Err(_) => std::thread::sleep(Duration::from_millis(200)),
+        match cli(args) {
+            Err(e)
+                if t.elapsed() < Duration::from_secs(30)
+                    && [
+                        "cannot connect",
+                        "retry shortly",
+                        "transport error",
+                        "navailable",
+                    ]
+                    .iter()
+                    .any(|m| format!("{e:#}").contains(m)) =>
+            {
+                std::thread::sleep(Duration::from_millis(200))
+            }
+            r => return r,
         }
     }
+}
+
+/// Create an experiment, retrying while the learner starts or restores.
+pub fn create_experiment(url: &str, id: &str, config: &Path, seed: u64) -> Result<String> {
+    let cfg = config.display().to_string();
+    let seed = seed.to_string();
+    cli_when_up(&[
+        "experiment",
+        "create",
+        "--learner",
+        url,
+        "--id",
+        id,
+        "--config",
+        &cfg,
+        "--seed",
+        &seed,
+        "--condition",
+        "40hz-standard",
+    ])
 }
 
 pub fn status(url: &str, id: &str) -> Result<Value> {

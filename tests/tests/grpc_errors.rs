@@ -202,8 +202,22 @@ fn bad_batches_are_refused_with_the_right_code() -> anyhow::Result<()> {
         assert_eq!((o.dt_s, o.torque_scale), (0.0005, 0.5));
         assert_eq!((o.amplitudes_rad.len(), o.phases_rad.len()), (4, 4));
         assert_eq!(o.controller, "pid");
-        assert!((o.supervisor_deg.expect("a supervisor") - 60.0).abs() < 1e-9);
+        // The threshold as configured (exactly 60, not 60 converted twice), and the radians
+        // the comparison uses.
+        assert_eq!(o.supervisor_deg, Some(60.0));
+        assert_eq!(
+            o.supervisor_rad,
+            Some(60.0 * (std::f64::consts::PI / 180.0))
+        );
         assert_eq!((o.supervisor_kp, o.supervisor_kd), (0.48, 7e-4));
+        // The classical partner in full: Table 2's gains, its period, no clamp by default.
+        assert_eq!(
+            (o.classical_kp, o.classical_ki, o.classical_kd),
+            (0.48, 2.0e-5, 7e-4)
+        );
+        assert_eq!(o.classical_period_s, 0.001);
+        assert_eq!(o.classical_clamp_nm, None);
+        assert_eq!(reg.env_steps, 0, "nothing counted for a new worker id");
         assert_eq!(
             (o.angle_filter_slots, o.classical_derivative_filter),
             (None, None),

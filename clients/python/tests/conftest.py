@@ -116,6 +116,17 @@ def policy_trace(concerto_bin: Path, trained: Dict[str, Path], tmp_path_factory)
     return p
 
 
+def create_experiment(bin_: Path, url: str, token: Path, exp_id: str, config: Path) -> bool:
+    """``concerto experiment create`` of a 40 Hz standard experiment, seed 0; whether it was
+    created (False while the learner is not up yet)."""
+    r = subprocess.run(
+        [str(bin_), "experiment", "create", "--learner", url, "--token-file", str(token),
+         "--condition", "40hz-standard", "--seed", "0", "--id", exp_id, "--config", str(config)],
+        capture_output=True, text=True,
+    )
+    return r.returncode == 0
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 from typing import Dict, List, Optional
 
-from conftest import EXAMPLE, free_port
+from conftest import EXAMPLE, create_experiment, free_port
 
 SMALL_TOML = (
     "[sac]\nlearning_starts = 256\nreplay_capacity = 100000\n\n"
@@ -80,15 +80,7 @@ def _scenario(bin_: Path, trace: Path, tmp: Path, procs: Procs) -> None:
     ]
     learner = procs.start(learner_args, tmp / "learner.log")
 
-    def create() -> bool:
-        r = subprocess.run(
-            [str(bin_), "experiment", "create", "--learner", url, "--token-file", str(token),
-             "--condition", "40hz-standard", "--seed", "0", "--id", "py1", "--config", str(cfg)],
-            capture_output=True, text=True,
-        )
-        return r.returncode == 0
-
-    wait_for(create, 60, "the experiment to be created")
+    wait_for(lambda: create_experiment(bin_, url, token, "py1", cfg), 60, "the experiment to be created")
 
     def status() -> Optional[dict]:
         r = subprocess.run(

@@ -181,6 +181,9 @@ pub struct Registration {
     pub last_sequence: u64,
     /// Transitions of this worker id already in replay.
     pub accepted_transitions: u64,
+    /// Env steps the learner has counted for this worker id (every earlier process under it):
+    /// a process's batches count on from here.
+    pub env_steps: u64,
     pub latest_version: u64,
     /// The Table 1 condition the experiment trains on.
     pub condition: String,
@@ -255,6 +258,7 @@ impl LearnerClient {
             act_dim: r.act_dim as usize,
             last_sequence: r.last_sequence,
             accepted_transitions: r.accepted_transitions,
+            env_steps: r.env_steps,
             latest_version: r.latest_version,
             condition: r.condition,
             finished: r.finished,

@@ -140,6 +140,10 @@ pub struct Uploader {
     host_done: bool,
     /// The status as it changes, for a host that reports while the upload runs.
     status_tx: tokio::sync::watch::Sender<UploadStatus>,
+    /// The learner's count of this worker id's env steps when this process registered first:
+    /// the host's own count (from 0) is sent on top of it, so a restarted host continues the
+    /// experiment's count (fixed for the process: a reconnect's registration does not move it).
+    env_steps_base: u64,
 }
 
 impl Uploader {
@@ -165,6 +169,7 @@ impl Uploader {
             who,
             worker_id: reg.worker_id,
             lease: reg.lease,
+            env_steps_base: reg.env_steps,
             cfg,
             pending: Held::default(),
             seq: Sequencer::after(reg.worker_id, reg.last_sequence),
@@ -245,6 +250,7 @@ impl Uploader {
         let sequence = self.seq.next()?;
         let mut m = concerto_proto::batch_message(&self.experiment, self.worker_id, sequence, &b);
         m.lease = self.lease;
+        m.env_steps = m.env_steps.saturating_add(self.env_steps_base);
         self.status.last_sent_sequence = m.sequence;
         self.status.env_steps = b.env_steps;
         self.status.handed_over_transitions += u64::from(m.count);
@@ -593,6 +599,7 @@ mod tests {
             act_dim: 4,
             last_sequence,
             accepted_transitions: 0,
+            env_steps: 0,
             latest_version: 1,
             condition: "40hz-standard".into(),
             finished: false,

@@ -231,6 +231,23 @@ amplitudes_deg = [50.0, 50.0, 50.0, 50.0]
     }
 
     #[test]
+    fn an_experiment_says_where_it_starts_from() {
+        let f = parse_farm(
+            "[[experiment]]\nid = \"bench-a\"\ncondition = \"40hz-standard\"\n\
+             [experiment.warm_start]\nsource = \"/data/robust\"\naverage = 50\n",
+        )
+        .unwrap();
+        assert_eq!(
+            f[0].spec.warm_start,
+            Some(crate::WarmStart {
+                source: "/data/robust".into(),
+                version: 0,
+                average: 50,
+            })
+        );
+    }
+
+    #[test]
     fn mistakes_are_named() {
         let e = |t: &str| parse_farm(t).unwrap_err().to_string();
         assert!(e("[[matrix]]\nprefix = \"x\"\n").contains("matrix 1: needs `conditions`"));

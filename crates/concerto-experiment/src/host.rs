@@ -6,7 +6,7 @@
 use concerto_control::SafetySupervisor;
 use concerto_plant::{DT, PerWing};
 use concerto_policy::ObsLayout;
-use concerto_rollout::TrainController;
+use concerto_rollout::{ClassicalPartner, TrainController};
 
 use crate::ResolvedRun;
 
@@ -24,11 +24,14 @@ pub struct HostContract {
     /// N·m of a unit action; observed torques are divided by it.
     pub torque_scale: f64,
     pub controller: TrainController,
-    /// N of the classical partner's derivative filter (its D term acts on an exponential average
-    /// of de/dt with weight 1/N over its 1 kHz updates); `None`: Table 2's plain PID.
-    pub classical_derivative_filter: Option<u32>,
+    /// The classical partner: its gains (Table 2's, without D for `pi`, without I for `pd`), its
+    /// period, its output clamp and its derivative filter; `None` without one.
+    pub classical: Option<ClassicalPartner>,
     /// The supervisor every policy slot passes (none without a classical partner).
     pub supervisor: Option<SafetySupervisor>,
+    /// The supervisor's threshold as configured, degrees (`supervisor.threshold_rad` is it in
+    /// radians, the unit of the comparison).
+    pub supervisor_deg: Option<f64>,
 }
 
 impl ResolvedRun {
@@ -43,8 +46,9 @@ impl ResolvedRun {
             dt_s: DT,
             torque_scale: r.torque_scale,
             controller: r.controller,
-            classical_derivative_filter: r.classical_derivative_filter,
+            classical: r.classical(),
             supervisor: r.supervisor(),
+            supervisor_deg: r.supervisor().and(r.supervisor_deg),
         }
     }
 }

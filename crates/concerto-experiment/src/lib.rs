@@ -21,6 +21,7 @@ mod robustness;
 mod session;
 mod spec;
 mod summary;
+mod warm_start;
 
 pub use baseline::classical_episode;
 pub use error::SpecError;
@@ -32,5 +33,6 @@ pub use session::{
     Ack, BatchIn, Effects, Session, SessionBook, SessionError, SessionStatus, Taken, WorkerReport,
     train_together,
 };
-pub use spec::{ComposerChoice, RunSpec};
+pub use spec::{ComposerChoice, RunSpec, WarmStart};
 pub use summary::{Aggregate, Summary};
+pub use warm_start::WarmStartError;

@@ -164,6 +164,23 @@ impl RunSpec {
                 "must be at least 1 (leave it unset for an experiment without an end)",
             ));
         }
+        if let Some(w) = &self.warm_start {
+            if w.source.is_empty() || w.source.len() > 4096 {
+                return Err(SpecError::new(
+                    "warm_start.source",
+                    "must name a run directory, an experiment directory, a safetensors file or experiment:ID (1 to 4096 bytes)",
+                ));
+            }
+            if w.average == 0 || (w.version != 0 && w.average > w.version) {
+                return Err(SpecError::new(
+                    "warm_start.average",
+                    format!(
+                        "must be 1 to the version taken ({}), got {}",
+                        w.version, w.average
+                    ),
+                ));
+            }
+        }
         if matches!(self.worker_share, Some(0) | Some(1025..)) {
             return Err(SpecError::new(
                 "worker_share",
@@ -475,6 +492,12 @@ pub fn replay_bytes(capacity: usize, obs_dim: usize) -> Option<u64> {
 }
 
 impl ResolvedRun {
+    /// The actor this run's learner builds (4 actions: one torque per wing), what a warm
+    /// start's source must be.
+    pub fn actor_spec(&self) -> concerto_sac::ActorSpec {
+        self.config.sac.actor_spec(self.config.rollout.layout(), 4)
+    }
+
     /// The bench worker `identity` flies: its draw from the experiment's distribution under the
     /// experiment's seed, or the one bench of `plant_toml`.
     pub fn bench_for(&self, identity: u64) -> BenchRealism {
@@ -708,7 +731,12 @@ mod tests {
         let mut s = spec("", "");
         s.config_toml = "[rollout]\nclassical_derivative_filter = 3\n".into();
         let r = s.resolve(&Limits::default()).unwrap();
-        assert_eq!(r.host_contract().classical_derivative_filter, Some(3));
+        assert_eq!(
+            r.host_contract()
+                .classical
+                .and_then(|c| c.derivative_filter),
+            Some(3)
+        );
         for bad in [0, 65] {
             s.config_toml = format!("[rollout]\nclassical_derivative_filter = {bad}\n");
             let e = s.resolve(&Limits::default()).unwrap_err();

@@ -151,7 +151,7 @@ pub struct SessionStatus {
 
 pub struct Session {
     run: ResolvedRun,
-    learner: Learner,
+    pub(crate) learner: Learner,
     ledger: Ledger,
     reports: BTreeMap<u32, WorkerReport>,
     /// The sum of the reports' env steps, kept as they change (u128: no sum of u64 claims
@@ -368,7 +368,9 @@ impl Session {
         };
         self.ledger.record(b.worker, b.sequence, n);
         let mut report = b.report.clone();
-        report.env_steps = report.env_steps.min(self.step_claim_bound(b.worker, n));
+        report.env_steps = report
+            .env_steps
+            .clamp(self.counted(b.worker), self.step_claim_bound(b.worker, n));
         self.set_report(b.worker, report);
         Ok(Taken::Stored {
             worker: b.worker,
@@ -398,13 +400,21 @@ impl Session {
     /// and [`ENV_STEPS_SLACK`] for the steps around them). A larger claim is cut to it, so one
     /// batch cannot finish an experiment it did not fly.
     fn step_claim_bound(&self, worker: u32, n: usize) -> u64 {
-        let last = self.reports.get(&worker).map_or(0, |r| r.env_steps);
-        last.saturating_add((n as u64).saturating_mul(MAX_ENV_STEPS_PER_TRANSITION))
+        self.counted(worker)
+            .saturating_add((n as u64).saturating_mul(MAX_ENV_STEPS_PER_TRANSITION))
             .saturating_add(ENV_STEPS_SLACK)
     }
 
+    /// Env steps counted for `worker` so far. A claim never lowers it: a host process that
+    /// restarts continues from it (`RegisterResponse.env_steps`), and one that counts from 0
+    /// again adds nothing until it passes it.
+    pub fn counted(&self, worker: u32) -> u64 {
+        self.reports.get(&worker).map_or(0, |r| r.env_steps)
+    }
+
     /// A bench's latest report without a batch (its steps after its last transition).
-    pub fn report(&mut self, worker: u32, r: WorkerReport) {
+    pub fn report(&mut self, worker: u32, mut r: WorkerReport) {
+        r.env_steps = r.env_steps.max(self.counted(worker));
         self.set_report(worker, r);
     }
 
@@ -574,6 +584,19 @@ mod tests {
         let e = offer(&mut s, (0, 1, 999), 2, 1).unwrap_err();
         assert!(e.to_string().contains("never published"), "{e}");
         assert_eq!(s.learner().accepted(), 0, "nothing stored");
+    }
+
+    #[test]
+    fn a_restarted_host_never_lowers_its_count() {
+        let mut s = session(None);
+        push(&mut s, 0, 1, 3000, 32);
+        assert_eq!(s.counted(0), 3000);
+        // A new process under the same id that counts from 0 again adds nothing yet...
+        push(&mut s, 0, 2, 128, 32);
+        assert_eq!(s.env_steps(), 3000);
+        // ...and one that continues from the count (RegisterResponse.env_steps) adds its steps.
+        push(&mut s, 0, 3, 3000 + 128, 32);
+        assert_eq!(s.env_steps(), 3128);
     }
 
     #[test]

@@ -115,6 +115,31 @@ pub struct RunSpec {
     /// the worker's id (domain randomisation). Empty: every worker flies `plant_toml`'s bench.
     #[serde(default, skip_serializing_if = "String::is_empty")]
     pub realism_toml: String,
+    /// Start from a stored policy's actor instead of random weights (docs/sim-to-bench.md).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub warm_start: Option<WarmStart>,
+}
+
+/// Where a warm-started experiment's first actor comes from. **What is carried: the actor
+/// only.** The critics, α, the optimiser's moments and the replay start fresh: the source's
+/// critics value the source's benches, and a bench's own transitions are what the new experiment
+/// is for. The actor is version 1 (branch `warm_start`), bit for bit, before any update.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WarmStart {
+    /// A run directory, a learner's experiment directory, a `policy export` safetensors file, or
+    /// (on a learner) `experiment:ID`, one of its experiments.
+    pub source: String,
+    /// The version taken; 0 = the source's latest (recorded resolved once the source is read).
+    #[serde(default)]
+    pub version: u64,
+    /// The mean of this many versions ending at `version` (1 = that version alone).
+    #[serde(default = "one")]
+    pub average: u64,
+}
+
+fn one() -> u64 {
+    1
 }
 
 impl RunSpec {
@@ -135,6 +160,7 @@ impl RunSpec {
             max_env_steps: None,
             worker_share: None,
             realism_toml: String::new(),
+            warm_start: None,
         }
     }
 }

@@ -9,6 +9,9 @@ pub enum LearnerError {
     /// A transition in a batch is malformed; nothing of the batch was stored.
     #[error("transition {index} rejected: {reason}")]
     BadTransition { index: usize, reason: String },
+    /// A call out of order (e.g. a warm start after the first publication).
+    #[error("{0}")]
+    Invalid(String),
 }
 
 /// A malformed transition stays [`LearnerError::BadTransition`]; the policy crate's shape and

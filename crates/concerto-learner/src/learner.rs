@@ -7,6 +7,7 @@ use concerto_policy::Transition;
 use concerto_sac::{Device, ObsLayout, Sac, SacConfig, UpdateStats};
 use serde::{Deserialize, Serialize};
 
+use crate::lineage::WarmSource;
 use crate::{LearnerError, Lineage};
 
 /// Who sets the pace of an experiment: its learner or the wall clock of its benches.
@@ -94,6 +95,8 @@ pub struct Learner {
     pub(crate) accepted: u64,
     last_stats: Option<UpdateStats>,
     pub(crate) pending_initial: bool,
+    /// The source of the initial actor when it was set by [`Learner::warm_start`].
+    warm: Option<WarmSource>,
     /// Update credit forgiven by the realtime pace ([`PaceStats::forgone_updates`]).
     pub(crate) forgone_credit: f64,
 }
@@ -123,8 +126,24 @@ impl Learner {
             accepted: 0,
             last_stats: None,
             pending_initial: true,
+            warm: None,
             forgone_credit: 0.0,
         })
+    }
+
+    /// Start from a stored actor: `weights` (flat, in the order of `ActorSpec`) become SAC's actor
+    /// and the initial version (branch `warm_start`, its lineage naming `from`). Only the actor is
+    /// carried: the critics, α and the optimiser's moments start fresh, and replay empty. Before
+    /// the initial version is published only.
+    pub fn warm_start(&mut self, weights: &[f32], from: WarmSource) -> Result<(), LearnerError> {
+        if !self.pending_initial {
+            return Err(LearnerError::Invalid(
+                "a warm start sets the initial version: this learner has published already".into(),
+            ));
+        }
+        self.sac.set_actor_weights(weights)?;
+        self.warm = Some(from);
+        Ok(())
     }
 
     pub fn config(&self) -> &LearnerConfig {
@@ -287,7 +306,12 @@ impl Learner {
             if let Some((c, _)) = self.composer.as_mut() {
                 c.note_published(&w);
             }
-            return Ok(Some(self.publish(w, Vec::new(), "init".into(), None)));
+            let branch = if self.warm.is_some() {
+                "warm_start"
+            } else {
+                "init"
+            };
+            return Ok(Some(self.publish(w, Vec::new(), branch.into(), None)));
         }
         if let Some((composer, window)) = self.composer.as_mut()
             && window.is_due()
@@ -353,6 +377,11 @@ impl Learner {
             c_sca: stats.and_then(|s| s.3),
             learner_updates: self.sac.num_updates(),
             transitions: self.accepted,
+            from: if self.version == 1 {
+                self.warm.clone()
+            } else {
+                None
+            },
         };
         Publication { weights, lineage }
     }

@@ -14,7 +14,7 @@ mod resume;
 
 pub use error::LearnerError;
 pub use learner::{GROUP_LIMIT, Learner, LearnerConfig, Pace, PaceStats, Publication};
-pub use lineage::Lineage;
+pub use lineage::{Lineage, WarmSource};
 pub use resume::{Admission, LearnerCheckpoint, LearnerCounters, Ledger, WorkerEntry};
 // The wire's flat batch and its validation are concerto-policy's (shared with the protocol crate).
 pub use concerto_policy::FlatBatch;

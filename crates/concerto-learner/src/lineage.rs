@@ -21,4 +21,29 @@ pub struct Lineage {
     pub learner_updates: u64,
     /// Transitions accepted into replay when the version was published.
     pub transitions: u64,
+    /// The stored policy a warm-started experiment's initial version is (branch `warm_start`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub from: Option<WarmSource>,
+}
+
+/// Where a warm start's actor came from: a run, a file or an experiment, its version and how many
+/// versions ending there were averaged.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct WarmSource {
+    /// What the user named: a run directory, an exported file, or `experiment:ID`.
+    pub source: String,
+    /// The version taken (the last of the averaged ones).
+    pub version: u64,
+    /// Versions averaged, ending at `version` (1 = that version alone).
+    pub average: u64,
+}
+
+impl std::fmt::Display for WarmSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}@{}", self.source, self.version)?;
+        if self.average > 1 {
+            write!(f, " (mean of {} versions)", self.average)?;
+        }
+        Ok(())
+    }
 }

@@ -126,6 +126,35 @@ impl ActorSpec {
     }
 }
 
+/// The shape a user compares when two actors must be one network (a warm start): kind, widths,
+/// observation layout, actions and the log-σ bounds.
+impl std::fmt::Display for ActorSpec {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let l = &self.layout;
+        match self.kind {
+            ActorKind::Concerto => write!(f, "concerto actor H={}", self.concerto_hidden)?,
+            ActorKind::Mlp => write!(f, "mlp actor hidden {:?}", self.mlp_hidden)?,
+        }
+        write!(
+            f,
+            ", obs {} (n_ref {}, m_hist {}, {} wings, ",
+            l.obs_dim(),
+            l.n_ref,
+            l.m_hist,
+            l.wings
+        )?;
+        match l.angle_filter_slots {
+            Some(n) => write!(f, "angle filter {n} slots)")?,
+            None => write!(f, "raw angles)")?,
+        }
+        write!(
+            f,
+            ", {} actions, log σ in [{}, {}]",
+            self.act_dim, self.log_std_min, self.log_std_max
+        )
+    }
+}
+
 /// The Concerto feature map of one observation (§3.6: tensor subtraction), written into `out`
 /// (length `layout.feature_dim()`), in this order, every block `wings` wide:
 ///

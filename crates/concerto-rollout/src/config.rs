@@ -1,8 +1,8 @@
 //! What a worker needs to know beyond the plant: the controller it interleaves with, the observation
 //! shape (n, m of eqs 95–97), the torque scale of an action, and the safety supervisor.
 
-use concerto_control::{ControllerKind, SafetySupervisor};
-use concerto_plant::DEG;
+use concerto_control::{ControlError, ControllerKind, Pid, PidGains, SafetySupervisor};
+use concerto_plant::{DEG, DT};
 use serde::{Deserialize, Serialize};
 
 /// The classical partner of the policy, or none (pure SAC, §4.2).
@@ -108,6 +108,18 @@ impl RolloutConfig {
             .with_angle_filter(self.angle_filter_slots)
     }
 
+    /// The classical partner of these settings, or none (`controller = none`). The one place
+    /// that reads them: workers, evaluations and `ObservationSpec` use it.
+    pub fn classical(&self) -> Option<ClassicalPartner> {
+        let kind = self.controller.kind()?;
+        Some(ClassicalPartner {
+            gains: kind.default_gains(),
+            period_s: 2.0 * DT,
+            clamp_nm: self.classical_clamp,
+            derivative_filter: self.classical_derivative_filter,
+        })
+    }
+
     /// The safety supervisor of these settings: `supervisor_deg` and the horizon with Table 2's
     /// P and D as the brake (docs/safety.md), or none — always none without a classical partner.
     /// The one place that reads the settings: workers, evaluations and `ObservationSpec` use it.
@@ -118,5 +130,26 @@ impl RolloutConfig {
             horizon_s: self.supervisor_horizon_ms * 1e-3,
             ..SafetySupervisor::DEFAULT
         })
+    }
+}
+
+/// The classical partner as it flies: Table 2's gains without the terms its kind lacks, updated
+/// every second slot (1000 Hz), its output clamped or not, its D term filtered or not.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ClassicalPartner {
+    pub gains: PidGains,
+    /// Its own period, s (2 slots).
+    pub period_s: f64,
+    /// |u| ≤ this, N·m, on its output; `None`: no clamp.
+    pub clamp_nm: Option<f64>,
+    /// N of the derivative filter (`Pid::with_derivative_filter`); `None`: the plain PID.
+    pub derivative_filter: Option<u32>,
+}
+
+impl ClassicalPartner {
+    /// A fresh controller with these settings.
+    pub fn pid(&self) -> Result<Pid, ControlError> {
+        Pid::new(self.gains, self.period_s, self.clamp_nm)?
+            .with_derivative_filter(self.derivative_filter)
     }
 }

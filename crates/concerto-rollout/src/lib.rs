@@ -11,7 +11,7 @@ mod flight;
 mod observation;
 mod worker;
 
-pub use config::{RolloutConfig, TrainController};
+pub use config::{ClassicalPartner, RolloutConfig, TrainController};
 pub use error::RolloutError;
 pub use flight::Flight;
 pub use observation::ObservationBuilder;

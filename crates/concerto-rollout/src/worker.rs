@@ -1,11 +1,9 @@
 //! One worker's loop, one 0.5 ms step per call: the slot owner acts, the plant advances, and every
 //! pair (policy slot → next policy slot) becomes a [`Transition`].
 
-use concerto_control::{
-    ClosedLoop, EpisodeStats, EpisodeSummary, Pid, Schedule, SimBench, SlotOwner,
-};
+use concerto_control::{ClosedLoop, EpisodeStats, EpisodeSummary, Schedule, SimBench, SlotOwner};
 use concerto_plant::{
-    BenchPlan, BenchRealism, Condition, DT, PerWing, PlantParams, RealisticBench, Reference,
+    BenchPlan, BenchRealism, Condition, PerWing, PlantParams, RealisticBench, Reference,
     TandemWingPlant,
 };
 use concerto_policy::Policy;
@@ -72,12 +70,8 @@ pub fn build_loop(
     let params = realism.perturb_params(params)?;
     let plant = RealisticBench::new(TandemWingPlant::new(&params, condition)?, realism.clone())?;
     let reference = Reference::new(condition);
-    let (schedule, classical, supervisor) = match cfg.controller.kind() {
-        Some(kind) => {
-            let pid = Pid::new(kind.default_gains(), 2.0 * DT, cfg.classical_clamp)?
-                .with_derivative_filter(cfg.classical_derivative_filter)?;
-            (Schedule::Interleaved, Some(pid), cfg.supervisor())
-        }
+    let (schedule, classical, supervisor) = match cfg.classical() {
+        Some(c) => (Schedule::Interleaved, Some(c.pid()?), cfg.supervisor()),
         None => (Schedule::PolicyOnly, None, None),
     };
     Ok(ClosedLoop::new(

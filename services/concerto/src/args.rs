@@ -111,6 +111,15 @@ pub struct SpecArgs {
     /// draw, chosen by --seed and the worker's id (domain randomisation).
     #[arg(long)]
     pub realism: Option<PathBuf>,
+    /// Start from a stored policy's actor instead of random weights (docs/sim-to-bench.md): a run
+    /// or experiment directory, or a `policy export` .safetensors file, with `@VERSION` (default:
+    /// the latest). The actor only is carried. Read by the process that creates the experiment
+    /// (the learner, for `experiment create`).
+    #[arg(long, value_name = "SOURCE[@VERSION]")]
+    pub from: Option<String>,
+    /// With --from: start from the mean of this many versions ending at VERSION.
+    #[arg(long, default_value_t = 1, requires = "from")]
+    pub average: u64,
 }
 
 impl SpecArgs {
@@ -128,6 +137,11 @@ impl SpecArgs {
             (false, Some(c)) => c,
             (false, None) => ComposerChoice::Config,
         };
+        spec.warm_start = self
+            .from
+            .as_deref()
+            .map(|f| crate::warm::parse_source(f, self.average))
+            .transpose()?;
         Ok(spec)
     }
 

@@ -8,6 +8,7 @@ mod report;
 mod service;
 mod simulate;
 mod train;
+mod warm;
 
 use std::process::ExitCode;
 

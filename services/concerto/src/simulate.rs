@@ -67,14 +67,29 @@ struct Report {
     max_abs_theta_deg: f64,
 }
 
-/// The rollout settings of a stored run: DIR/config.json's `rollout` if present, else the defaults
-/// with the policy's n and m; the partner is `controller` either way.
+/// The rollout settings of a stored run: DIR/config.json's `rollout` (a `concerto train` run), or
+/// those of DIR/experiment.json's spec as the learner resolved it (a learner's experiment: its
+/// supervisor, angle filter and partner's derivative filter, as its workers fly them), else the
+/// defaults with the policy's n and m; the partner is `controller` either way.
 fn rollout_of(dir: &Path, policy: &Policy, controller: ControllerKind) -> Result<RolloutConfig> {
     let path = dir.join("config.json");
+    let spec_path = dir.join("experiment.json");
     let mut cfg = if path.exists() {
         let c: RunConfig = serde_json::from_slice(&std::fs::read(&path)?)
             .with_context(|| format!("{} is not a run configuration", path.display()))?;
         c.rollout
+    } else if spec_path.exists() {
+        let spec: concerto_experiment::RunSpec =
+            serde_json::from_slice(&std::fs::read(&spec_path)?)
+                .with_context(|| format!("{} is not an experiment spec", spec_path.display()))?;
+        let limits = concerto_experiment::Limits {
+            max_replay_bytes: u64::MAX, // nothing is allocated here
+            ..Default::default()
+        };
+        spec.resolve(&limits)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", spec_path.display()))?
+            .config
+            .rollout
     } else {
         let l = policy.spec().layout;
         RolloutConfig {

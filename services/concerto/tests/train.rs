@@ -185,3 +185,119 @@ fn a_matrix_writes_what_its_solo_runs_write() {
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("unknown condition"));
 }
+
+/// `policy act DIR VERSION [--average K]` on a fixed set of observations.
+fn act(dir: &std::path::Path, version: &str, average: &str, obs: &std::path::Path) -> String {
+    let out = concerto(&[
+        "policy",
+        "act",
+        dir.to_str().unwrap(),
+        version,
+        "--average",
+        average,
+        "--obs",
+        obs.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).unwrap()
+}
+
+#[test]
+fn a_warm_start_begins_with_the_source_actor_bit_for_bit() {
+    let root = tempfile::tempdir().unwrap();
+    let src = root.path().join("src");
+    train(&src, &[]);
+    let obs = root.path().join("obs.csv");
+    let rows: Vec<String> = (0..4)
+        .map(|r| {
+            (0..36)
+                .map(|i| format!("{}", ((r * 36 + i) as f32 * 0.37).sin()))
+                .collect::<Vec<_>>()
+                .join(",")
+        })
+        .collect();
+    std::fs::write(&obs, rows.join("\n")).unwrap();
+    let from = |spec: &str| format!("{}{spec}", src.display());
+
+    // One version: version 1 of the new run is it.
+    let one = root.path().join("one");
+    train(&one, &["--from", &from("@5")]);
+    assert_eq!(act(&one, "1", "1", &obs), act(&src, "5", "1", &obs));
+    assert_ne!(act(&one, "1", "1", &obs), act(&src, "6", "1", &obs));
+
+    // The mean of 4 versions ending at 6: from the store, and from an averaged export.
+    let mean = root.path().join("mean");
+    train(&mean, &["--from", &from("@6"), "--average", "4"]);
+    let averaged = act(&src, "6", "4", &obs);
+    assert_eq!(act(&mean, "1", "1", &obs), averaged);
+    assert_ne!(averaged, act(&src, "6", "1", &obs));
+    let file = root.path().join("mean.safetensors");
+    let out = concerto(&[
+        "policy",
+        "export",
+        src.to_str().unwrap(),
+        "6",
+        file.to_str().unwrap(),
+        "--average",
+        "4",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let from_file = root.path().join("from-file");
+    train(&from_file, &["--from", file.to_str().unwrap()]);
+    assert_eq!(act(&from_file, "1", "1", &obs), averaged);
+
+    // The lineage names the source; later versions are trained from it.
+    let out = concerto(&["policy", "log", mean.to_str().unwrap(), "--json"]);
+    let log: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(log[0]["branch"], "warm_start");
+    assert_eq!(
+        log[0]["from"],
+        serde_json::json!({"source": src.display().to_string(), "version": 6, "average": 4})
+    );
+    assert!(
+        log[1].get("from").is_none(),
+        "only version 1 names it: {}",
+        log[1]
+    );
+    let text = concerto(&["policy", "log", mean.to_str().unwrap()]);
+    assert!(String::from_utf8_lossy(&text.stdout).contains(&format!(
+        "starts from {}@6 (mean of 4 versions)",
+        src.display()
+    )));
+    let exp: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(mean.join("experiment.json")).unwrap()).unwrap();
+    assert_eq!(
+        exp["warm_start"]["average"], 4,
+        "experiment.json says it too: {exp}"
+    );
+
+    // Another network is refused, naming both, and leaves no run directory behind.
+    let bad = root.path().join("bad");
+    let out = concerto(&[
+        "train",
+        "--steps",
+        "1000",
+        "--actor",
+        "mlp",
+        "--from",
+        &from(""),
+        "--out",
+        bad.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("the source has a concerto actor H=32")
+            && err.contains("this experiment has a mlp actor"),
+        "{err}"
+    );
+    assert!(!bad.exists(), "nothing written for a refused source");
+}

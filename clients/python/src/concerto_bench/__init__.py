@@ -4,8 +4,9 @@ A host next to a real bench runs its 2 kHz control loop and, with this package:
 
 - registers with the learner (:func:`connect`, :meth:`BenchClient.register_with_retry`) and gets
   its worker id, lease, last acknowledged sequence and the :class:`ObservationSpec`;
-- builds the policy's observation exactly as the Rust workers do (:class:`ObservationBuilder`)
-  and guards the bench with the same rule (:class:`SafetySupervisor`);
+- builds the policy's observation exactly as the Rust workers do (:class:`ObservationBuilder`),
+  flies the same classical partner (:class:`ClassicalController`) and guards the bench with the
+  same rule (:class:`SafetySupervisor`), all from the spec alone;
 - runs the latest published policy locally as ONNX (:class:`PolicyWatcher`, :class:`OnnxPolicy`,
   :class:`PolicySlot`), swapped between slots;
 - uploads its transitions in a background thread with at-least-once delivery and exactly-once
@@ -13,6 +14,7 @@ A host next to a real bench runs its 2 kHz control loop and, with this package:
 """
 
 from .batcher import Batch, Batcher, Transition
+from .classical import ClassicalController
 from .connection import (
     BenchClient,
     ConnectionConfig,
@@ -54,6 +56,7 @@ __all__ = [
     "Batch",
     "Batcher",
     "BenchClient",
+    "ClassicalController",
     "ConcertoError",
     "ConfigError",
     "ConnectionConfig",

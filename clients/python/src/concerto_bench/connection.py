@@ -109,6 +109,9 @@ class Registration:
     condition: str
     finished: bool
     spec: Any = None
+    #: Env steps the learner has counted for this worker id (every earlier process under it): a
+    #: process's batches count on from here.
+    env_steps: int = 0
 
     @property
     def actor_spec(self) -> Dict[str, Any]:
@@ -222,6 +225,7 @@ class BenchClient:
             condition=r.condition,
             finished=r.finished,
             spec=r.spec if r.HasField("spec") else None,
+            env_steps=r.env_steps,
         )
 
     def register_with_retry(

@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
-from typing import Deque, List, Optional, Sequence, Tuple
+from typing import Any, Callable, Deque, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -52,6 +52,18 @@ class ObservationSpec:
     #: N of the classical partner's derivative filter (docs/bench-host.md §2): the host's PID
     #: acts with D on d ← d + (dE/dt − d)/N. ``None``: Table 2's plain PID.
     classical_derivative_filter: Optional[int] = None
+    #: The supervisor's threshold in radians, the unit of its comparison (``supervisor_deg``
+    #: converted by the learner, so that a host compares against the very same float).
+    supervisor_rad: Optional[float] = None
+    #: The classical partner's gains on E (rad), N·m/rad, N·m/(rad·s), N·m·s/rad: Table 2's for
+    #: ``pid``, 0 for a term the partner lacks (``pi``: no D, ``pd``: no I), all 0 for ``none``.
+    classical_kp: float = 0.0
+    classical_ki: float = 0.0
+    classical_kd: float = 0.0
+    #: The partner's own period, s (it updates every second slot).
+    classical_period_s: float = 0.0
+    #: |u| ≤ this, N·m, on the partner's output; ``None``: no clamp.
+    classical_clamp_nm: Optional[float] = None
 
     @property
     def obs_dim(self) -> int:
@@ -103,6 +115,11 @@ class ObservationSpec:
                 "the learner's RegisterResponse carries no ObservationSpec: it is older than "
                 "this client (update the learner)"
             )
+
+        def optional(field: str, conv: Callable[[Any], Any]) -> Any:
+            """A proto3 `optional` field: its value, or None when unset."""
+            return conv(getattr(m, field)) if m.HasField(field) else None  # type: ignore[attr-defined]
+
         spec = cls(
             n_ref=int(m.n_ref),  # type: ignore[attr-defined]
             m_hist=int(m.m_hist),  # type: ignore[attr-defined]
@@ -113,24 +130,18 @@ class ObservationSpec:
             dt_s=float(m.dt_s),  # type: ignore[attr-defined]
             torque_scale=float(m.torque_scale),  # type: ignore[attr-defined]
             controller=str(m.controller),  # type: ignore[attr-defined]
-            supervisor_deg=(
-                float(m.supervisor_deg)  # type: ignore[attr-defined]
-                if m.HasField("supervisor_deg")  # type: ignore[attr-defined]
-                else None
-            ),
+            supervisor_deg=optional("supervisor_deg", float),
             supervisor_horizon_s=float(m.supervisor_horizon_s),  # type: ignore[attr-defined]
             supervisor_kp=float(m.supervisor_kp),  # type: ignore[attr-defined]
             supervisor_kd=float(m.supervisor_kd),  # type: ignore[attr-defined]
-            angle_filter_slots=(
-                int(m.angle_filter_slots)  # type: ignore[attr-defined]
-                if m.HasField("angle_filter_slots")  # type: ignore[attr-defined]
-                else None
-            ),
-            classical_derivative_filter=(
-                int(m.classical_derivative_filter)  # type: ignore[attr-defined]
-                if m.HasField("classical_derivative_filter")  # type: ignore[attr-defined]
-                else None
-            ),
+            angle_filter_slots=optional("angle_filter_slots", int),
+            classical_derivative_filter=optional("classical_derivative_filter", int),
+            supervisor_rad=optional("supervisor_rad", float),
+            classical_kp=float(m.classical_kp),  # type: ignore[attr-defined]
+            classical_ki=float(m.classical_ki),  # type: ignore[attr-defined]
+            classical_kd=float(m.classical_kd),  # type: ignore[attr-defined]
+            classical_period_s=float(m.classical_period_s),  # type: ignore[attr-defined]
+            classical_clamp_nm=optional("classical_clamp_nm", float),
         )
         spec.validate()
         return spec

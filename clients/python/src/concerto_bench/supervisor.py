@@ -34,7 +34,13 @@ class SafetySupervisor:
         if spec.supervisor_deg is None or spec.controller == "none":
             return None
         return cls(
-            threshold_rad=spec.supervisor_deg * DEG,
+            # The learner's own conversion when it sends one (a learner before `supervisor_rad`
+            # does not): the same float the Rust supervisor compares against.
+            threshold_rad=(
+                spec.supervisor_rad
+                if spec.supervisor_rad is not None
+                else spec.supervisor_deg * DEG
+            ),
             horizon_s=spec.supervisor_horizon_s,
             kp=spec.supervisor_kp,
             kd=spec.supervisor_kd,

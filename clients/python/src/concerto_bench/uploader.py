@@ -219,6 +219,10 @@ class Uploader:
         self.metrics = metrics if metrics is not None else RunMetrics()
         self._client = client
         self._lease = registration.lease
+        # The learner's count of this worker id's env steps at this process's first
+        # registration: the host's own count (from 0) is sent on top of it, so a restarted host
+        # continues the experiment's count (a reconnect's registration does not move it).
+        self._env_steps_base = registration.env_steps
         self._seq = Sequencer(registration.worker_id, registration.last_sequence)
         self._on_ack = on_ack
         self._cv = threading.Condition()
@@ -493,7 +497,7 @@ class Uploader:
             sequence=seq,
             policy_version=b.policy_version,
             count=len(ts),
-            env_steps=b.env_steps,
+            env_steps=self._env_steps_base + b.env_steps,
             lease=self._lease,
         )
         m.obs.extend(np.concatenate([t.obs for t in ts]).tolist())

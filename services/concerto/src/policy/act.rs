@@ -10,7 +10,7 @@ use clap::Args;
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 
-use super::load_policy;
+use super::load_policy_averaged;
 
 #[derive(Args, Debug)]
 pub struct ActArgs {
@@ -30,6 +30,10 @@ pub struct ActArgs {
     /// Write the actions here instead of standard output.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Act with the mean of the weights of this many versions ending at VERSION (as `policy
+    /// export --average` and `train --from --average` take it); 1 = the version itself.
+    #[arg(long, default_value_t = 1)]
+    pub average: u64,
 }
 
 /// The observation rows of `text`: numbers separated by commas, `obs_dim` per row.
@@ -57,7 +61,7 @@ fn parse_rows(text: &str, obs_dim: usize, file: &str) -> Result<Vec<Vec<f32>>> {
 }
 
 pub fn run(a: ActArgs) -> Result<()> {
-    let stored = load_policy(&a.dir, a.version)?;
+    let stored = load_policy_averaged(&a.dir, a.version, a.average)?;
     let policy = &stored.policy;
     let spec = policy.spec();
     let text = std::fs::read_to_string(&a.obs)

@@ -59,7 +59,17 @@ pub fn open_store(dir: &Path) -> Result<PolicyStore> {
             dir.display()
         );
     }
-    Ok(PolicyStore::open(&path)?)
+    match PolicyStore::open(&path) {
+        Ok(s) => Ok(s),
+        Err(e) if e.is_locked() => bail!(
+            "{}: its policy store is open in a running process, most likely the learner serving \
+             this experiment (the store admits one process at a time). Stop that process, or copy \
+             the directory while it is stopped and pass the copy; a running learner serves its \
+             policies over gRPC (GetPolicy, ONNX)",
+            dir.display()
+        ),
+        Err(e) => Err(e.into()),
+    }
 }
 
 /// One stored version of a store's actor: its number (0 asks for the latest), the policy and its lineage.
@@ -83,10 +93,22 @@ pub fn load_policy(dir: &Path, version: u64) -> Result<StoredPolicy> {
 pub fn load_policy_averaged(dir: &Path, version: u64, average: u64) -> Result<StoredPolicy> {
     anyhow::ensure!(average >= 1, "--average must be at least 1 version");
     let store = open_store(dir)?;
+    load_from_store(&store, &dir.display().to_string(), version, average)
+}
+
+/// [`load_policy_averaged`] on an open store (`name` says which in messages): a running learner
+/// reads its own experiments' stores so.
+pub fn load_from_store(
+    store: &PolicyStore,
+    name: &str,
+    version: u64,
+    average: u64,
+) -> Result<StoredPolicy> {
+    anyhow::ensure!(average >= 1, "--average must be at least 1 version");
     let version = if version == 0 {
         store
             .latest()?
-            .with_context(|| format!("{} has no published policy yet", dir.display()))?
+            .with_context(|| format!("{name} has no published policy yet"))?
     } else {
         version
     };
@@ -98,7 +120,7 @@ pub fn load_policy_averaged(dir: &Path, version: u64, average: u64) -> Result<St
     let load = |v: u64| {
         store
             .weights(v)?
-            .with_context(|| format!("no version {v} in {}", dir.display()))
+            .with_context(|| format!("no version {v} in {name}"))
     };
     let w = if average == 1 {
         load(version)?
@@ -111,8 +133,7 @@ pub fn load_policy_averaged(dir: &Path, version: u64, average: u64) -> Result<St
             }
             anyhow::ensure!(
                 w.len() == sum.len(),
-                "version {v} in {} has {} weights, version {first_version} {}: not one network",
-                dir.display(),
+                "version {v} in {name} has {} weights, version {first_version} {}: not one network",
                 w.len(),
                 sum.len()
             );
@@ -123,13 +144,10 @@ pub fn load_policy_averaged(dir: &Path, version: u64, average: u64) -> Result<St
         sum.iter().map(|s| (s / average as f64) as f32).collect()
     };
     let spec: ActorSpec = store.info("actor_spec")?.with_context(|| {
-        format!(
-            "{} records no actor_spec (written by concerto train and the learner)",
-            dir.display()
-        )
+        format!("{name} records no actor_spec (written by concerto train and the learner)")
     })?;
-    let policy = Policy::from_weights(&spec, &w)
-        .with_context(|| format!("version {version} in {}", dir.display()))?;
+    let policy =
+        Policy::from_weights(&spec, &w).with_context(|| format!("version {version} in {name}"))?;
     Ok(StoredPolicy {
         version,
         first_version,
@@ -176,6 +194,9 @@ pub fn run(c: PolicyCommand) -> Result<()> {
                     opt(l.intercept),
                     l.learner_updates
                 );
+                if let Some(f) = &l.from {
+                    println!("{:>7} starts from {f}", "");
+                }
             }
             Ok(())
         }
@@ -202,6 +223,9 @@ pub fn run(c: PolicyCommand) -> Result<()> {
                     l.learner_updates,
                     l.transitions
                 );
+                if let Some(f) = &l.from {
+                    println!("from {f}");
+                }
             }
             Ok(())
         }

@@ -35,6 +35,7 @@ use concerto_persist::{Damage, Fsync, PersistError, json};
 
 use super::identity::Identities;
 use super::metrics::{ExperimentMetrics, Metrics};
+use crate::warm::WarmActor;
 
 pub type IngestReply = Result<v1::PushAck, SessionError>;
 
@@ -566,13 +567,14 @@ pub fn init(
     id: &str,
     run: ResolvedRun,
     dir: &Path,
+    warm: Option<&WarmActor>,
     opts: &Options,
     metrics: Arc<Metrics>,
 ) -> Result<()> {
     std::fs::create_dir_all(dir)?;
     json::write(&dir.join("experiment.json"), &run.spec)?;
     Identities::create(dir)?;
-    let opened = open(id, run, dir, false, opts, metrics)?;
+    let opened = open(id, run, dir, Fresh::New(warm), opts, metrics)?;
     opened.core.store.flush()?;
     Ok(())
 }
@@ -600,7 +602,7 @@ pub fn start(
         exp,
         rx,
         failure,
-    } = open(id, run, dir, true, opts, metrics)?;
+    } = open(id, run, dir, Fresh::Restore, opts, metrics)?;
     core.metrics.set_running();
     if core.session.finished() {
         if core.final_written {
@@ -615,16 +617,26 @@ pub fn start(
     Ok(exp)
 }
 
-/// Open an experiment in `dir`: a new one (`restore` false: built from its spec and checkpointed)
-/// or one with a checkpoint, whose write-ahead log is then replayed.
+/// What [`open`] opens: a new experiment (built from its spec, its actor the warm start's if it
+/// has one, and checkpointed) or one with a checkpoint, whose write-ahead log is then replayed.
+enum Fresh<'a> {
+    New(Option<&'a WarmActor>),
+    Restore,
+}
+
+/// Open an experiment in `dir` (see [`Fresh`]).
 fn open(
     id: &str,
     run: ResolvedRun,
     dir: &Path,
-    restore: bool,
+    fresh: Fresh<'_>,
     opts: &Options,
     metrics: Arc<Metrics>,
 ) -> Result<Opened> {
+    let (restore, warm) = match fresh {
+        Fresh::New(w) => (false, w),
+        Fresh::Restore => (true, None),
+    };
     let _span = tracing::info_span!("open_experiment", experiment = %id).entered();
     let cfg = &run.config;
     let device = concerto_sac::cpu_device();
@@ -683,11 +695,11 @@ fn open(
         };
         (Session::from_parts(run.clone(), l, book), h.wal_from, ckpt)
     } else {
-        (
-            Session::new(run.clone(), &device)?,
-            1,
-            Checkpointer::new(dir),
-        )
+        let mut session = Session::new(run.clone(), &device)?;
+        if let Some(w) = warm {
+            session.warm_start(&w.spec, &w.weights, w.from.clone())?;
+        }
+        (session, 1, Checkpointer::new(dir))
     };
     // Worker names before anything is replayed or written: a damaged names file stops here.
     let identities = Identities::open(Some(dir), opts.lease_ttl)?;

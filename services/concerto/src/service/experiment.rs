@@ -11,7 +11,7 @@ use crate::args::{ConnectArgs, SpecArgs};
 #[derive(Subcommand, Debug)]
 pub enum ExperimentCommand {
     /// Create an experiment on a learner; prints its id.
-    Create(CreateArgs),
+    Create(Box<CreateArgs>),
     /// Print an experiment's status (learner step, versions, replay, rewards) as JSON.
     Status(StatusArgs),
     /// One row per experiment: condition, seed, env steps, best average cost, improvement over the

@@ -131,6 +131,7 @@ impl LearnerService for Learners {
             observation: Some(super::spec_proto::observation_proto(
                 &exp.run.host_contract(),
             )),
+            env_steps: status.reports.get(&g.worker_id).map_or(0, |r| r.env_steps),
         }))
     }
 

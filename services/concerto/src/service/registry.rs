@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, RwLock};
 
-use concerto_experiment::{Limits, RunSpec, SessionError, SpecError, truncate};
+use concerto_experiment::{Limits, RunSpec, SessionError, SpecError, WarmStartError, truncate};
 use thiserror::Error;
 use tonic::Status;
 
@@ -47,6 +47,9 @@ pub enum RegistryError {
     Damaged { id: String, reason: String },
     #[error("invalid spec: {0}")]
     Invalid(#[from] SpecError),
+    /// The warm start's source cannot be read on the learner, or is another network.
+    #[error("invalid spec: warm_start: {0}")]
+    WarmStart(String),
     #[error("experiment `{0}` exists with another spec")]
     Exists(String),
     #[error(
@@ -69,7 +72,8 @@ impl From<RegistryError> for Status {
             RegistryError::EmptyId
             | RegistryError::IdTooLong(_)
             | RegistryError::IdCharacter(_)
-            | RegistryError::Invalid(_) => Status::invalid_argument(m),
+            | RegistryError::Invalid(_)
+            | RegistryError::WarmStart(_) => Status::invalid_argument(m),
             RegistryError::NotFound(_) => Status::not_found(m),
             RegistryError::Failed { .. } | RegistryError::Damaged { .. } => {
                 Status::failed_precondition(m)
@@ -361,6 +365,32 @@ impl Registry {
         if held >= self.opts.max_experiments {
             return Err(RegistryError::Full(self.opts.max_experiments));
         }
+        // The source is read on this machine (a path the learner sees) and checked against the
+        // new experiment's actor before anything is written.
+        let warm = match spec.warm_start.clone() {
+            Some(w) => {
+                let ours = run.actor_spec();
+                // `experiment:ID`: one of this learner's experiments, read from its open store.
+                let source = match w.source.strip_prefix(crate::warm::EXPERIMENT_PREFIX) {
+                    Some(src) => Some(
+                        self.get(src)
+                            .map_err(|e| RegistryError::WarmStart(e.to_string()))?,
+                    ),
+                    None => None,
+                };
+                let actor = tokio::task::spawn_blocking(move || match source {
+                    Some(e) => crate::warm::read_store(&e.store, &w.source, &w),
+                    None => crate::warm::read(&w),
+                })
+                .await
+                .map_err(|e| RegistryError::Internal(format!("reading the warm start: {e}")))?
+                .map_err(|e| RegistryError::WarmStart(format!("{e:#}")))?;
+                WarmStartError::check(&actor.spec, &ours)
+                    .map_err(|e| RegistryError::WarmStart(e.to_string()))?;
+                Some(actor)
+            }
+            None => None,
+        };
         let dir = core::experiment_dir(&self.data, &id);
         if dir.exists() {
             // A directory the registry does not know: not ours to reuse.
@@ -375,7 +405,14 @@ impl Registry {
                 if tmp.exists() {
                     std::fs::remove_dir_all(&tmp)?;
                 }
-                core::init(&id2, run.clone(), &tmp, &me.opts, me.metrics.clone())?;
+                core::init(
+                    &id2,
+                    run.clone(),
+                    &tmp,
+                    warm.as_ref(),
+                    &me.opts,
+                    me.metrics.clone(),
+                )?;
                 std::fs::rename(&tmp, &dir)?;
                 sync_dir(&root)?;
                 core::start(&id2, run, &dir, &me.opts, me.metrics.clone())

@@ -1,7 +1,7 @@
 //! `concerto.v1.ExperimentSpec` ⇄ [`RunSpec`]: the protocol's form of the one experiment
 //! description. Only the shape is checked here; [`RunSpec::resolve`] checks the values.
 
-use concerto_experiment::{ComposerChoice, RunSpec, SpecError, truncate};
+use concerto_experiment::{ComposerChoice, RunSpec, SpecError, WarmStart, truncate};
 use concerto_proto::v1;
 
 fn four(field: &str, v: &[f64]) -> Result<Option<[f64; 4]>, SpecError> {
@@ -72,6 +72,11 @@ pub fn from_proto(p: &v1::ExperimentSpec) -> Result<RunSpec, SpecError> {
         max_env_steps: p.max_env_steps,
         worker_share: p.worker_share,
         realism_toml: p.realism_toml.clone(),
+        warm_start: p.warm_start.as_ref().map(|w| WarmStart {
+            source: w.source.clone(),
+            version: w.version,
+            average: w.average.max(1),
+        }),
     })
 }
 
@@ -96,6 +101,11 @@ pub fn to_proto(s: &RunSpec) -> v1::ExperimentSpec {
         max_env_steps: s.max_env_steps,
         worker_share: s.worker_share,
         realism_toml: s.realism_toml.clone(),
+        warm_start: s.warm_start.as_ref().map(|w| v1::WarmStart {
+            source: w.source.clone(),
+            version: w.version,
+            average: w.average,
+        }),
     }
 }
 
@@ -123,12 +133,18 @@ pub fn observation_proto(h: &concerto_experiment::HostContract) -> v1::Observati
         dt_s: h.dt_s,
         torque_scale: h.torque_scale,
         controller: h.controller.as_str().to_string(),
-        supervisor_deg: sup.map(|s| s.threshold_rad / concerto_plant::DEG),
+        supervisor_deg: h.supervisor_deg,
+        supervisor_rad: sup.map(|s| s.threshold_rad),
         supervisor_horizon_s: sup.map_or(0.0, |s| s.horizon_s),
         supervisor_kp: sup.map_or(0.0, |s| s.brake_p),
         supervisor_kd: sup.map_or(0.0, |s| s.brake_d),
         angle_filter_slots: h.layout.angle_filter_slots,
-        classical_derivative_filter: h.classical_derivative_filter,
+        classical_derivative_filter: h.classical.and_then(|c| c.derivative_filter),
+        classical_kp: h.classical.map_or(0.0, |c| c.gains.p),
+        classical_ki: h.classical.map_or(0.0, |c| c.gains.i),
+        classical_kd: h.classical.map_or(0.0, |c| c.gains.d),
+        classical_period_s: h.classical.map_or(0.0, |c| c.period_s),
+        classical_clamp_nm: h.classical.and_then(|c| c.clamp_nm),
     }
 }
 

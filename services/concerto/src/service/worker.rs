@@ -446,7 +446,7 @@ async fn run_experiment(
     let bench = {
         let (slot, stop, counters) = (slot.clone(), stop.clone(), counters.clone());
         let plan = BenchPlan {
-            steps: a.steps,
+            steps: steps_to_fly(a.steps, run.spec.max_env_steps, reg.env_steps),
             batch: a.batch,
             realtime: (a.pace == BenchPace::Realtime).then_some(SLOT),
             target: paper::pid_rl_value(condition.name),
@@ -576,6 +576,19 @@ async fn run_experiment(
         std::fs::write(out.join("summary.json"), serde_json::to_vec_pretty(&s)?)?;
     }
     Ok(())
+}
+
+/// This process's env steps: `--steps` (0 = no limit), and never past what the experiment's
+/// `max_env_steps` leaves this worker id after the `counted` steps of its earlier processes (a
+/// lone worker stops exactly there; with several, the learner's `finished` stops them).
+fn steps_to_fly(steps: u64, max_env_steps: Option<u64>, counted: u64) -> u64 {
+    match max_env_steps {
+        Some(m) => {
+            let left = m.saturating_sub(counted).max(1);
+            if steps == 0 { left } else { steps.min(left) }
+        }
+        None => steps,
+    }
 }
 
 fn worker_obs_dim(cfg: &RunConfig) -> usize {

@@ -101,6 +101,20 @@ fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
 impl Embedded {
     /// Creates the run directory `out` and the experiment (`workers` benches).
     pub fn open(run: ResolvedRun, out: &Path, workers: u32) -> Result<Embedded> {
+        // The source is read before anything is written: a bad one leaves no run directory.
+        let warm = run
+            .spec
+            .warm_start
+            .as_ref()
+            .map(crate::warm::read)
+            .transpose()?;
+        let mut session = Session::new(run.clone(), &concerto_sac::cpu_device())?;
+        if let Some(w) = warm {
+            let from = w.from.clone();
+            session
+                .warm_start(&w.spec, &w.weights, w.from)
+                .with_context(|| format!("warm start from {from}"))?;
+        }
         std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
         write_json(&out.join("config.json"), &run.config)?;
         write_json(&out.join("experiment.json"), &run.spec)?;
@@ -110,7 +124,6 @@ impl Embedded {
                 .with_context(|| format!("cannot clear {}", store_dir.display()))?;
         }
         let store = PolicyStore::open(&store_dir)?;
-        let session = Session::new(run.clone(), &concerto_sac::cpu_device())?;
         let spec = session.learner().sac().actor_spec().clone();
         store.set_info("actor_spec", &spec)?;
         store.set_info("run_config", &run.config)?;
