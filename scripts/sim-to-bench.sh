@@ -5,7 +5,9 @@
 #  1. The source (SOURCE=DIR to reuse one): `concerto train --condition 40hz-standard --steps 450000
 #     --realism deploy/realism/train-wide-ideal.toml --config deploy/realism/history8-utd3-wide.toml`.
 #  2. One learner. For each bench seed S in SEEDS: experiment `warm-S` (--from SOURCE --average AVERAGE)
-#     and experiment `scratch-S` (random weights), both with the robust real-time config,
+#     and experiment `scratch-S` (random weights), both with the robust real-time config, the
+#     COMPOSER rule set (default guarded: it publishes only its decisions and falls back to the best
+#     measured policy, so a fine-tune cannot end below its start by more than a window's noise),
 #     --realism deploy/realism/imperfect-bench.toml --seed S (worker id 0 flies draw (S, 0) of that
 #     distribution) and --max-env-steps STEPS; one `worker --realtime --worker-id 0` each, one
 #     experiment at a time (they share the machine's cores).
@@ -13,13 +15,14 @@
 #     scores on that very bench: warm-S version 1 (the source: before), warm-S's latest (after) and
 #     scratch-S's latest, each beside the 1000 Hz PID on the same bench.
 # Prints one JSON line per bench (OUT/benches.jsonl).
-# Usage: [SOURCE=DIR] [SEEDS="1 2 3 4"] [STEPS=50000] [AVERAGE=50] scripts/sim-to-bench.sh [OUT=/tmp/sim-to-bench]
+# Usage: [SOURCE=DIR] [SEEDS="1 2 3 4"] [STEPS=50000] [AVERAGE=50] [COMPOSER=guarded] scripts/sim-to-bench.sh [OUT=/tmp/sim-to-bench]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:-/tmp/sim-to-bench}
 SEEDS=${SEEDS:-"1 2 3 4"}
 STEPS=${STEPS:-50000}
 AVERAGE=${AVERAGE:-50}
+COMPOSER=${COMPOSER:-guarded}
 BIN="${BIN:-${CARGO_TARGET_DIR:-target}/release/concerto}"
 [ -x "$BIN" ] || cargo build --release -p concerto --locked
 mkdir -p "$OUT"
@@ -47,7 +50,8 @@ fly() {
     local id=$1 created=""; shift
     for _ in $(seq 100); do
         if "$BIN" experiment create --learner "$url" --id "$id" --condition 40hz-standard \
-            --config "$RT_CFG" --realism "$BENCHES" --seed "$seed" --max-env-steps "$STEPS" "$@" \
+            --config "$RT_CFG" --realism "$BENCHES" --seed "$seed" --max-env-steps "$STEPS" \
+            --composer-mode "$COMPOSER" "$@" \
             > /dev/null 2> "$OUT/$id.create.err"; then created=1; break; fi
         # Only a learner that is not up yet is waited for; a refusal ends the run.
         grep -q "cannot connect\|retry shortly" "$OUT/$id.create.err" || break
