@@ -17,8 +17,6 @@ command -v python3 >/dev/null || need_apt+=(python3)
 python3 -c 'import ensurepip, venv' >/dev/null 2>&1 || need_apt+=(python3-venv)
 [ -x /usr/bin/prometheus ] || need_apt+=(prometheus)
 command -v objcopy >/dev/null || need_apt+=(binutils)
-# tests/tests/secure.rs makes its CA and server certificates with the openssl CLI.
-command -v openssl >/dev/null || need_apt+=(openssl)
 if [ "${CONCERTO_SKIP_COMPOSE:-0}" != 1 ]; then
     docker compose version >/dev/null 2>&1 || docker-compose version >/dev/null 2>&1 ||
         need_apt+=(docker-compose)

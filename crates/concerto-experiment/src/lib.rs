@@ -6,7 +6,8 @@
 //!   and from it.
 //! * [`RunSpec::resolve`]: every `validate()` of the core plus the size bounds of [`Limits`]; pure.
 //! * [`Session`]: the learner, the ledger, the benches' reports and the one order of a step.
-//! * [`Summary`]: summary.json, the same keys for both runs.
+//! * [`Summary`]: summary.json, the same keys for both runs; [`MetricsRow`]: a metrics.csv row.
+//! * [`improvement`]: the paper's 1 − cost / baseline, the one formula every table uses.
 //! * [`parse_farm`]: a farm file's experiments (entries and matrices of RunSpecs).
 //!
 //! No I/O, no async, no clock: the shells own files, sockets and time.
@@ -15,6 +16,8 @@ mod baseline;
 mod error;
 mod farm;
 mod host;
+mod improvement;
+mod metrics_row;
 pub mod paper;
 mod resolve;
 mod robustness;
@@ -27,6 +30,8 @@ pub use baseline::classical_episode;
 pub use error::SpecError;
 pub use farm::{FarmEntry, FarmError, parse_farm};
 pub use host::HostContract;
+pub use improvement::{improvement, improvement_pct};
+pub use metrics_row::MetricsRow;
 pub use resolve::{Limits, ResolvedRun, RunConfig, parse_benches, replay_bytes, truncate};
 pub use robustness::{BenchScore, RobustnessError, score_on_benches};
 pub use session::{

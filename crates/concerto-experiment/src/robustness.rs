@@ -13,7 +13,7 @@ use concerto_rollout::{RolloutError, evaluate};
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::{ResolvedRun, classical_episode};
+use crate::{ResolvedRun, classical_episode, improvement_pct};
 
 /// One bench's three scores.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -39,7 +39,7 @@ impl BenchScore {
     /// has no score — in particular when the PID alone passed 90° on this bench (see
     /// [`BenchScore::pid_1000hz_damaged`]).
     pub fn improvement_pct(&self) -> Option<f64> {
-        improvement(&self.policy, &self.pid_1000hz)
+        cost_improvement_pct(&self.policy, &self.pid_1000hz)
     }
 
     /// The same improvement on the wings' true angles (`EpisodeSummary::avg_true_cost`): what the
@@ -47,16 +47,14 @@ impl BenchScore {
     /// noisy bench (equal to [`BenchScore::improvement_pct`] on a bench without noise).
     pub fn true_improvement_pct(&self) -> Option<f64> {
         match (self.policy.avg_true_cost, self.pid_1000hz.avg_true_cost) {
-            (Some(p), Some(b)) if b > 0.0 && !self.pid_1000hz.terminated => {
-                Some(100.0 * (1.0 - p / b))
-            }
+            (Some(p), Some(b)) if !self.pid_1000hz.terminated => improvement_pct(p, b),
             _ => None,
         }
     }
 
     /// 1 − policy / PID 2000 Hz, in percent (Table 3's second comparison).
     pub fn improvement_vs_2000hz_pct(&self) -> Option<f64> {
-        improvement(&self.policy, &self.pid_2000hz)
+        cost_improvement_pct(&self.policy, &self.pid_2000hz)
     }
 
     /// The 1000 Hz PID alone damaged this bench (passed 90° before the scoring window ended), so
@@ -66,11 +64,8 @@ impl BenchScore {
     }
 }
 
-fn improvement(policy: &EpisodeSummary, baseline: &EpisodeSummary) -> Option<f64> {
-    match (policy.avg_reward, baseline.avg_reward) {
-        (Some(p), Some(b)) if b > 0.0 => Some(100.0 * (1.0 - p / b)),
-        _ => None,
-    }
+fn cost_improvement_pct(policy: &EpisodeSummary, baseline: &EpisodeSummary) -> Option<f64> {
+    improvement_pct(policy.avg_reward?, baseline.avg_reward?)
 }
 
 #[derive(Debug, thiserror::Error)]

@@ -21,8 +21,11 @@ pub struct Summary {
     pub terminations: u64,
     /// Env steps summed over benches.
     pub env_steps: u64,
+    /// Older runs have neither `updates` nor `updates_per_second`: they read as 0.
+    #[serde(default)]
     pub updates: u64,
     pub wall_seconds: f64,
+    #[serde(default)]
     pub updates_per_second: f64,
     pub seed: u64,
     pub condition: String,
@@ -106,12 +109,9 @@ impl Summary {
                 format!("best average cost {b:.4}")
             });
         let vs = match (self.best_avg_reward, pid_1000hz) {
-            (Some(b), Some(p)) if p > 0.0 => {
-                format!(
-                    ", {:.1} % below the 1000 Hz PID's {p:.4}",
-                    (1.0 - b / p) * 100.0
-                )
-            }
+            (Some(b), Some(p)) => crate::improvement_pct(b, p).map_or(String::new(), |pct| {
+                format!(", {pct:.1} % below the 1000 Hz PID's {p:.4}")
+            }),
             _ => String::new(),
         };
         format!(

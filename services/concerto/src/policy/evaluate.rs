@@ -54,7 +54,7 @@ pub struct EvaluateArgs {
 
 /// Median and worst over the benches.
 #[derive(Debug, Serialize)]
-struct Summary {
+struct EvaluationSummary {
     version: u64,
     /// The first version averaged into the scored actor (= `version` without `--average`).
     first_version: u64,
@@ -97,7 +97,12 @@ fn median(mut v: Vec<f64>) -> Option<f64> {
     })
 }
 
-fn summarise(version: u64, first_version: u64, seed: u64, scores: &[BenchScore]) -> Summary {
+fn summarise(
+    version: u64,
+    first_version: u64,
+    seed: u64,
+    scores: &[BenchScore],
+) -> EvaluationSummary {
     let imp: Vec<f64> = scores
         .iter()
         .filter_map(BenchScore::improvement_pct)
@@ -111,7 +116,7 @@ fn summarise(version: u64, first_version: u64, seed: u64, scores: &[BenchScore])
         .filter_map(BenchScore::true_improvement_pct)
         .collect();
     let costs = |f: fn(&BenchScore) -> Option<f64>| median(scores.iter().filter_map(f).collect());
-    Summary {
+    EvaluationSummary {
         version,
         first_version,
         benches: scores.len() as u64,
@@ -181,7 +186,7 @@ fn scored(e: &EpisodeSummary) -> String {
     }
 }
 
-fn print_table(scores: &[BenchScore], s: &Summary) {
+fn print_table(scores: &[BenchScore], s: &EvaluationSummary) {
     println!(
         "{:>5} {:>9} {:>5} {:>7} {:>10} {:>10} {:>10} {:>8} {:>8} {:>8}",
         "bench",

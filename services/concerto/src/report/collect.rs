@@ -3,23 +3,9 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use serde::Deserialize;
+pub use concerto_experiment::Summary;
 
-/// The fields of summary.json the report uses.
-#[derive(Debug, Clone, Deserialize)]
-pub struct Summary {
-    pub best_avg_reward: Option<f64>,
-    pub final_avg_reward: Option<f64>,
-    pub eval_avg_reward: Option<f64>,
-    pub steps_to_paper_target: Option<u64>,
-    pub first500_mean_abs_error_deg: Option<f64>,
-    pub damage_events: u64,
-    pub terminations: u64,
-    pub env_steps: u64,
-    pub wall_seconds: f64,
-    pub seed: u64,
-    pub condition: String,
-}
+use crate::train::metrics_csv;
 
 #[derive(Debug, Clone)]
 pub struct Run {
@@ -72,21 +58,12 @@ fn read_run(dir: &Path) -> Result<Run> {
         .with_context(|| format!("{}/summary.json", dir.display()))?;
     let cfg: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("config.json"))?)
         .with_context(|| format!("{}/config.json", dir.display()))?;
-    let mut curve = Vec::new();
-    let (mut skipped_updates, mut overrides) = (0, 0);
-    if let Ok(text) = std::fs::read_to_string(dir.join("metrics.csv")) {
-        for line in text.lines().skip(1) {
-            let cols: Vec<&str> = line.split(',').collect();
-            if let (Some(s), Some(a)) = (cols.first(), cols.get(1))
-                && let (Ok(s), Ok(a)) = (s.parse::<u64>(), a.parse::<f64>())
-            {
-                curve.push((s, a));
-            }
-            let num = |i: usize| cols.get(i).and_then(|v| v.parse::<u64>().ok());
-            skipped_updates = num(12).unwrap_or(skipped_updates);
-            overrides = num(13).unwrap_or(overrides);
-        }
-    }
+    // A run without metrics.csv (a learner's experiment) has no curve.
+    let rows = metrics_csv::read(&dir.join("metrics.csv")).unwrap_or_default();
+    let curve = rows.iter().map(|r| (r.step, r.avg_reward)).collect();
+    let last = rows.last();
+    let skipped_updates = last.map_or(0, |r| r.skipped_updates);
+    let overrides = last.map_or(0, |r| r.supervisor_overrides);
     let first_termination = std::fs::read_to_string(dir.join("terminations.csv"))
         .ok()
         .and_then(|t| {
@@ -135,13 +112,8 @@ pub fn aborted(root: &Path) -> Result<Vec<Aborted>> {
         .collect();
     dirs.sort();
     for d in dirs {
-        let text = std::fs::read_to_string(d.join("metrics.csv"))?;
-        let last: Vec<&str> = text.lines().last().unwrap_or("").split(',').collect();
-        let num = |i: usize| {
-            last.get(i)
-                .and_then(|v| v.parse::<f64>().ok())
-                .unwrap_or(f64::NAN)
-        };
+        let rows = metrics_csv::read(&d.join("metrics.csv"))?;
+        let last = rows.last();
         let log = d.with_extension("log");
         let error = std::fs::read_to_string(&log)
             .ok()
@@ -157,9 +129,9 @@ pub fn aborted(root: &Path) -> Result<Vec<Aborted>> {
                 .file_name()
                 .map(|n| n.to_string_lossy().into_owned())
                 .unwrap_or_default(),
-            last_step: num(0) as u64,
-            last_avg: num(1),
-            last_alpha: num(9),
+            last_step: last.map_or(0, |r| r.step),
+            last_avg: last.map_or(f64::NAN, |r| r.avg_reward),
+            last_alpha: last.map_or(f64::NAN, |r| f64::from(r.alpha)),
             error,
         });
     }

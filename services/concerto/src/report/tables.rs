@@ -3,6 +3,7 @@
 
 use std::fmt::Write;
 
+use concerto_experiment::improvement;
 use concerto_plant::NamedCondition;
 
 use super::collect::Run;
@@ -116,7 +117,9 @@ fn improvement_table(out: &mut String, runs: &[Run], rows: &[Row], preset: &str,
             .filter_map(|r| r.summary.best_avg_reward)
             .collect();
         let imp = |b: Option<f64>| -> Vec<f64> {
-            b.map_or(Vec::new(), |b| best.iter().map(|x| 1.0 - x / b).collect())
+            b.map_or(Vec::new(), |b| {
+                best.iter().filter_map(|&x| improvement(x, b)).collect()
+            })
         };
         let paper = paper_improvement(c, controller);
         let steps: Vec<String> = sel

@@ -53,7 +53,7 @@ fn row_json(r: &v1::ExperimentRow) -> serde_json::Value {
         "max_env_steps": spec.max_env_steps,
         "best_avg_reward": nan_none(r.best_avg_reward),
         "pid_1000hz_cost": nan_none(r.pid_1000hz_cost),
-        "improvement_over_pid_1000hz": improvement(r),
+        "improvement_over_pid_1000hz": improvement_over_pid(r),
         "policy_version": r.policy_version,
         "live_workers": r.live_workers,
         "pace": r.pace,
@@ -64,9 +64,12 @@ fn row_json(r: &v1::ExperimentRow) -> serde_json::Value {
 }
 
 /// 1 − best / PID (Table 3's "improvement"), if both are known.
-fn improvement(r: &v1::ExperimentRow) -> Option<f64> {
-    (r.best_avg_reward.is_finite() && r.pid_1000hz_cost.is_finite() && r.pid_1000hz_cost > 0.0)
-        .then(|| 1.0 - r.best_avg_reward / r.pid_1000hz_cost)
+fn improvement_over_pid(r: &v1::ExperimentRow) -> Option<f64> {
+    if r.best_avg_reward.is_finite() && r.pid_1000hz_cost.is_finite() {
+        concerto_experiment::improvement(r.best_avg_reward, r.pid_1000hz_cost)
+    } else {
+        None
+    }
 }
 
 fn print_rows(rows: &[v1::ExperimentRow]) {
@@ -86,7 +89,7 @@ fn print_rows(rows: &[v1::ExperimentRow]) {
     for r in rows {
         let spec = r.spec.clone().unwrap_or_default();
         let best = nan_none(r.best_avg_reward).map_or("-".into(), |b| format!("{b:.4}"));
-        let imp = improvement(r).map_or("-".into(), |i| format!("{:.1} %", 100.0 * i));
+        let imp = improvement_over_pid(r).map_or("-".into(), |i| format!("{:.1} %", 100.0 * i));
         let state = if r.reason.is_empty() {
             r.state.clone()
         } else {

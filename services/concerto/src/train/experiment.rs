@@ -10,13 +10,15 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use concerto_experiment::{
-    BatchIn, Effects, ResolvedRun, Session, Summary, Taken, WorkerReport, paper,
+    BatchIn, Effects, MetricsRow, ResolvedRun, Session, Summary, Taken, WorkerReport, paper,
 };
 use concerto_learner::{FlatBatch, Publication};
 use concerto_policy::{RunMetrics, Transition};
 use concerto_rollout::Worker;
 use concerto_sac::{ActorSpec, Policy};
 use concerto_store::PolicyStore;
+
+use super::metrics_csv;
 
 /// metrics.csv gets one row every this many env steps.
 pub const ROW_EVERY: u64 = 1000;
@@ -63,7 +65,7 @@ pub struct Embedded {
     spec: ActorSpec,
     benches: Vec<Bench>,
     published: Vec<Publication>,
-    csv: BufWriter<File>,
+    csv: csv::Writer<File>,
     term_log: BufWriter<File>,
     /// The transitions of this step not yet taken, and the bench that made them.
     pending: Vec<Transition>,
@@ -156,11 +158,7 @@ impl Embedded {
                 .map(|b| Drawn::of(&b.worker))
                 .collect::<Vec<_>>()
         });
-        let mut csv = BufWriter::new(File::create(out.join("metrics.csv"))?);
-        writeln!(
-            csv,
-            "step,avg_reward,mean_abs_error_deg_1,mean_abs_error_deg_2,mean_abs_error_deg_3,mean_abs_error_deg_4,terminations,critic_loss,actor_loss,alpha,updates,policy_version,skipped_updates,supervisor_overrides"
-        )?;
+        let csv = metrics_csv::create(&out.join("metrics.csv"))?;
         let mut term_log = BufWriter::new(File::create(out.join("terminations.csv"))?);
         writeln!(term_log, "env_step,worker")?;
         let mut x = Embedded {
@@ -301,28 +299,22 @@ impl Embedded {
         let st = self.session.status();
         let agg = &st.aggregate;
         let s = self.session.learner().last_stats();
-        let f = |v: Option<f32>| v.map_or(String::new(), |x| x.to_string());
-        writeln!(
-            self.csv,
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
-            step + 1,
-            agg.current_avg_reward.unwrap_or(f64::NAN),
-            errors[0],
-            errors[1],
-            errors[2],
-            errors[3],
-            agg.terminations,
-            f(s.map(|s| s.critic_loss)),
-            f(s.map(|s| s.actor_loss)),
-            self.session.learner().sac().alpha(),
-            st.updates,
-            st.policy_version,
-            st.skipped_updates,
-            self.benches
-                .iter()
-                .map(|b| b.worker.overrides())
-                .sum::<u64>()
-        )?;
+        self.csv.serialize(MetricsRow {
+            step: step + 1,
+            avg_reward: agg.current_avg_reward.unwrap_or(f64::NAN),
+            mean_abs_error_deg_1: errors[0],
+            mean_abs_error_deg_2: errors[1],
+            mean_abs_error_deg_3: errors[2],
+            mean_abs_error_deg_4: errors[3],
+            terminations: agg.terminations,
+            critic_loss: s.map(|s| s.critic_loss),
+            actor_loss: s.map(|s| s.actor_loss),
+            alpha: self.session.learner().sac().alpha(),
+            updates: st.updates,
+            policy_version: st.policy_version,
+            skipped_updates: st.skipped_updates,
+            supervisor_overrides: self.benches.iter().map(|b| b.worker.overrides()).sum(),
+        })?;
         Ok(())
     }
 

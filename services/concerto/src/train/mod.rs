@@ -2,6 +2,7 @@
 //! wired by plain calls in a fixed order so that one seed gives one run, bit for bit.
 
 mod experiment;
+pub mod metrics_csv;
 mod run;
 
 pub use run::{TrainArgs, run};
