@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The README's test command. On a fresh machine of this kind (Debian, Rust and Docker as they come)
 # it first installs what the tests need, then runs every test: `cargo test --workspace --release
-# --locked` (extra arguments go to cargo test), the Python bench host's tests in their own venv
+# --locked --features concerto/fault-injection` (the tests' fault injection compiled into the tested
+# binary; extra arguments go to cargo test), the Python bench host's tests in their own venv
 # (tests/python.sh), the compose farm smoke test (tests/compose.sh) and
 # the swarm stack test (tests/swarm.sh; it joins a one-node swarm and leaves it). CONCERTO_SKIP_COMPOSE=1
 # skips both Docker tests, e.g. on a machine without Docker; it says so, nothing is skipped silently.
@@ -32,8 +33,8 @@ if [ "${#need_apt[@]}" -gt 0 ]; then
     "${sudo[@]}" service prometheus stop >/dev/null 2>&1 || true
 fi
 
-echo "== cargo test --workspace --release --locked"
-cargo test --workspace --release --locked "$@"
+echo "== cargo test --workspace --release --locked --features concerto/fault-injection"
+cargo test --workspace --release --locked --features concerto/fault-injection "$@"
 # That build made the release concerto binary for services/concerto's CLI tests (the dependencies
 # built with the tests' features); the scripts below use it instead of building it again with
 # `-p concerto`'s features, which would rebuild burn and gemm. With extra cargo arguments it may not

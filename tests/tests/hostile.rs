@@ -553,7 +553,10 @@ fn panicking_experiment_thread() -> Result<()> {
     let p = rt.block_on(r.push(&raw::batch("boom", 1, 1, 10, od, Some(0.1))));
     c.check(
         p.is_err(),
-        format!("push to boom fails; got {}", raw::outcome(&p)),
+        format!(
+            "push to boom fails; got {} (the learner reads CONCERTO_FAULT_PANIC_EXPERIMENT only when built with --features concerto/fault-injection, as tests/run.sh builds it)",
+            raw::outcome(&p)
+        ),
     );
     // The experiment is marked failed once the panic is caught; allow the thread a moment.
     let mut last = String::new();

@@ -9,6 +9,7 @@ mod service;
 mod simulate;
 mod train;
 mod warm;
+mod worker;
 
 use std::process::ExitCode;
 
@@ -50,7 +51,7 @@ enum Command {
     /// (`learner repair`: say what repairing a damaged experiment drops, and do it).
     Learner(service::repair::LearnerCommand),
     /// Run a simulated bench as a gRPC rollout worker of a learner's experiment.
-    Worker(service::worker::WorkerArgs),
+    Worker(worker::WorkerArgs),
     /// Create an experiment on a learner or read its status.
     #[command(subcommand)]
     Experiment(service::experiment::ExperimentCommand),
@@ -103,7 +104,7 @@ fn main() -> ExitCode {
             Some(service::repair::LearnerAction::Repair(r)) => service::repair::run(r),
             None => service::server::run(a.serve),
         },
-        Command::Worker(a) => service::worker::run(a),
+        Command::Worker(a) => worker::run(a),
         Command::Experiment(c) => service::experiment::run(c),
     };
     match result {

@@ -148,8 +148,9 @@ pub struct Options {
     pub wal: bool,
     /// When the write-ahead log is forced to the disk (`--fsync`).
     pub fsync: Fsync,
-    /// Fault injection for the tests (`CONCERTO_FAULT_PANIC_EXPERIMENT`): the thread of this
-    /// experiment panics on its first batch.
+    /// Fault injection for the tests (`CONCERTO_FAULT_PANIC_EXPERIMENT`, read only by a binary
+    /// built with `--features fault-injection`): the thread of this experiment panics on its
+    /// first batch.
     pub panic_experiment: Option<String>,
     /// How long a worker's lease outlives its last unary push (`identity.rs`).
     pub lease_ttl: std::time::Duration,

@@ -1,4 +1,4 @@
-//! Prometheus metrics of the learner and a minimal text endpoint (`GET` anything → the exposition).
+//! Prometheus metrics of the learner and their HTTP endpoint (`GET` anything → the exposition).
 //!
 //! Every series is labelled with its `experiment`; per-worker series add `worker` (the worker id).
 //! An experiment's series are created at zero when the experiment opens, so a dashboard's `rate()`
@@ -12,7 +12,6 @@ use prometheus::{
     Counter, CounterVec, Encoder, Gauge, GaugeVec, Histogram, HistogramOpts, HistogramVec,
     IntCounter, IntCounterVec, IntGauge, IntGaugeVec, Opts, Registry, TextEncoder,
 };
-use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
 /// Checkpoint durations span a small replay (milliseconds) to a full 1M-transition ring (seconds).
 const CHECKPOINT_BUCKETS: [f64; 12] = [
@@ -341,34 +340,26 @@ pub async fn serve(listener: tokio::net::TcpListener, metrics: Arc<Metrics>) {
     serve_registry(listener, Arc::new(move || metrics.render())).await
 }
 
-/// Serve whatever `render` returns (the learner's or a worker's registry) as `GET /metrics`.
+/// Serve whatever `render` returns (the learner's or a worker's registry) as `GET /metrics` (any
+/// path answers the same), on axum: its accept loop backs off on errors such as running out of
+/// file descriptors. Each answer closes its connection, so a plain `GET` read to the end works.
 pub async fn serve_registry(
     listener: tokio::net::TcpListener,
     render: Arc<dyn Fn() -> Vec<u8> + Send + Sync>,
 ) {
-    loop {
-        let Ok((mut sock, _)) = listener.accept().await else {
-            continue;
-        };
-        let m = render.clone();
-        tokio::spawn(async move {
-            let mut buf = [0u8; 2048];
-            let read =
-                tokio::time::timeout(std::time::Duration::from_secs(5), sock.read(&mut buf)).await;
-            if !matches!(read, Ok(Ok(n)) if n > 0) {
-                return;
-            }
-            let body = m();
-            let head = format!(
-                "HTTP/1.1 200 OK\r\nContent-Type: text/plain; version=0.0.4\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
-                body.len()
-            );
-            let _ = tokio::time::timeout(std::time::Duration::from_secs(5), async {
-                sock.write_all(head.as_bytes()).await?;
-                sock.write_all(&body).await?;
-                sock.shutdown().await
-            })
-            .await;
-        });
+    let app = axum::Router::new().fallback(move || {
+        let body = render();
+        async move {
+            (
+                [
+                    (http::header::CONTENT_TYPE, "text/plain; version=0.0.4"),
+                    (http::header::CONNECTION, "close"),
+                ],
+                body,
+            )
+        }
+    });
+    if let Err(e) = axum::serve(listener, app).await {
+        tracing::error!("the metrics endpoint stopped: {e}");
     }
 }

@@ -1,7 +1,6 @@
-//! The distributed roles over gRPC (`concerto.v1`): `concerto learner`, `concerto worker`,
-//! `concerto experiment`, and `concerto bench ingest`. Thin: the experiment is
-//! `concerto-experiment`'s `Session` and the bench loop `concerto-rollout`'s, exactly as in the
-//! embedded `concerto train`.
+//! The learner over gRPC (`concerto.v1`): `concerto learner`, `concerto experiment` (its client
+//! commands) and `concerto bench ingest`; the worker role is `crate::worker`. Thin: an experiment is
+//! `concerto-experiment`'s `Session`, exactly as in the embedded `concerto train`.
 //!
 //! The learner: `server.rs` (setup and bounds) → one file per gRPC service
 //! (`experiment_service.rs`, `learner_service.rs`, `policy_service.rs`; `standard.rs`: health and reflection) → `registry.rs` (experiments
@@ -17,15 +16,13 @@ mod identity;
 pub mod ingest_bench;
 mod learner_service;
 mod limits;
-mod metrics;
+pub mod metrics;
 mod policy_service;
 mod registry;
 pub mod repair;
 pub mod server;
-mod spec_proto;
+pub mod spec_proto;
 mod standard;
-pub mod worker;
-mod worker_status;
 
 type BoxStream<T> =
     std::pin::Pin<Box<dyn tokio_stream::Stream<Item = Result<T, tonic::Status>> + Send + 'static>>;

@@ -153,7 +153,7 @@ pub async fn serve(
     let opts = Options {
         wal: !a.no_wal,
         fsync: a.fsync,
-        panic_experiment: std::env::var("CONCERTO_FAULT_PANIC_EXPERIMENT").ok(),
+        panic_experiment: fault_injection::panic_experiment(),
         lease_ttl: Duration::from_secs(a.lease_secs),
         max_experiments: a.max_experiments,
     };
@@ -338,4 +338,19 @@ pub fn run(a: LearnerArgs) -> Result<()> {
             .with_context(|| format!("cannot listen on {}", a.listen))?;
         serve(a, listener, terminated()).await
     })
+}
+
+/// The tests' fault injection, compiled in only with `--features fault-injection` (tests/run.sh
+/// builds the binary it tests that way); a release built without it reads no such variable.
+mod fault_injection {
+    /// `CONCERTO_FAULT_PANIC_EXPERIMENT=ID`: that experiment's thread panics on its first batch.
+    #[cfg(feature = "fault-injection")]
+    pub fn panic_experiment() -> Option<String> {
+        std::env::var("CONCERTO_FAULT_PANIC_EXPERIMENT").ok()
+    }
+
+    #[cfg(not(feature = "fault-injection"))]
+    pub fn panic_experiment() -> Option<String> {
+        None
+    }
 }

@@ -2,8 +2,9 @@
 //! endpoint (`--metrics`), both from one [`WorkerStatusFile`], refreshed by one task.
 
 use std::path::PathBuf;
-use std::sync::atomic::Ordering;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
+use std::time::Duration;
 
 use concerto_client::{HandOverDrops, UploadStatus};
 use prometheus::{Encoder, Gauge, IntCounter, IntGauge, Opts, Registry, TextEncoder};
@@ -133,3 +134,25 @@ impl WorkerStatusFile {
 
 /// The status shared by the reporting task, the metrics endpoint and the end of the run.
 pub type SharedStatus = Arc<Mutex<WorkerStatusFile>>;
+
+/// Refresh the status (file and metrics) when woken and every 250 ms, until `stop`.
+pub async fn report_status(
+    status: SharedStatus,
+    mut upload: tokio::sync::watch::Receiver<UploadStatus>,
+    bench: Arc<BenchCounters>,
+    path: Option<PathBuf>,
+    stop: Arc<AtomicBool>,
+) {
+    while !stop.load(Ordering::Relaxed) {
+        tokio::select! {
+            _ = tokio::time::sleep(Duration::from_millis(250)) => {}
+            r = upload.changed() => if r.is_err() { break },
+        }
+        let snapshot = {
+            let mut st = status.lock().unwrap_or_else(|e| e.into_inner());
+            st.update(&upload.borrow_and_update(), &bench);
+            st.clone()
+        };
+        snapshot.write(&path);
+    }
+}
