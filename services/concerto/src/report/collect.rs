@@ -3,6 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
+use concerto_experiment::RunConfig;
 pub use concerto_experiment::Summary;
 
 use crate::train::metrics_csv;
@@ -25,12 +26,19 @@ pub struct Run {
     pub overrides: u64,
 }
 
+/// A config enum's name as config.json spells it (`"concerto"`, `"pid_rl"`, `"guarded"`).
+fn serde_name<T: serde::Serialize>(v: &T) -> String {
+    serde_json::to_value(v)
+        .ok()
+        .and_then(|v| v.as_str().map(str::to_string))
+        .unwrap_or_default()
+}
+
 /// The actor a preset builds when `--actor` is not given.
 pub fn preset_actor(preset: &str) -> String {
     concerto_sac::preset(preset)
         .ok()
-        .and_then(|c| serde_json::to_value(c.actor).ok())
-        .and_then(|v| v.as_str().map(str::to_string))
+        .map(|c| serde_name(&c.actor))
         .unwrap_or_default()
 }
 
@@ -56,7 +64,7 @@ impl Run {
 fn read_run(dir: &Path) -> Result<Run> {
     let summary: Summary = serde_json::from_slice(&std::fs::read(dir.join("summary.json"))?)
         .with_context(|| format!("{}/summary.json", dir.display()))?;
-    let cfg: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("config.json"))?)
+    let cfg: RunConfig = serde_json::from_slice(&std::fs::read(dir.join("config.json"))?)
         .with_context(|| format!("{}/config.json", dir.display()))?;
     // A run without metrics.csv (a learner's experiment) has no curve.
     let rows = metrics_csv::read(&dir.join("metrics.csv")).unwrap_or_default();
@@ -73,16 +81,14 @@ fn read_run(dir: &Path) -> Result<Run> {
         });
     Ok(Run {
         summary,
-        preset: cfg["preset"].as_str().unwrap_or("?").to_string(),
-        controller: cfg["rollout"]["controller"]
-            .as_str()
-            .unwrap_or("?")
-            .to_string(),
-        composer: match &cfg["learner"]["composer"] {
-            serde_json::Value::Null => "off".to_string(),
-            c => c["mode"].as_str().unwrap_or("faithful").to_string(),
-        },
-        actor: cfg["sac"]["actor"].as_str().unwrap_or("?").to_string(),
+        composer: cfg
+            .learner
+            .composer
+            .as_ref()
+            .map_or("off".to_string(), |c| serde_name(&c.mode)),
+        controller: serde_name(&cfg.rollout.controller),
+        actor: serde_name(&cfg.sac.actor),
+        preset: cfg.preset,
         curve,
         first_termination,
         skipped_updates,
