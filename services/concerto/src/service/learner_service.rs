@@ -1,5 +1,5 @@
 //! `concerto.v1.LearnerService`: register a worker, take its batches (unary or on a stream). Every
-//! batch goes to its experiment's thread (`core.rs`); an acknowledgement means it is in replay and
+//! batch goes to its experiment's thread (`core/`); an acknowledgement means it is in replay and
 //! in the write-ahead log, and visible to GetExperiment.
 
 use std::sync::Arc;
