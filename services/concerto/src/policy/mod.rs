@@ -5,6 +5,7 @@
 
 mod act;
 mod evaluate;
+mod evaluate_plot;
 mod export;
 
 use std::path::{Path, PathBuf};

@@ -3,7 +3,7 @@
 //! `concerto-experiment`'s `Session`, exactly as in the embedded `concerto train`.
 //!
 //! The learner: `server.rs` (setup and bounds) → one file per gRPC service
-//! (`experiment_service.rs`, `learner_service.rs`, `policy_service.rs`; `standard.rs`: health and reflection) → `registry.rs` (experiments
+//! (`experiment_service.rs`, `learner_service.rs`, `policy_service.rs`; `standard.rs`: health and reflection) → `registry/` (experiments
 //! by id, creation, restoration) → `core/` (one thread per experiment around its `Session`) →
 //! `concerto-persist` on disk (write-ahead log, checkpoints, JSON files); `repair.rs` is
 //! `concerto learner repair`.
