@@ -37,6 +37,32 @@ pub struct PolicyStore {
     info: sled::Tree,
 }
 
+/// sled 0.34 writes a snapshot as `snap.LSN.generating`, fsyncs it and renames it to `snap.LSN`,
+/// but at open it reads the newest file starting with `snap.`, `.generating` ones included. A
+/// process killed while writing one (seen: a learner killed right after creating an experiment)
+/// leaves a store that sled calls corrupt although nothing in it is. An unfinished snapshot is
+/// never needed: the one it would have replaced stays until the rename, and the log holds the rest,
+/// so it is removed before sled opens the store.
+fn remove_unfinished_snapshots(dir: &Path) -> std::io::Result<()> {
+    let entries = match std::fs::read_dir(dir) {
+        Ok(e) => e,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(e),
+    };
+    for entry in entries {
+        let path = entry?.path();
+        let name = path.file_name().map(|n| n.to_string_lossy().into_owned());
+        if let Some(n) = name
+            && n.starts_with("snap.")
+            && n.ends_with(".generating")
+        {
+            tracing::warn!(file = %path.display(), "removing an unfinished sled snapshot (its writer was stopped)");
+            std::fs::remove_file(&path)?;
+        }
+    }
+    Ok(())
+}
+
 fn key(v: u64) -> [u8; 8] {
     v.to_be_bytes()
 }
@@ -78,10 +104,12 @@ impl StoreError {
 impl PolicyStore {
     /// Open (or create) the store in directory `path`.
     pub fn open(path: &Path) -> Result<Self, StoreError> {
-        let db = sled::open(path).map_err(|source| StoreError::Open {
+        let open_error = |source| StoreError::Open {
             path: path.display().to_string(),
             source,
-        })?;
+        };
+        remove_unfinished_snapshots(path).map_err(|e| open_error(sled::Error::Io(e)))?;
+        let db = sled::open(path).map_err(open_error)?;
         Ok(PolicyStore {
             meta: db.open_tree("meta")?,
             weights: db.open_tree("weights")?,
@@ -188,6 +216,24 @@ impl PolicyStore {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_snapshot_cut_short_by_a_kill_does_not_make_the_store_unreadable() {
+        let dir = tempfile::tempdir().unwrap();
+        {
+            let s = PolicyStore::open(dir.path()).unwrap();
+            s.put(1, &serde_json::json!({"branch": "init"}), &[1.0, -2.5])
+                .unwrap();
+            s.flush().unwrap();
+        }
+        // What a process killed inside sled's write_snapshot leaves: a partial file that sorts
+        // after every finished snapshot.
+        let partial = dir.path().join("snap.FFFFFFFFFFFFFFFF.generating");
+        std::fs::write(&partial, [7u8; 40]).unwrap();
+        let s = PolicyStore::open(dir.path()).unwrap();
+        assert_eq!(s.latest().unwrap(), Some(1));
+        assert!(!partial.exists());
+    }
 
     #[test]
     fn versions_round_trip_and_only_grow() {
