@@ -57,11 +57,7 @@ fn a_restarted_host_continues_the_count_and_the_end_is_exact() -> Result<()> {
         600.0,
         &dir.join("learner.log"),
     )?;
-    let c = cfg(
-        &dir,
-        "small.toml",
-        "[sac]\nlearning_starts = 256\nreplay_capacity = 100000\n\n[learner]\npublish_every_updates = 250\n",
-    )?;
+    let c = small_config(&dir);
     let id = cli_when_up(&[
         "experiment",
         "create",

@@ -212,12 +212,10 @@ fn a_realtime_learner_answers_at_once_and_trains_in_between() -> anyhow::Result<
     let f = fly("rt-realtime-pace", "realtime", 1024)?;
     check_worker(&f, 1024);
     // Against a learner that answers at once, the whole process — registration, the first
-    // policy, the slots, the flush — takes about the bench's time. A worker that waited for this
-    // learner's 16 updates per transition would take minutes; the 3 s margin is for a loaded
-    // machine's start-up, not for waiting.
+    // policy, the slots, the flush — takes the bench's time.
     let due = SLOTS as f64 * SLOT_SECS;
     assert!(
-        f.wall <= due + 3.0,
+        f.wall <= 1.05 * due,
         "the worker process took {:.2} s for {due} s of bench time",
         f.wall
     );
