@@ -1,5 +1,6 @@
 //! The learner's files on disk, and nothing else: the write-ahead log ([`wal`]), the incremental
-//! checkpoints ([`checkpoint`]), small JSON records (experiment specs, worker names: [`json`]), and
+//! checkpoints ([`checkpoint`]), small JSON records (experiment specs: [`json`]), worker names and
+//! lease keys ([`workers`]), and
 //! the one way any of them is replaced ([`atomic::write_atomically`]: write, fsync the file,
 //! rename, fsync the directory).
 //!
@@ -19,6 +20,7 @@ mod error;
 mod fsync;
 pub mod json;
 pub mod wal;
+pub mod workers;
 
 pub use atomic::{sync_dir, write_atomically};
 pub use disk::{Disk, OsDisk};

@@ -13,9 +13,9 @@ use tonic::{Request, Response, Status, Streaming};
 
 use super::BoxStream;
 use super::core::{Cmd, Experiment, IngestReply};
-use super::identity::Who;
 use super::limits::Budget;
 use super::registry::{Registry, identity_status, session_status};
+use concerto_farm::Who;
 
 /// How long a handler waits for an experiment thread before answering UNAVAILABLE.
 const CORE_DEADLINE: Duration = Duration::from_secs(30);

@@ -22,7 +22,7 @@ use concerto_store::PolicyStore;
 use prost::Message;
 
 use super::core::experiment_dir;
-use super::identity::Identities;
+use super::identity;
 use super::registry::check_id;
 use super::server::LearnerArgs;
 
@@ -163,7 +163,7 @@ pub fn run(a: RepairArgs) -> Result<()> {
     }
 
     // Read as the learner reads it: valid JSON of another shape is damage too.
-    if let Err(e) = Identities::open(Some(&dir), std::time::Duration::ZERO) {
+    if let Err(e) = identity::open(&dir, std::time::Duration::ZERO) {
         fixes.push(Fix::Names {
             why: why(&e).ok_or(e)?,
         });
@@ -205,7 +205,7 @@ pub fn run(a: RepairArgs) -> Result<()> {
     for f in &fixes {
         match f {
             Fix::Spec { spec, .. } => json::write(&spec_path, spec)?,
-            Fix::Names { .. } => Identities::create(&dir)?,
+            Fix::Names { .. } => identity::create(&dir)?,
             Fix::Log(p) => wal::repair(&dir.join("wal"), p).context("truncating the log")?,
         }
     }

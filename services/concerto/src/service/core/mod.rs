@@ -27,7 +27,7 @@ use tokio::sync::{OwnedSemaphorePermit, mpsc, oneshot, watch};
 
 use concerto_persist::Fsync;
 
-use super::identity::Identities;
+use concerto_farm::{Holds, Identities};
 
 mod effects;
 mod open;
@@ -72,8 +72,8 @@ pub struct Experiment {
     pub identities: Mutex<Identities>,
     /// The 1000 Hz PID's cost on this experiment's bench (Table 3's reference), computed once.
     pub pid_1000hz: Option<f64>,
-    /// When `worker --farm` processes were sent here and may not have registered yet.
-    pub(super) assigned: Mutex<Vec<Instant>>,
+    /// `worker --farm` processes sent here that may not have registered yet.
+    pub(super) assigned: Mutex<Holds>,
     pub(super) failure: Arc<Mutex<Option<String>>>,
     /// Updates/s over the thread's last measuring window (f64 bits).
     pub(super) updates_per_second: Arc<AtomicU64>,
@@ -93,7 +93,7 @@ impl Experiment {
     }
 
     /// Workers holding a lease now, plus farm workers assigned here within the last
-    /// [`ASSIGNMENT_HOLD`] that may not have registered yet.
+    /// [`concerto_farm::ASSIGNMENT_HOLD`] that may not have registered yet.
     pub fn workers_claimed(&self, now: Instant) -> usize {
         let live = {
             let ids = self.identities();
@@ -104,18 +104,20 @@ impl Experiment {
                 .filter(|&&w| ids.live(w, now))
                 .count()
         };
-        let mut a = self.assigned.lock().unwrap_or_else(|e| e.into_inner());
-        a.retain(|t| now.saturating_duration_since(*t) < ASSIGNMENT_HOLD);
-        live + a.len()
+        let held = self
+            .assigned
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .count(now);
+        live + held
     }
 
     /// Count a farm worker sent here (for [`Experiment::workers_claimed`]).
     pub fn reserve(&self, now: Instant) {
-        let mut a = self.assigned.lock().unwrap_or_else(|e| e.into_inner());
-        // Bounded: a client asking in a loop cannot grow it beyond what one hold period allows.
-        if a.len() < 4096 {
-            a.push(now);
-        }
+        self.assigned
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .reserve(now);
     }
 
     /// SAC updates per second over the last second or so of the experiment's thread.
@@ -135,10 +137,6 @@ impl Experiment {
         s
     }
 }
-
-/// How long an assignment to a farm worker counts before it registers (a worker registers within
-/// a second of being assigned; its lease counts from then).
-pub const ASSIGNMENT_HOLD: std::time::Duration = std::time::Duration::from_secs(5);
 
 /// Learner-wide options of every experiment thread.
 #[derive(Debug, Clone, Default)]

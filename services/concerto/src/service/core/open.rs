@@ -17,7 +17,7 @@ use concerto_persist::checkpoint::Checkpointer;
 use concerto_persist::wal::{self, Wal};
 use concerto_persist::{Damage, PersistError, json};
 
-use crate::service::identity::Identities;
+use crate::service::identity;
 use crate::service::metrics::Metrics;
 use crate::warm::WarmActor;
 
@@ -38,7 +38,7 @@ pub fn init(
 ) -> Result<()> {
     std::fs::create_dir_all(dir)?;
     json::write(&dir.join("experiment.json"), &run.spec)?;
-    Identities::create(dir)?;
+    identity::create(dir)?;
     let opened = open(id, run, dir, Fresh::New(warm), opts, metrics)?;
     opened.core.store.flush()?;
     Ok(())
@@ -167,7 +167,7 @@ fn open(
         (session, 1, Checkpointer::new(dir))
     };
     // Worker names before anything is replayed or written: a damaged names file stops here.
-    let identities = Identities::open(Some(dir), opts.lease_ttl)?;
+    let identities = identity::open(dir, opts.lease_ttl)?;
     let actor_spec = session.learner().sac().actor_spec().clone();
     store.set_info("actor_spec", &actor_spec)?;
     let wal_dir = dir.join("wal");
@@ -245,7 +245,7 @@ fn open(
         checkpoint_due: core.checkpoint_due.clone(),
         identities: Mutex::new(identities),
         pid_1000hz,
-        assigned: Mutex::new(Vec::new()),
+        assigned: Mutex::default(),
         failure: failure.clone(),
     });
     core.metrics.set_pid_1000hz_cost(pid_1000hz);

@@ -5,7 +5,7 @@ use concerto_experiment::{SessionError, SpecError};
 use thiserror::Error;
 use tonic::Status;
 
-use crate::service::identity::IdentityError;
+use concerto_farm::IdentityError;
 
 /// Longest experiment id (bytes of `[A-Za-z0-9_-]`).
 pub const MAX_ID: usize = 128;

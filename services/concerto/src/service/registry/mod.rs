@@ -196,31 +196,26 @@ impl Registry {
         Ok(rows)
     }
 
-    /// The running experiment that most needs a worker for `worker --farm`: the largest deficit
-    /// of `worker_share` over live and recently assigned workers, then the fewest of those per
-    /// share, then the lowest id. `Ok(None)`: none is running. The choice is reserved for a while
-    /// (`Experiment::reserve`), so workers that start together spread.
+    /// The running experiment that most needs a worker for `worker --farm` (concerto-farm's
+    /// [`concerto_farm::choose`] over the unfinished ones, by id). `Ok(None)`: none is running.
+    /// The choice is held for a while (`Experiment::reserve`), so workers that start together
+    /// spread.
     pub fn assign(&self) -> Result<Option<Arc<Experiment>>, RegistryError> {
         let now = std::time::Instant::now();
-        let mut best: Option<(i64, u64, Arc<Experiment>)> = None;
-        for row in self.rows()? {
-            let Row::Live(e) = row else { continue };
-            if e.status().finished {
-                continue;
-            }
-            let share = i64::from(e.run.spec.worker_share.unwrap_or(1));
-            let have = e.workers_claimed(now) as i64;
-            // Per mille of the share taken: breaks ties between deficits.
-            let load = (have as u64 * 1000) / share as u64;
-            let better = match &best {
-                None => true,
-                Some((d, l, _)) => share - have > *d || (share - have == *d && load < *l),
-            };
-            if better {
-                best = Some((share - have, load, e));
-            }
-        }
-        Ok(best.map(|(_, _, e)| {
+        let running: Vec<Arc<Experiment>> = self
+            .rows()?
+            .into_iter()
+            .filter_map(|row| match row {
+                Row::Live(e) if !e.status().finished => Some(e),
+                _ => None,
+            })
+            .collect();
+        let candidates = running.iter().map(|e| concerto_farm::Candidate {
+            share: e.run.spec.worker_share.unwrap_or(1),
+            have: e.workers_claimed(now),
+        });
+        Ok(concerto_farm::choose(candidates).map(|i| {
+            let e = running[i].clone();
             e.reserve(now);
             e
         }))

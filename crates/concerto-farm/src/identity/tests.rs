@@ -1,6 +1,8 @@
 //! The identity rules, driven with a clock passed in: names and ids across a restart, leases
 //! taken, lapsed and refused, names reclaimed.
 
+use std::sync::{Arc, Mutex};
+
 use super::*;
 
 const TTL: Duration = Duration::from_secs(30);
@@ -9,29 +11,48 @@ fn none(_: u32) -> bool {
     false
 }
 
-/// Identities kept in `d` (names file and lease key), as a learner opens them.
-fn on_disk(d: &Path) -> Identities {
-    if !d.join(FILE).exists() {
-        Identities::create(d).unwrap();
+/// The durable part of an experiment's identities, as a learner keeps it: the names table last
+/// saved and the lease key. `open` is a learner (re)starting on it.
+#[derive(Clone)]
+struct Durable {
+    names: Arc<Mutex<Names>>,
+    key: [u8; LEASE_KEY_BYTES],
+}
+
+impl Durable {
+    fn new() -> Self {
+        Durable {
+            names: Arc::default(),
+            key: Identities::new_key(),
+        }
     }
-    Identities::open(Some(d), TTL).unwrap()
+
+    fn open(&self) -> Identities {
+        let names = self.names.lock().unwrap().clone();
+        let into = self.names.clone();
+        let save: SaveNames = Box::new(move |n: &Names| {
+            *into.lock().unwrap() = n.clone();
+            Ok(())
+        });
+        Identities::new(names, self.key, TTL, Some(save))
+    }
+}
+
+fn in_memory() -> Identities {
+    Identities::new(Names::new(), Identities::new_key(), TTL, None)
 }
 
 #[test]
 fn names_get_the_lowest_free_ids_and_keep_them_across_a_restart() {
-    let d = tempfile::tempdir().unwrap();
+    let d = Durable::new();
     let t = Instant::now();
-    assert!(
-        Identities::open(Some(d.path()), TTL).is_err(),
-        "no names file: damage"
-    );
-    let mut ids = on_disk(d.path());
+    let mut ids = d.open();
     // Id 0 is in the ledger (a fixed-id worker sent batches): names start above it.
     let a = ids.register(Who::Named("a"), 0, |i| i == 0, t).unwrap();
     let b = ids.register(Who::Named("b"), 0, |i| i == 0, t).unwrap();
     assert_eq!((a.worker_id, b.worker_id), (1, 2));
     drop(ids);
-    let mut again = on_disk(d.path());
+    let mut again = d.open();
     let b2 = again.register(Who::Named("b"), 0, |i| i <= 2, t).unwrap();
     assert_eq!(
         b2.worker_id, 2,
@@ -42,7 +63,7 @@ fn names_get_the_lowest_free_ids_and_keep_them_across_a_restart() {
 
 #[test]
 fn a_second_live_process_is_refused_and_a_freed_lease_is_taken() {
-    let mut ids = Identities::open(None, TTL).unwrap();
+    let mut ids = in_memory();
     let t = Instant::now();
     let g = ids.register(Who::Named("h"), 0, none, t).unwrap();
     ids.stream_opened(g.worker_id, g.lease);
@@ -70,7 +91,7 @@ fn a_second_live_process_is_refused_and_a_freed_lease_is_taken() {
 
 #[test]
 fn a_unary_lease_lapses_after_the_ttl_and_a_registration_alone_holds_nothing() {
-    let mut ids = Identities::open(None, TTL).unwrap();
+    let mut ids = in_memory();
     let t = Instant::now();
     let first = ids.register(Who::Fixed(3), 0, none, t).unwrap();
     // Registered but silent (it may have died): another process may take the id.
@@ -96,7 +117,7 @@ fn a_unary_lease_lapses_after_the_ttl_and_a_registration_alone_holds_nothing() {
 
 #[test]
 fn a_made_up_lease_or_one_minted_for_another_id_is_refused_and_checking_records_nothing() {
-    let mut ids = Identities::open(None, TTL).unwrap();
+    let mut ids = in_memory();
     let t = Instant::now();
     let g = ids.register(Who::Fixed(1), 0, none, t).unwrap();
     for forged in [1, 42, u64::MAX, g.lease ^ 1] {
@@ -126,7 +147,7 @@ fn a_made_up_lease_or_one_minted_for_another_id_is_refused_and_checking_records_
 
 #[test]
 fn fixed_ids_of_names_and_bad_names_are_refused() {
-    let mut ids = Identities::open(None, TTL).unwrap();
+    let mut ids = in_memory();
     let t = Instant::now();
     ids.register(Who::Named("bench-a"), 0, none, t).unwrap();
     assert!(matches!(
@@ -143,8 +164,8 @@ fn fixed_ids_of_names_and_bad_names_are_refused() {
 
 #[test]
 fn the_number_of_names_is_bounded_and_names_that_never_delivered_are_reclaimed() {
-    let d = tempfile::tempdir().unwrap();
-    let mut ids = on_disk(d.path());
+    let d = Durable::new();
+    let mut ids = d.open();
     let t = Instant::now();
     for i in 0..MAX_NAMES {
         ids.register(Who::Named(&format!("w{i}")), 0, none, t)
@@ -164,7 +185,7 @@ fn the_number_of_names_is_bounded_and_names_that_never_delivered_are_reclaimed()
     assert_eq!(ids.name_of(3), Some("w3"));
     // After a restart (registration times are not kept) room is made at once.
     drop(ids);
-    let mut fresh = on_disk(d.path());
+    let mut fresh = d.open();
     fresh
         .register(Who::Named("after-restart"), 0, delivered, t)
         .unwrap();
@@ -173,7 +194,7 @@ fn the_number_of_names_is_bounded_and_names_that_never_delivered_are_reclaimed()
 
 #[test]
 fn the_number_of_leases_is_bounded_and_stale_ones_make_room() {
-    let mut ids = Identities::open(None, TTL).unwrap();
+    let mut ids = in_memory();
     let t = Instant::now();
     let lease = |ids: &mut Identities, id| ids.register(Who::Fixed(id), 0, none, t).unwrap().lease;
     for i in 0..MAX_LEASES as u32 {
@@ -189,19 +210,32 @@ fn the_number_of_leases_is_bounded_and_stale_ones_make_room() {
 
 #[test]
 fn an_issued_lease_after_a_learner_restart_is_taken_as_given() {
-    let d = tempfile::tempdir().unwrap();
+    let d = Durable::new();
     let t = Instant::now();
-    let g = on_disk(d.path())
-        .register(Who::Named("w"), 0, none, t)
-        .unwrap();
+    let g = d.open().register(Who::Named("w"), 0, none, t).unwrap();
     // A new process (the learner restarted): the table is empty, the key is the same.
-    let mut fresh = on_disk(d.path());
+    let mut fresh = d.open();
     assert_eq!(fresh.admit(g.worker_id, g.lease, t), Ok(()));
     assert!(fresh.live(g.worker_id, t));
     // A worker re-registering after the restart keeps the token its unsent batches carry.
-    let mut other = on_disk(d.path());
+    let mut other = d.open();
     let again = other.register(Who::Named("w"), g.lease, none, t).unwrap();
     assert_eq!(again, g);
     // Senders that never registered (no lease) are taken while nobody holds the id.
     assert_eq!(fresh.check(5, 0, t), Ok(()));
+}
+
+#[test]
+fn a_names_table_that_cannot_be_saved_refuses_the_registration_and_keeps_nothing() {
+    let save: SaveNames = Box::new(|_: &Names| Err("disk full".to_string()));
+    let mut ids = Identities::new(Names::new(), Identities::new_key(), TTL, Some(save));
+    let t = Instant::now();
+    assert_eq!(
+        ids.register(Who::Named("w"), 0, none, t),
+        Err(IdentityError::Io("disk full".to_string()))
+    );
+    assert!(ids.names().is_empty());
+    assert!(!ids.live(0, t));
+    // A fixed id changes no name: it needs no save.
+    assert!(ids.register(Who::Fixed(7), 0, none, t).is_ok());
 }

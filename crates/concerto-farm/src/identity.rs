@@ -1,6 +1,6 @@
 //! Who a worker is. A worker registers with a **name** (default: its host name, so every compose or
-//! swarm replica differs) and the learner gives the name a worker id, durably (`workers.json` in the
-//! experiment's directory, written before the answer); or it registers a **fixed id**
+//! swarm replica differs) and the learner gives the name a worker id, durably (the [`SaveNames`]
+//! the caller gave — the learner's `workers.json` — is written before the answer); or it registers a **fixed id**
 //! (`--worker-id`, for benches that want a number). Either way it gets a **lease** on the id: a
 //! token that its batches carry. The lease is held while a push stream carrying it is open, and
 //! for `ttl` after the last unary push carrying it; a stream's end (the process died, the
@@ -8,7 +8,7 @@
 //! holds nothing, so a process that registered and died before pushing blocks no one.
 //!
 //! A lease is minted by the learner: a random nonce and a MAC of (worker id, nonce) under the
-//! experiment's key (`lease.key`, 32 random bytes written at creation), so a batch's lease is
+//! experiment's key (32 random bytes made at creation: [`Identities::new_key`]), so a batch's lease is
 //! checked without any state — also after a learner restart, when the lease table is empty — and
 //! a made-up lease, or one minted for another id, is refused (FAILED_PRECONDITION). A batch
 //! without a lease (0: a sender that never registered) is taken only while nobody holds the id.
@@ -27,11 +27,7 @@
 //! Time is passed in (`now`), so the rules are unit-tested without sleeping.
 
 use std::collections::{BTreeMap, HashMap};
-use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
-
-use concerto_persist::{Damage, PersistError, json};
-use serde::{Deserialize, Serialize};
 
 /// Names one experiment keeps: a bound on what registering clients can make it store.
 pub const MAX_NAMES: usize = 4096;
@@ -39,7 +35,15 @@ pub const MAX_NAMES: usize = 4096;
 pub const MAX_LEASES: usize = 4096;
 /// Longest worker name (a host name is at most 253).
 pub const MAX_NAME_LEN: usize = 253;
-const FILE: &str = "workers.json";
+/// The bytes of an experiment's lease key.
+pub const LEASE_KEY_BYTES: usize = 32;
+
+/// Worker names and the ids they were given: what is made durable.
+pub type Names = BTreeMap<String, u32>;
+
+/// Where a changed names table goes before the registration that changed it is answered (the
+/// learner: its `workers.json`); an error refuses the registration and undoes the change.
+pub type SaveNames = Box<dyn FnMut(&Names) -> Result<(), String> + Send>;
 
 /// How a worker asks to be known.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -95,11 +99,6 @@ struct Lease {
     last_push: Option<Instant>,
 }
 
-#[derive(Debug, Default, Serialize, Deserialize)]
-struct NamesFile {
-    names: BTreeMap<String, u32>,
-}
-
 /// The names and leases of one experiment.
 pub struct Identities {
     names: BTreeMap<String, u32>,
@@ -107,7 +106,7 @@ pub struct Identities {
     /// count as registered long ago).
     registered: HashMap<String, Instant>,
     leases: HashMap<u32, Lease>,
-    path: Option<PathBuf>,
+    save: Option<SaveNames>,
     ttl: Duration,
     key: ring::hmac::Key,
 }
@@ -121,13 +120,8 @@ impl std::fmt::Debug for Identities {
     }
 }
 
-const KEY_FILE: &str = "lease.key";
 /// Bits of a lease that are its nonce; the rest are the MAC's.
 const NONCE_BITS: u32 = 24;
-
-fn random_key() -> [u8; 32] {
-    rand::random()
-}
 
 /// What a registration gets.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -156,43 +150,32 @@ pub fn check_name(name: &str) -> Result<(), IdentityError> {
 }
 
 impl Identities {
-    /// The identities of the experiment in `dir` (its names file); `None`: kept in memory. The
-    /// file is written when the experiment is created ([`Identities::create`]), so a missing or
-    /// unreadable one is damage.
-    pub fn open(dir: Option<&Path>, ttl: Duration) -> Result<Self, PersistError> {
-        let path = dir.map(|d| d.join(FILE));
-        let names = match &path {
-            Some(p) => match json::read::<NamesFile>(p)? {
-                Some(f) => f.names,
-                None => {
-                    return Err(Damage::new(p, None, "the worker names file is missing").into());
-                }
-            },
-            None => BTreeMap::new(),
-        };
-        let key = match dir {
-            Some(d) => read_key(d)?,
-            None => random_key(),
-        };
-        Ok(Self {
+    /// The identities of an experiment whose durable part is `names` and `key`; `save`, if any,
+    /// receives the names table whenever it changes (`None`: kept in memory only).
+    pub fn new(
+        names: Names,
+        key: [u8; LEASE_KEY_BYTES],
+        ttl: Duration,
+        save: Option<SaveNames>,
+    ) -> Self {
+        Self {
             names,
             registered: HashMap::new(),
             leases: HashMap::new(),
-            path,
+            save,
             ttl,
             key: ring::hmac::Key::new(ring::hmac::HMAC_SHA256, &key),
-        })
+        }
     }
 
-    /// Write the empty names file and the lease key of a new experiment in `dir`.
-    pub fn create(dir: &Path) -> Result<(), PersistError> {
-        concerto_persist::write_atomically(&dir.join(KEY_FILE), &random_key())?;
-        json::write(
-            &dir.join(FILE),
-            &NamesFile {
-                names: BTreeMap::new(),
-            },
-        )
+    /// A fresh random lease key, for a new experiment.
+    pub fn new_key() -> [u8; LEASE_KEY_BYTES] {
+        rand::random()
+    }
+
+    /// The names table as it is now (what `save` was last given).
+    pub fn names(&self) -> &Names {
+        &self.names
     }
 
     /// A new lease on `id`: a random nonce and the MAC of (id, nonce).
@@ -451,32 +434,11 @@ impl Identities {
         }
     }
 
-    fn save(&self) -> Result<(), IdentityError> {
-        let Some(p) = &self.path else { return Ok(()) };
-        json::write(
-            p,
-            &NamesFile {
-                names: self.names.clone(),
-            },
-        )
-        .map_err(|e| IdentityError::Io(e.to_string()))
-    }
-}
-
-/// The experiment's lease key; written if an experiment from before leases were minted lacks one
-/// (its old leases are then refused and its workers register again).
-fn read_key(dir: &Path) -> Result<[u8; 32], PersistError> {
-    let p = dir.join(KEY_FILE);
-    match std::fs::read(&p) {
-        Ok(b) => b.try_into().map_err(|b: Vec<u8>| {
-            Damage::new(&p, None, format!("{} bytes, not a 32-byte key", b.len())).into()
-        }),
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-            let k = random_key();
-            concerto_persist::write_atomically(&p, &k)?;
-            Ok(k)
+    fn save(&mut self) -> Result<(), IdentityError> {
+        match &mut self.save {
+            Some(save) => save(&self.names).map_err(IdentityError::Io),
+            None => Ok(()),
         }
-        Err(e) => Err(PersistError::io("cannot read", &p)(e)),
     }
 }
 
