@@ -40,4 +40,4 @@ pub use session::{
 };
 pub use spec::{ComposerChoice, RunSpec, WarmStart};
 pub use summary::{Aggregate, Summary};
-pub use warm_start::WarmStartError;
+pub use warm_start::{EXPERIMENT_PREFIX, WarmActor, WarmStartError};

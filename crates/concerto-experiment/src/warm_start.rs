@@ -6,7 +6,25 @@ use concerto_learner::{LearnerError, WarmSource};
 use concerto_sac::ActorSpec;
 use thiserror::Error;
 
-use crate::Session;
+use crate::{Session, WarmStart};
+
+/// A source's actor, read: its spec, its flat weights and what the lineage records of it.
+#[derive(Debug, Clone)]
+pub struct WarmActor {
+    pub spec: ActorSpec,
+    pub weights: Vec<f32>,
+    pub from: WarmSource,
+}
+
+/// The prefix of a source that is an experiment of the learner that creates the new one.
+pub const EXPERIMENT_PREFIX: &str = "experiment:";
+
+impl WarmStart {
+    /// The experiment id of an `experiment:ID` source (one of the creating learner's own).
+    pub fn experiment(&self) -> Option<&str> {
+        self.source.strip_prefix(EXPERIMENT_PREFIX)
+    }
+}
 
 #[derive(Debug, Error)]
 pub enum WarmStartError {

@@ -14,7 +14,7 @@ pub enum BenchCommand {
     /// latency at batch 1.
     Sac(SacBench),
     /// Transitions per second the gRPC learner accepts from 4 local workers (replay inserts, no updates).
-    Ingest(crate::service::ingest_bench::IngestBench),
+    Ingest(crate::ingest_bench::IngestBench),
 }
 
 #[derive(Args, Debug)]
@@ -56,7 +56,7 @@ pub fn run(b: BenchCommand) -> Result<()> {
     match b {
         BenchCommand::Plant(a) => plant(a),
         BenchCommand::Sac(a) => sac(a),
-        BenchCommand::Ingest(a) => crate::service::ingest_bench::run(a),
+        BenchCommand::Ingest(a) => crate::ingest_bench::run(a),
     }
 }
 

@@ -3,9 +3,11 @@
 mod args;
 mod baseline;
 mod bench;
+mod experiment;
+mod ingest_bench;
+mod learner;
 mod policy;
 mod report;
-mod service;
 mod simulate;
 mod train;
 mod warm;
@@ -49,12 +51,12 @@ enum Command {
     Bench(bench::BenchCommand),
     /// Run the gRPC learner: experiments, replay, SAC, composer, policy store, checkpoints
     /// (`learner repair`: say what repairing a damaged experiment drops, and do it).
-    Learner(service::repair::LearnerCommand),
+    Learner(learner::LearnerCommand),
     /// Run a simulated bench as a gRPC rollout worker of a learner's experiment.
     Worker(worker::WorkerArgs),
     /// Create an experiment on a learner or read its status.
     #[command(subcommand)]
-    Experiment(service::experiment::ExperimentCommand),
+    Experiment(experiment::ExperimentCommand),
 }
 
 impl Command {
@@ -100,12 +102,9 @@ fn main() -> ExitCode {
         Command::Policy(c) => policy::run(c),
         Command::Report(a) => report::run(a),
         Command::Bench(b) => bench::run(b),
-        Command::Learner(a) => match a.action {
-            Some(service::repair::LearnerAction::Repair(r)) => service::repair::run(r),
-            None => service::server::run(a.serve),
-        },
+        Command::Learner(c) => learner::run(c),
         Command::Worker(a) => worker::run(a),
-        Command::Experiment(c) => service::experiment::run(c),
+        Command::Experiment(c) => experiment::run(c),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -7,7 +7,7 @@
 use std::path::Path;
 
 use anyhow::{Context, Result, bail, ensure};
-use concerto_experiment::WarmStart;
+use concerto_experiment::{WarmActor, WarmStart};
 use concerto_learner::{Lineage, WarmSource};
 use concerto_sac::ActorSpec;
 use safetensors::tensor::{Dtype, SafeTensors};
@@ -15,13 +15,6 @@ use safetensors::tensor::{Dtype, SafeTensors};
 use concerto_store::PolicyStore;
 
 use crate::policy::{StoredPolicy, load_from_store, load_policy_averaged};
-
-/// A source's actor, read: its spec, its flat weights and what the lineage records of it.
-pub struct WarmActor {
-    pub spec: ActorSpec,
-    pub weights: Vec<f32>,
-    pub from: WarmSource,
-}
 
 /// `SOURCE[@VERSION]` as the command line takes it: the version after the last `@` when it is a
 /// number (0 or none: the latest).
@@ -41,9 +34,6 @@ pub fn parse_source(s: &str, average: u64) -> Result<WarmStart> {
         average,
     })
 }
-
-/// The prefix of a source that is an experiment of the learner that creates the new one.
-pub const EXPERIMENT_PREFIX: &str = "experiment:";
 
 /// Reads the actor `w` names from a store that is already open (`name` for messages): an
 /// experiment of the same learner (`experiment:ID`).
@@ -68,7 +58,7 @@ fn actor_of(w: &WarmStart, stored: StoredPolicy) -> WarmActor {
 /// Reads the actor `w` names from this machine's disk: a run or experiment directory, or a file.
 pub fn read(w: &WarmStart) -> Result<WarmActor> {
     ensure!(
-        !w.source.starts_with(EXPERIMENT_PREFIX),
+        w.experiment().is_none(),
         "warm start from {}: an experiment of a learner is a source for `experiment create` on that learner; here, name its directory",
         w.source
     );
@@ -167,6 +157,18 @@ fn read_file(w: &WarmStart, path: &Path) -> Result<WarmActor> {
             version,
             average,
         },
+    })
+}
+
+/// The learner's reader of warm-start sources (`concerto_server::ReadWarm`): one of its own
+/// experiments' stores, or a path on its machine.
+pub fn reader() -> concerto_server::ReadWarm {
+    std::sync::Arc::new(|w, store| {
+        match store {
+            Some(s) => read_store(s, &w.source, w),
+            None => read(w),
+        }
+        .map_err(|e| format!("{e:#}"))
     })
 }
 

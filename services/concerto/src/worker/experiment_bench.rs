@@ -28,7 +28,7 @@ impl Bench {
         params: Option<&Path>,
         condition: Option<NamedCondition>,
     ) -> Result<Bench> {
-        let mut run_spec = crate::service::spec_proto::from_proto(
+        let mut run_spec = concerto_wire::from_proto(
             reg.spec
                 .as_ref()
                 .context("the learner sent no experiment spec (is it older than this worker?)")?,

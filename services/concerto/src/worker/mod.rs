@@ -84,7 +84,7 @@ async fn run_async(a: WorkerArgs) -> Result<()> {
     {
         let term = term.clone();
         tokio::spawn(async move {
-            crate::service::server::terminated().await;
+            crate::learner::terminated().await;
             term.store(true, Ordering::Relaxed);
         });
     }
@@ -245,7 +245,7 @@ async fn run_experiment(
             let status = status.clone();
             let render =
                 Arc::new(move || status.lock().unwrap_or_else(|e| e.into_inner()).render());
-            Some(tokio::spawn(crate::service::metrics::serve_registry(
+            Some(tokio::spawn(concerto_server::metrics::serve_registry(
                 l, render,
             )))
         }

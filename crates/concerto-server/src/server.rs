@@ -10,8 +10,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 
-use anyhow::{Context, Result};
-use clap::Args;
+use crate::error::{Result, ServerError};
 use concerto_experiment::Limits;
 use concerto_persist::Fsync;
 use concerto_proto::v1::experiment_service_server::ExperimentServiceServer;
@@ -30,70 +29,80 @@ use super::policy_service::Policies;
 use super::registry::Registry;
 use super::standard;
 
-#[derive(Args, Debug, Clone)]
-pub struct LearnerArgs {
-    /// gRPC listen address.
-    #[arg(long, default_value = "127.0.0.1:50051")]
+/// How the learner serves: every bound and option `concerto learner`'s flags set (their help
+/// says what each does).
+#[derive(Debug, Clone)]
+pub struct ServerOptions {
+    /// The address being served (for the log line; the listener is bound by the caller).
     pub listen: SocketAddr,
     /// Data directory: experiments, their policy stores, checkpoints and write-ahead logs.
-    #[arg(long, required = true)]
-    pub data: Option<PathBuf>,
+    pub data: PathBuf,
     /// Prometheus text endpoint address (off if not given).
-    #[arg(long)]
     pub metrics: Option<SocketAddr>,
     /// Seconds between checkpoints (also written on SIGTERM / Ctrl-C).
-    #[arg(long, default_value_t = 60.0)]
     pub checkpoint_secs: f64,
     /// Do not write the write-ahead log (a kill -9 then loses what was acknowledged since the last checkpoint).
-    #[arg(long)]
     pub no_wal: bool,
     /// When the write-ahead log is forced to the disk: `always` (before every acknowledgement: an
     /// acknowledged batch survives a power cut), `interval` (within a second), `never` (when the
     /// OS likes). A process crash loses nothing acknowledged in any mode.
-    #[arg(long, default_value_t = Fsync::Interval)]
     pub fsync: Fsync,
     /// PEM certificate (chain) to serve TLS with; clients then use https:// and --tls-ca.
-    #[arg(long, requires = "tls_key")]
     pub tls_cert: Option<PathBuf>,
     /// PEM private key of --tls-cert.
-    #[arg(long, requires = "tls_cert")]
     pub tls_key: Option<PathBuf>,
     /// File whose first line is the bearer token every call must carry (health and reflection
     /// excepted); a call without it is answered UNAUTHENTICATED.
-    #[arg(long)]
     pub token_file: Option<PathBuf>,
     /// A connection from which no byte arrives for this long is closed, and a push stream with no
     /// batch for this long is ended.
-    #[arg(long, default_value_t = 300)]
     pub idle_timeout_secs: u64,
     /// HTTP/2 keep-alive: ping every this many seconds, drop a peer that does not answer within it.
-    #[arg(long, default_value_t = 30)]
     pub keepalive_secs: u64,
     /// HTTP/2 MAX_CONCURRENT_STREAMS of every connection.
-    #[arg(long, default_value_t = 64)]
     pub max_streams_per_connection: u32,
     /// A worker's lease on its id lasts this long after its last stored unary push (an open push
     /// stream holds it for as long as it is open; a registration alone holds nothing); meanwhile
     /// another process registering that id is refused. Also how long a name that never
     /// delivered a batch is kept when the names table is full.
-    #[arg(long, default_value_t = 30)]
     pub lease_secs: u64,
     /// HTTP/2 flow-control window of one stream, KiB; a connection's window is this times
     /// `--max-streams-per-connection`, so that streams waiting for the decode budget never hold
     /// the window of the stream being received. Larger: faster single large pushes over links
     /// with a long round trip, more bytes buffered per connection.
-    #[arg(long, default_value_t = 64)]
     pub stream_window_kib: u32,
     /// Learner-wide MiB of request messages being received and decoded at once.
-    #[arg(long, default_value_t = 256)]
     pub decode_budget_mib: usize,
     /// Experiments this learner holds at most (failed and damaged ones included); a create beyond
     /// it is RESOURCE_EXHAUSTED. Each running experiment costs a thread and its replay ring.
-    #[arg(long, default_value_t = 256)]
     pub max_experiments: usize,
     /// Largest replay ring one experiment may ask for, MiB.
-    #[arg(long, default_value_t = 2048)]
     pub max_replay_mib: u64,
+}
+
+impl ServerOptions {
+    /// The options of `concerto learner --data DATA` with every other flag at its default.
+    pub fn new(data: PathBuf) -> Self {
+        ServerOptions {
+            listen: SocketAddr::from(([127, 0, 0, 1], 50051)),
+            data,
+            metrics: None,
+            checkpoint_secs: 60.0,
+            no_wal: false,
+            fsync: Fsync::Interval,
+            tls_cert: None,
+            tls_key: None,
+            token_file: None,
+            idle_timeout_secs: 300,
+            keepalive_secs: 30,
+            max_streams_per_connection: 64,
+            lease_secs: 30,
+            stream_window_kib: 64,
+            decode_budget_mib: 256,
+            max_experiments: 256,
+            max_replay_mib: 2048,
+        }
+    }
 }
 
 /// HTTP/2's largest flow-control window (2^31 − 1).
@@ -137,17 +146,22 @@ fn incoming(
 
 /// Build the registry, the services and the server on an already bound listener.
 pub async fn serve(
-    a: LearnerArgs,
+    a: ServerOptions,
+    read_warm: crate::ReadWarm,
     listener: tokio::net::TcpListener,
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> Result<()> {
-    let data = a.data.clone().context("--data is required")?;
-    std::fs::create_dir_all(&data).with_context(|| format!("cannot create {}", data.display()))?;
+    let data = a.data.clone();
+    std::fs::create_dir_all(&data).map_err(ServerError::io("cannot create", &data))?;
     let metrics = Arc::new(Metrics::new()?);
     if let Some(addr) = a.metrics {
         let l = tokio::net::TcpListener::bind(addr)
             .await
-            .with_context(|| format!("cannot bind metrics address {addr}"))?;
+            .map_err(|source| ServerError::Bind {
+                what: "the metrics address",
+                addr,
+                source,
+            })?;
         tokio::spawn(metrics::serve(l, metrics.clone()));
     }
     let opts = Options {
@@ -165,7 +179,7 @@ pub async fn serve(
         max_replay_bytes: a.max_replay_mib.saturating_mul(1 << 20),
         ..Limits::default()
     };
-    let registry = Arc::new(Registry::new(data, opts, limits, metrics));
+    let registry = Arc::new(Registry::new(data, opts, limits, metrics, read_warm));
     let budget = Budget::new(a.decode_budget_mib.saturating_mul(1 << 20), MAX_MESSAGE);
     let idle = Duration::from_secs(a.idle_timeout_secs.max(1));
     let health = tonic_health::server::HealthReporter::new();
@@ -196,12 +210,10 @@ pub async fn serve(
         .http2_keepalive_interval(Some(keepalive))
         .http2_keepalive_timeout(Some(keepalive));
     if let (Some(cert), Some(key)) = (&a.tls_cert, &a.tls_key) {
-        let read =
-            |p: &PathBuf| std::fs::read(p).with_context(|| format!("cannot read {}", p.display()));
+        let read = |p: &PathBuf| std::fs::read(p).map_err(ServerError::io("cannot read", p));
         let identity = tonic::transport::Identity::from_pem(read(cert)?, read(key)?);
-        builder = builder
-            .tls_config(tonic::transport::ServerTlsConfig::new().identity(identity))
-            .context("TLS certificate or key")?;
+        builder =
+            builder.tls_config(tonic::transport::ServerTlsConfig::new().identity(identity))?;
     }
     let learners = Learners {
         registry: registry.clone(),
@@ -299,7 +311,7 @@ pub async fn serve(
             match tokio::time::timeout(Duration::from_secs(120), rx).await {
                 Ok(Ok(Ok(()))) => {}
                 Ok(Ok(Err(err))) => {
-                    tracing::error!(experiment = %e.id, "final checkpoint failed: {err:#}")
+                    tracing::error!(experiment = %e.id, "final checkpoint failed: {err}")
                 }
                 _ => tracing::error!(experiment = %e.id, "final checkpoint did not finish"),
             }
@@ -307,37 +319,6 @@ pub async fn serve(
     }
     let _ = tokio::time::timeout(Duration::from_secs(5), server_task).await;
     Ok(())
-}
-
-pub async fn terminated() {
-    #[cfg(unix)]
-    {
-        let mut term =
-            match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-                Ok(s) => s,
-                Err(_) => return std::future::pending().await,
-            };
-        tokio::select! {
-            _ = term.recv() => {},
-            _ = tokio::signal::ctrl_c() => {},
-        }
-    }
-    #[cfg(not(unix))]
-    {
-        let _ = tokio::signal::ctrl_c().await;
-    }
-}
-
-pub fn run(a: LearnerArgs) -> Result<()> {
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()?;
-    rt.block_on(async {
-        let listener = tokio::net::TcpListener::bind(a.listen)
-            .await
-            .with_context(|| format!("cannot listen on {}", a.listen))?;
-        serve(a, listener, terminated()).await
-    })
 }
 
 /// The tests' fault injection, compiled in only with `--features fault-injection` (tests/run.sh

@@ -18,7 +18,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
-use anyhow::Result;
+use crate::error::Result;
 use concerto_experiment::{Ack, ResolvedRun, SessionError, SessionStatus, WorkerReport};
 use concerto_proto::v1;
 use concerto_sac::ActorSpec;

@@ -6,8 +6,10 @@ use std::sync::atomic::{AtomicBool, AtomicU64};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
-use anyhow::{Context, Result};
-use concerto_experiment::{ResolvedRun, Session, SessionBook, SessionError, SessionStatus};
+use crate::error::{Result, ServerError};
+use concerto_experiment::{
+    ResolvedRun, Session, SessionBook, SessionError, SessionStatus, WarmActor,
+};
 use concerto_proto::v1;
 use concerto_store::PolicyStore;
 use prost::Message;
@@ -17,9 +19,8 @@ use concerto_persist::checkpoint::Checkpointer;
 use concerto_persist::wal::{self, Wal};
 use concerto_persist::{Damage, PersistError, json};
 
-use crate::service::identity;
-use crate::service::metrics::Metrics;
-use crate::warm::WarmActor;
+use crate::identity;
+use crate::metrics::Metrics;
 
 use super::effects::PublishFx;
 use super::thread::Core;
@@ -36,7 +37,7 @@ pub fn init(
     opts: &Options,
     metrics: Arc<Metrics>,
 ) -> Result<()> {
-    std::fs::create_dir_all(dir)?;
+    std::fs::create_dir_all(dir).map_err(ServerError::io("cannot create", dir))?;
     json::write(&dir.join("experiment.json"), &run.spec)?;
     identity::create(dir)?;
     let opened = open(id, run, dir, Fresh::New(warm), opts, metrics)?;
@@ -78,7 +79,11 @@ pub fn start(
     }
     std::thread::Builder::new()
         .name(format!("learner-{id}"))
-        .spawn(move || core.run(rx, failure))?;
+        .spawn(move || core.run(rx, failure))
+        .map_err(|source| ServerError::Thread {
+            id: id.to_string(),
+            source,
+        })?;
     Ok(exp)
 }
 
@@ -152,7 +157,7 @@ fn open(
     let (session, wal_from, ckpt) = if restoring {
         let (l, h, ckpt) =
             Checkpointer::restore(dir, cfg.learner.clone(), &cfg.sac, layout, &device)
-                .context("restoring the checkpoint")?;
+                .map_err(|e| ServerError::Restore(Box::new(e.into())))?;
         tracing::info!(experiment = %id, updates = l.sac().num_updates(), version = l.version(), replay = l.replay().len(), "checkpoint loaded");
         let book = SessionBook {
             ledger: h.ledger,

@@ -127,10 +127,8 @@ impl LearnerService for Learners {
             latest_version: *exp.version.borrow(),
             condition: exp.run.spec.condition.to_string(),
             finished: status.finished,
-            spec: Some(super::spec_proto::to_proto(&exp.run.spec)),
-            observation: Some(super::spec_proto::observation_proto(
-                &exp.run.host_contract(),
-            )),
+            spec: Some(concerto_wire::to_proto(&exp.run.spec)),
+            observation: Some(concerto_wire::observation_proto(&exp.run.host_contract())),
             env_steps: status.reports.get(&g.worker_id).map_or(0, |r| r.env_steps),
         }))
     }

@@ -190,7 +190,7 @@ pub fn run(c: ExperimentCommand) -> Result<()> {
                 a.spec.resolve(&limits)?;
                 // ...and the one the flags above add.
                 let run = spec.resolve(&limits).map_err(|e| anyhow::anyhow!("{e}"))?;
-                let spec = super::spec_proto::to_proto(&run.spec);
+                let spec = concerto_wire::to_proto(&run.spec);
                 let r = client(&a.connect)
                     .await?
                     .experiment_service()
@@ -268,7 +268,7 @@ async fn apply(a: &ApplyArgs) -> Result<()> {
         let r = c
             .experiment_service()
             .create_experiment(v1::CreateExperimentRequest {
-                spec: Some(super::spec_proto::to_proto(&e.spec)),
+                spec: Some(concerto_wire::to_proto(&e.spec)),
                 experiment_id: e.id.clone(),
             })
             .await;

@@ -9,7 +9,7 @@ use concerto_experiment::{RunSpec, WarmStartError};
 
 use concerto_persist::sync_dir;
 
-use crate::service::core::{self, Experiment};
+use crate::core::{self, Experiment};
 
 use super::*;
 
@@ -54,20 +54,20 @@ impl Registry {
             Some(w) => {
                 let ours = run.actor_spec();
                 // `experiment:ID`: one of this learner's experiments, read from its open store.
-                let source = match w.source.strip_prefix(crate::warm::EXPERIMENT_PREFIX) {
+                let source = match w.experiment() {
                     Some(src) => Some(
                         self.get(src)
                             .map_err(|e| RegistryError::WarmStart(e.to_string()))?,
                     ),
                     None => None,
                 };
-                let actor = tokio::task::spawn_blocking(move || match source {
-                    Some(e) => crate::warm::read_store(&e.store, &w.source, &w),
-                    None => crate::warm::read(&w),
+                let read = self.read_warm.clone();
+                let actor = tokio::task::spawn_blocking(move || {
+                    read(&w, source.as_ref().map(|e| &e.store))
                 })
                 .await
                 .map_err(|e| RegistryError::Internal(format!("reading the warm start: {e}")))?
-                .map_err(|e| RegistryError::WarmStart(format!("{e:#}")))?;
+                .map_err(RegistryError::WarmStart)?;
                 WarmStartError::check(&actor.spec, &ours)
                     .map_err(|e| RegistryError::WarmStart(e.to_string()))?;
                 Some(actor)
@@ -84,9 +84,10 @@ impl Registry {
         let exp = tokio::task::spawn_blocking(move || {
             let root = me.data.join("experiments");
             let tmp = root.join(format!("{CREATING}{id2}"));
-            let r = (|| -> anyhow::Result<Arc<Experiment>> {
+            let r = (|| -> crate::error::Result<Arc<Experiment>> {
                 if tmp.exists() {
-                    std::fs::remove_dir_all(&tmp)?;
+                    std::fs::remove_dir_all(&tmp)
+                        .map_err(crate::ServerError::io("cannot remove", &tmp))?;
                 }
                 core::init(
                     &id2,
@@ -96,7 +97,8 @@ impl Registry {
                     &me.opts,
                     me.metrics.clone(),
                 )?;
-                std::fs::rename(&tmp, &dir)?;
+                std::fs::rename(&tmp, &dir)
+                    .map_err(crate::ServerError::io("cannot rename into place", &tmp))?;
                 sync_dir(&root)?;
                 core::start(&id2, run, &dir, &me.opts, me.metrics.clone())
             })();
@@ -109,7 +111,7 @@ impl Registry {
         .await
         .map_err(|e| RegistryError::Internal(format!("creating the experiment: {e}")))?
         .map_err(|e| {
-            tracing::error!(experiment = %id, "cannot create experiment: {e:#}");
+            tracing::error!(experiment = %id, "cannot create experiment: {e}");
             RegistryError::Internal(
                 "the learner could not start the experiment (see its log)".into(),
             )

@@ -62,6 +62,7 @@ pub struct Registry {
     pub opts: Options,
     pub limits: Limits,
     pub metrics: Arc<Metrics>,
+    read_warm: crate::ReadWarm,
     entries: RwLock<HashMap<String, Entry>>,
     ready: AtomicBool,
     /// Creations one at a time: two identical creates must not both start a thread.
@@ -78,12 +79,19 @@ fn generated_suffix(id: &str) -> Option<u64> {
 }
 
 impl Registry {
-    pub fn new(data: PathBuf, opts: Options, limits: Limits, metrics: Arc<Metrics>) -> Self {
+    pub fn new(
+        data: PathBuf,
+        opts: Options,
+        limits: Limits,
+        metrics: Arc<Metrics>,
+        read_warm: crate::ReadWarm,
+    ) -> Self {
         Registry {
             data,
             opts,
             limits,
             metrics,
+            read_warm,
             entries: RwLock::new(HashMap::new()),
             ready: AtomicBool::new(false),
             creating: tokio::sync::Mutex::new(()),

@@ -8,7 +8,6 @@ use concerto_proto::v1::experiment_service_server::ExperimentService;
 use tonic::{Request, Response, Status};
 
 use super::registry::{Registry, Row};
-use super::spec_proto;
 
 pub struct Experiments(pub Arc<Registry>);
 
@@ -28,7 +27,7 @@ impl ExperimentService for Experiments {
             .spec
             .as_ref()
             .ok_or_else(|| Status::invalid_argument("spec is missing"))?;
-        let spec = spec_proto::from_proto(spec)
+        let spec = concerto_wire::from_proto(spec)
             .map_err(|e| Status::invalid_argument(format!("invalid spec: {e}")))?;
         let id = (!req.experiment_id.is_empty()).then_some(req.experiment_id);
         let experiment_id = self.0.create(spec, id).await?;
@@ -66,7 +65,7 @@ impl ExperimentService for Experiments {
         drop(ids);
         Ok(Response::new(v1::ExperimentStatus {
             experiment_id: exp.id.clone(),
-            spec: Some(spec_proto::to_proto(&exp.run.spec)),
+            spec: Some(concerto_wire::to_proto(&exp.run.spec)),
             learner_step: s.updates,
             policy_version: s.policy_version,
             replay_size: s.replay_size,
@@ -108,7 +107,7 @@ impl ExperimentService for Experiments {
                     };
                     v1::ExperimentRow {
                         experiment_id: e.id.clone(),
-                        spec: Some(spec_proto::row_proto(&e.run.spec)),
+                        spec: Some(concerto_wire::row_proto(&e.run.spec)),
                         state: if s.finished { "finished" } else { "running" }.into(),
                         env_steps: s.env_steps,
                         best_avg_reward: nan(s.aggregate.best_avg_reward),
@@ -128,7 +127,7 @@ impl ExperimentService for Experiments {
                     damaged,
                 } => v1::ExperimentRow {
                     experiment_id: id,
-                    spec: spec.as_deref().map(spec_proto::row_proto),
+                    spec: spec.as_deref().map(concerto_wire::row_proto),
                     state: if damaged { "damaged" } else { "failed" }.into(),
                     best_avg_reward: f64::NAN,
                     pid_1000hz_cost: f64::NAN,

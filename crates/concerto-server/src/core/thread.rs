@@ -7,7 +7,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
-use anyhow::Result;
+use crate::error::{Result, ServerError};
 use concerto_experiment::{BatchIn, Session, SessionError, SessionStatus};
 use concerto_proto::v1;
 use concerto_store::PolicyStore;
@@ -17,7 +17,7 @@ use concerto_persist::checkpoint::{Checkpointer, Header};
 use concerto_persist::json;
 use concerto_persist::wal::Wal;
 
-use crate::service::metrics::ExperimentMetrics;
+use crate::metrics::ExperimentMetrics;
 
 use super::effects::{PublishFx, ServiceEffects};
 use super::*;
@@ -171,10 +171,12 @@ impl Core {
         let t = Instant::now();
         let l = self.session.learner();
         // A state the restore would refuse is never written: the last good checkpoint stays.
-        anyhow::ensure!(
-            l.sac().is_finite(),
-            "the learner's weights are no longer finite (training diverged); not checkpointed"
-        );
+        if !l.sac().is_finite() {
+            return Err(ServerError::Invalid(
+                "the learner's weights are no longer finite (training diverged); not checkpointed"
+                    .into(),
+            ));
+        }
         let ck = l.checkpoint();
         let book = self.session.book();
         let mut header = Header::new(ck.counters.clone(), book.ledger, 0, book.reports);
@@ -220,14 +222,14 @@ impl Core {
 
     pub(super) fn finish_logged(&mut self) {
         if let Err(e) = self.finish() {
-            tracing::error!(experiment = %self.id, "writing the final summary failed: {e:#}");
+            tracing::error!(experiment = %self.id, "writing the final summary failed: {e}");
         }
     }
 
     pub(super) fn checkpoint_logged(&mut self) {
         if let Err(e) = self.checkpoint() {
             self.metrics.checkpoint_failures.inc();
-            tracing::error!(experiment = %self.id, "checkpoint failed: {e:#}");
+            tracing::error!(experiment = %self.id, "checkpoint failed: {e}");
         }
     }
 

@@ -1,7 +1,7 @@
 //! The side effects of an experiment's step on the learner: the write-ahead log before a batch
 //! is stored, the policy store and the version watch on publication.
 
-use anyhow::Result;
+use crate::error::Result;
 use concerto_experiment::{BatchIn, Effects};
 use concerto_learner::Publication;
 use concerto_proto::v1;
@@ -11,7 +11,7 @@ use tokio::sync::watch;
 
 use concerto_persist::wal::Wal;
 
-use crate::service::metrics::ExperimentMetrics;
+use crate::metrics::ExperimentMetrics;
 
 /// The service's side of a step: the write-ahead log before storing, the policy store and the
 /// version watch on publication.
@@ -35,11 +35,11 @@ impl Effects for ServiceEffects<'_> {
             .encode(*buf)
             .map_err(|e| format!("encoding the batch for the write-ahead log: {e}"))?;
         wal.append(buf)
-            .map_err(|e| format!("write-ahead log: {e:#}; resend"))
+            .map_err(|e| format!("write-ahead log: {e}; resend"))
     }
 
     fn publish(&mut self, p: &Publication) -> Result<(), String> {
-        publish(self.store, self.version_tx, self.metrics, self.id, p).map_err(|e| format!("{e:#}"))
+        publish(self.store, self.version_tx, self.metrics, self.id, p).map_err(|e| format!("{e}"))
     }
 }
 
@@ -54,7 +54,7 @@ pub(super) struct PublishFx<'a> {
 
 impl Effects for PublishFx<'_> {
     fn publish(&mut self, p: &Publication) -> Result<(), String> {
-        publish(self.store, self.version_tx, self.metrics, self.id, p).map_err(|e| format!("{e:#}"))
+        publish(self.store, self.version_tx, self.metrics, self.id, p).map_err(|e| format!("{e}"))
     }
 }
 

@@ -1,5 +1,6 @@
-//! `concerto learner repair --data DIR --experiment ID [--yes]`: check a stopped learner's
-//! experiment for damage, say what repairing it drops, and (with `--yes`) repair it.
+//! What `concerto learner repair` does: check a stopped learner's experiment for damage
+//! ([`inspect`]), say what repairing it drops ([`Inspection::fixes`]) and repair it
+//! ([`Inspection::apply`]).
 //!
 //! What can be repaired in place: a write-ahead log damaged in the middle (truncated at the
 //! damage; the acknowledged batches after it are dropped and counted), a missing or unreadable
@@ -9,10 +10,8 @@
 //! segments it lists hold the networks and the replay, of which there is no other copy) and the
 //! policy store; repair names them and exits with an error.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result, bail};
-use clap::{Args, Subcommand};
 use concerto_experiment::RunSpec;
 use concerto_persist::checkpoint::Checkpointer;
 use concerto_persist::wal::{self, RepairPlan};
@@ -21,40 +20,10 @@ use concerto_proto::v1;
 use concerto_store::PolicyStore;
 use prost::Message;
 
-use super::core::experiment_dir;
-use super::identity;
-use super::registry::check_id;
-use super::server::LearnerArgs;
-
-/// `concerto learner [repair]`.
-#[derive(Args, Debug)]
-#[command(subcommand_negates_reqs = true, args_conflicts_with_subcommands = true)]
-pub struct LearnerCommand {
-    #[command(subcommand)]
-    pub action: Option<LearnerAction>,
-    #[command(flatten)]
-    pub serve: LearnerArgs,
-}
-
-#[derive(Subcommand, Debug)]
-pub enum LearnerAction {
-    /// Check a stopped learner's experiment for damage, say what repairing it drops, and (with
-    /// --yes) repair it.
-    Repair(RepairArgs),
-}
-
-#[derive(Args, Debug)]
-pub struct RepairArgs {
-    /// The learner's data directory (the learner must not be running on it).
-    #[arg(long)]
-    pub data: PathBuf,
-    /// The damaged experiment's id.
-    #[arg(long)]
-    pub experiment: String,
-    /// Apply the repair (without it, only say what it would drop).
-    #[arg(long)]
-    pub yes: bool,
-}
+use crate::ServerError;
+use crate::core::experiment_dir;
+use crate::identity;
+use crate::registry::check_id;
 
 enum Fix {
     /// Rewrite `experiment.json` from the policy store's copy.
@@ -114,14 +83,64 @@ fn why(e: &PersistError) -> Option<String> {
     e.damage().map(ToString::to_string)
 }
 
-pub fn run(a: RepairArgs) -> Result<()> {
-    check_id(&a.experiment).map_err(|e| anyhow::anyhow!("--experiment: {e}"))?;
-    let dir = experiment_dir(&a.data, &a.experiment);
-    anyhow::ensure!(
-        dir.is_dir(),
-        "no experiment directory {} (is --data the learner's data directory?)",
-        dir.display()
-    );
+/// One experiment of a stopped learner, checked: what can be repaired in place and what cannot.
+pub struct Inspection {
+    dir: PathBuf,
+    spec_path: PathBuf,
+    fixes: Vec<Fix>,
+    beyond: Vec<String>,
+}
+
+impl Inspection {
+    /// The experiment's directory.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// No damage found.
+    pub fn is_clean(&self) -> bool {
+        self.fixes.is_empty() && self.beyond.is_empty()
+    }
+
+    /// Each repairable damage and what its repair drops.
+    pub fn fixes(&self) -> Vec<String> {
+        self.fixes.iter().map(Fix::describe).collect()
+    }
+
+    /// Damage with no other copy to repair it from (the checkpoint, the policy store).
+    pub fn beyond(&self) -> &[String] {
+        &self.beyond
+    }
+
+    /// Apply every fix; refused while anything is beyond repair.
+    pub fn apply(&self) -> Result<(), ServerError> {
+        if !self.beyond.is_empty() {
+            return Err(ServerError::Invalid(format!(
+                "{} cannot be repaired in place",
+                self.dir.display()
+            )));
+        }
+        for f in &self.fixes {
+            match f {
+                Fix::Spec { spec, .. } => json::write(&self.spec_path, spec)?,
+                Fix::Names { .. } => identity::create(&self.dir)?,
+                Fix::Log(p) => wal::repair(&self.dir.join("wal"), p)?,
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Check experiment `id` of the stopped learner whose data directory is `data`.
+pub fn inspect(data: &Path, id: &str) -> Result<Inspection, ServerError> {
+    check_id(id).map_err(|e| ServerError::Invalid(format!("--experiment: {e}")))?;
+    let dir = experiment_dir(data, id);
+    if !dir.is_dir() {
+        return Err(ServerError::Invalid(format!(
+            "no experiment directory {} (is --data the learner's data directory?)",
+            dir.display()
+        )));
+    }
     let mut fixes = Vec::new();
     let mut beyond: Vec<String> = Vec::new();
 
@@ -130,10 +149,12 @@ pub fn run(a: RepairArgs) -> Result<()> {
     let store = if policies.is_dir() {
         match PolicyStore::open(&policies) {
             Ok(s) => Some(s),
-            Err(e) if e.is_locked() => bail!(
-                "the policy store {} is in use: stop the learner before repairing its experiments",
-                policies.display()
-            ),
+            Err(e) if e.is_locked() => {
+                return Err(ServerError::Invalid(format!(
+                    "the policy store {} is in use: stop the learner before repairing its experiments",
+                    policies.display()
+                )));
+            }
             Err(e) => {
                 beyond.push(format!("{}: does not open: {e}", policies.display()));
                 None
@@ -143,7 +164,6 @@ pub fn run(a: RepairArgs) -> Result<()> {
         beyond.push(format!("{} is missing", policies.display()));
         None
     };
-
     let spec_path = dir.join("experiment.json");
     let spec_why = match json::read::<RunSpec>(&spec_path) {
         Ok(Some(_)) => None,
@@ -180,35 +200,10 @@ pub fn run(a: RepairArgs) -> Result<()> {
         fixes.push(Fix::Log(plan));
     }
     drop(store);
-
-    let id = &a.experiment;
-    if fixes.is_empty() && beyond.is_empty() {
-        println!("experiment `{id}`: no damage found");
-        return Ok(());
-    }
-    for f in &fixes {
-        println!("{}", f.describe());
-    }
-    if !beyond.is_empty() {
-        for b in &beyond {
-            println!("{b}\n  repair: not possible in place (there is no other copy of it)");
-        }
-        bail!(
-            "experiment `{id}` cannot be repaired in place: restore its directory from a backup, or delete {} to drop it",
-            dir.display()
-        );
-    }
-    if !a.yes {
-        println!("nothing changed: run again with --yes to apply");
-        return Ok(());
-    }
-    for f in &fixes {
-        match f {
-            Fix::Spec { spec, .. } => json::write(&spec_path, spec)?,
-            Fix::Names { .. } => identity::create(&dir)?,
-            Fix::Log(p) => wal::repair(&dir.join("wal"), p).context("truncating the log")?,
-        }
-    }
-    println!("experiment `{id}` repaired: the learner serves it at its next start");
-    Ok(())
+    Ok(Inspection {
+        dir,
+        spec_path,
+        fixes,
+        beyond,
+    })
 }

@@ -13,7 +13,7 @@ use concerto_proto::v1::learner_service_client::LearnerServiceClient;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::transport::Endpoint;
 
-use super::server::{LearnerArgs, serve};
+use concerto_server::{ServerOptions, serve};
 
 #[derive(Args, Debug)]
 pub struct IngestBench {
@@ -64,26 +64,15 @@ async fn bench(a: IngestBench) -> Result<()> {
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
     let addr = listener.local_addr()?;
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let largs = LearnerArgs {
+    let largs = ServerOptions {
         listen: addr,
-        data: Some(data.clone()),
-        metrics: None,
         checkpoint_secs: 1e9,
         no_wal: a.no_wal,
         fsync: a.fsync,
-        tls_cert: None,
-        tls_key: None,
-        token_file: None,
-        idle_timeout_secs: 300,
-        keepalive_secs: 30,
-        max_streams_per_connection: 64,
-        lease_secs: 30,
         stream_window_kib: a.stream_window_kib,
-        decode_budget_mib: 256,
-        max_replay_mib: 2048,
-        max_experiments: 256,
+        ..ServerOptions::new(data.clone())
     };
-    let server = tokio::spawn(serve(largs, listener, async move {
+    let server = tokio::spawn(serve(largs, crate::warm::reader(), listener, async move {
         let _ = stop_rx.await;
     }));
     let url = format!("http://{addr}");

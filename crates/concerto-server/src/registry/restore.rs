@@ -9,7 +9,7 @@ use concerto_experiment::{RunSpec, truncate};
 
 use concerto_persist::{Damage, damage_in, json, sync_dir};
 
-use crate::service::core::{self, Experiment};
+use crate::core::{self, Experiment};
 
 use super::*;
 
@@ -18,22 +18,27 @@ impl Registry {
     /// creation that did not finish are deleted) and return what [`Registry::restore_each`] has
     /// to open. The caller marks the registry ready in between, so that each experiment serves as
     /// soon as its own restore is done, whatever the others' logs hold.
-    pub fn list_for_restore(&self) -> anyhow::Result<Vec<(String, PathBuf)>> {
+    pub fn list_for_restore(&self) -> crate::error::Result<Vec<(String, PathBuf)>> {
         let root = self.data.join("experiments");
         if !root.exists() {
             return Ok(Vec::new());
         }
         let mut highest = 0;
         let mut work = Vec::new();
-        for e in std::fs::read_dir(&root)? {
-            let dir = e?.path();
+        let listing = crate::ServerError::io("cannot list", &root);
+        let entries = std::fs::read_dir(&root).map_err(listing)?;
+        for e in entries {
+            let dir = e
+                .map_err(crate::ServerError::io("cannot list", &root))?
+                .path();
             let Some(id) = dir.file_name().and_then(|n| n.to_str()).map(str::to_string) else {
                 continue;
             };
             if id.starts_with(CREATING) && dir.is_dir() {
                 // A creation the learner did not finish: never acknowledged, never served.
                 tracing::warn!(dir = %dir.display(), "removing an experiment whose creation did not finish");
-                std::fs::remove_dir_all(&dir)?;
+                std::fs::remove_dir_all(&dir)
+                    .map_err(crate::ServerError::io("cannot remove", &dir))?;
                 continue;
             }
             if check_id(&id).is_err() || !dir.is_dir() {
@@ -74,10 +79,10 @@ impl Registry {
         match r {
             Ok(exp) => self.insert(id, Entry::Running(exp)),
             Err(e) => {
-                let damaged = e.chain().any(|c| damage_in(c).is_some());
+                let damaged = damage_in(&e).is_some();
                 // Reasons go to clients: paths are shown relative to the data directory.
                 let reason =
-                    truncate(&format!("{e:#}"), 512).replace(&*self.data.to_string_lossy(), "DATA");
+                    truncate(&e.to_string(), 512).replace(&*self.data.to_string_lossy(), "DATA");
                 let state = if damaged { "damaged" } else { "failed" };
                 tracing::error!(experiment = %id, state, "cannot restore: {reason}");
                 eprintln!("learner: experiment `{id}` cannot be restored ({state}): {reason}");
@@ -98,7 +103,7 @@ impl Registry {
         &self,
         id: &str,
         dir: &Path,
-    ) -> (Option<RunSpec>, anyhow::Result<Arc<Experiment>>) {
+    ) -> (Option<RunSpec>, crate::error::Result<Arc<Experiment>>) {
         let path = dir.join("experiment.json");
         let spec: RunSpec = match json::read(&path) {
             Ok(Some(s)) => s,
@@ -115,7 +120,9 @@ impl Registry {
             Err(e) => {
                 return (
                     Some(spec),
-                    Err(anyhow::anyhow!("its spec no longer validates: {e}")),
+                    Err(crate::ServerError::Invalid(format!(
+                        "its spec no longer validates: {e}"
+                    ))),
                 );
             }
         };

@@ -1,5 +1,10 @@
 //! `concerto.v1.ExperimentSpec` ⇄ [`RunSpec`]: the protocol's form of the one experiment
-//! description. Only the shape is checked here; [`RunSpec::resolve`] checks the values.
+//! description, and [`observation_proto`], the host contract a registration answers with. Only the
+//! shape is checked here; [`RunSpec::resolve`] checks the values.
+//!
+//! The one place the experiment core meets the protocol: concerto-experiment knows no protobuf,
+//! concerto-proto no experiment; the learner server, the worker and the `experiment` commands
+//! all convert through here.
 
 use concerto_experiment::{ComposerChoice, RunSpec, SpecError, WarmStart, truncate};
 use concerto_proto::v1;
@@ -88,8 +93,8 @@ pub fn to_proto(s: &RunSpec) -> v1::ExperimentSpec {
         config_toml: s.config_toml.clone(),
         seed: s.seed,
         actor: match s.actor {
-            Some(concerto_sac::ActorKind::Concerto) => "concerto".into(),
-            Some(concerto_sac::ActorKind::Mlp) => "mlp".into(),
+            Some(concerto_policy::ActorKind::Concerto) => "concerto".into(),
+            Some(concerto_policy::ActorKind::Mlp) => "mlp".into(),
             None => String::new(),
         },
         no_composer: s.composer == ComposerChoice::None,
@@ -158,7 +163,7 @@ mod tests {
         s.frequency_hz = Some(30.0);
         s.amplitudes_deg = Some([50.0; 4]);
         s.composer = ComposerChoice::Guarded;
-        s.actor = Some(concerto_sac::ActorKind::Mlp);
+        s.actor = Some(concerto_policy::ActorKind::Mlp);
         s.seed = 7;
         s.config_toml = "[sac]\nbatch_size = 64\n".into();
         s.max_env_steps = Some(450_000);
