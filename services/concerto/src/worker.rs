@@ -1,34 +1,15 @@
-//! `concerto worker`'s arguments and the pace they choose.
+//! `concerto worker`: its flags, made a concerto-worker `WorkerConfig` (docs/deploy.md,
+//! docs/realtime.md).
 
 use std::path::PathBuf;
-use std::time::Duration;
+use std::sync::Arc;
 
-use clap::{Args, ValueEnum};
+use anyhow::Result;
+use clap::Args;
+use concerto_client::WorkerIdentity;
+use concerto_worker::{BenchPace, Flight, MetricsEndpoint, WorkerConfig};
 
 use crate::args::ConnectArgs;
-
-/// Who sets the bench's pace.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum BenchPace {
-    /// As fast as the learner takes the transitions: the bench waits when the upload buffer is
-    /// full (a simulated bench; `concerto train` and the farms).
-    Learner,
-    /// One 0.5 ms slot per 0.5 ms of wall clock, as a physical bench; the hand-over never waits
-    /// (surplus dropped, oldest unsent first, counted); missed slot deadlines counted.
-    Realtime,
-}
-
-impl BenchPace {
-    pub fn name(self) -> &'static str {
-        match self {
-            BenchPace::Learner => "learner",
-            BenchPace::Realtime => "realtime",
-        }
-    }
-}
-
-/// The bench's control period: one slot (docs/plant.md).
-pub const SLOT: Duration = Duration::from_micros(500);
 
 #[derive(Args, Debug)]
 pub struct WorkerArgs {
@@ -68,7 +49,8 @@ pub struct WorkerArgs {
     pub buffer_batches: usize,
     /// Who sets the pace: the learner (the bench waits for it) or the wall clock (0.5 ms per
     /// slot; the bench never waits, surplus batches are dropped and counted).
-    #[arg(long, value_enum, default_value_t = BenchPace::Learner)]
+    /// [possible values: learner, realtime]
+    #[arg(long, default_value_t = BenchPace::Learner)]
     pub pace: BenchPace,
     /// Shorthand for `--pace realtime`.
     #[arg(long, conflicts_with = "pace")]
@@ -91,4 +73,57 @@ pub struct WorkerArgs {
     /// Seconds between polls of the latest policy version (acks also announce new versions).
     #[arg(long, default_value_t = 0.25)]
     pub poll_secs: f64,
+}
+
+/// Who this worker registers as: `--worker-id`, else `--worker-name`, else the host name.
+fn identity(a: &WorkerArgs) -> Result<WorkerIdentity> {
+    if let Some(id) = a.worker_id {
+        return Ok(WorkerIdentity::Id(id));
+    }
+    if let Some(n) = &a.worker_name {
+        return Ok(WorkerIdentity::Name(n.clone()));
+    }
+    let host = gethostname::gethostname()
+        .to_string_lossy()
+        .trim()
+        .to_string();
+    anyhow::ensure!(
+        !host.is_empty(),
+        "this host has no name to register with: pass --worker-name or --worker-id"
+    );
+    Ok(WorkerIdentity::Name(host))
+}
+
+pub fn run(a: WorkerArgs) -> Result<()> {
+    let flight = match (&a.experiment, a.farm) {
+        (Some(id), false) => Flight::Experiment(id.clone()),
+        _ => Flight::Farm,
+    };
+    let cfg = WorkerConfig {
+        connector: a.connect.connector()?,
+        learner: a.connect.learner.clone(),
+        who: identity(&a)?,
+        flight,
+        condition: a.condition,
+        params: a.params,
+        steps: a.steps,
+        batch: a.batch,
+        buffer_batches: a.buffer_batches,
+        pace: if a.realtime {
+            BenchPace::Realtime
+        } else {
+            a.pace
+        },
+        status_file: a.status_file,
+        metrics: a.metrics.map(|addr| MetricsEndpoint {
+            addr,
+            serve: Arc::new(|listener, render| {
+                tokio::spawn(concerto_server::metrics::serve_registry(listener, render))
+            }),
+        }),
+        out: a.out,
+        max_in_flight: a.max_in_flight,
+        poll_secs: a.poll_secs,
+    };
+    Ok(concerto_worker::run(cfg, crate::learner::terminated())?)
 }

@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use anyhow::Result;
+use crate::error::{Result, WorkerError};
 use concerto_client::LearnerClient;
 use concerto_experiment::{Aggregate, RunConfig, Summary, WorkerReport};
 use concerto_plant::{BenchRealism, Condition, PlantParams};
@@ -27,7 +27,7 @@ pub struct Flown<'a> {
 impl Flown<'_> {
     /// `out/summary.json`; the latest policy is scored from rest as `concerto train` scores it.
     pub async fn write_summary(&self, out: &Path) -> Result<()> {
-        std::fs::create_dir_all(out)?;
+        std::fs::create_dir_all(out).map_err(WorkerError::io("cannot create", out))?;
         let updates = self
             .client
             .experiment(self.experiment)
@@ -59,7 +59,9 @@ impl Flown<'_> {
             self.cfg.sac.seed,
             self.condition.name.as_str(),
         );
-        std::fs::write(out.join("summary.json"), serde_json::to_vec_pretty(&s)?)?;
+        let path = out.join("summary.json");
+        std::fs::write(&path, serde_json::to_vec_pretty(&s)?)
+            .map_err(WorkerError::io("cannot write", &path))?;
         Ok(())
     }
 }

@@ -1,4 +1,5 @@
-//! `concerto worker --learner URL --experiment ID`: a simulated bench feeding a remote learner.
+//! The worker role (`concerto worker`): a simulated bench feeding a remote learner through
+//! concerto-client, for one experiment or for a farm ([`run`] with a [`WorkerConfig`]).
 //!
 //! The bench loop (`Worker::step`) runs on its own std thread and never waits on the network inside a
 //! slot: new policies are swapped in between slots (an atomic version check, then a mutex take), and
@@ -17,7 +18,6 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result, bail};
 use concerto_client::{
     HandOver, PolicySlot, Surplus, UploadConfig, Uploader, WorkerIdentity, watch_policies,
 };
@@ -25,15 +25,17 @@ use concerto_experiment::paper;
 use concerto_policy::Batch;
 use tokio::sync::mpsc;
 
-mod args;
 mod bench;
+mod config;
+mod error;
 mod experiment_bench;
 mod status;
 mod summary;
 
-pub use args::WorkerArgs;
-use args::{BenchPace, SLOT};
 use bench::{SlotPlan, bench_thread};
+pub use config::{BenchPace, Flight, MetricsEndpoint, Render, SLOT, ServeMetrics, WorkerConfig};
+use error::Result;
+pub use error::WorkerError;
 use experiment_bench::Bench;
 use status::{BenchCounters, SharedStatus, WorkerStatusFile, report_status};
 use summary::Flown;
@@ -41,56 +43,45 @@ use summary::Flown;
 /// Connect-and-register attempts before giving up on an unreachable learner (about 5 minutes).
 const REGISTER_ATTEMPTS: u32 = 62;
 
-pub fn run(a: WorkerArgs) -> Result<()> {
-    anyhow::ensure!(a.batch >= 1, "--batch must be at least 1");
-    anyhow::ensure!(a.buffer_batches >= 1, "--buffer-batches must be at least 1");
-    let mut a = a;
-    if a.realtime {
-        a.pace = BenchPace::Realtime;
+/// Fly what `a` says until it ends, or until `terminated` resolves (SIGTERM: the bench stops
+/// first, then what it made is flushed).
+pub fn run(
+    a: WorkerConfig,
+    terminated: impl std::future::Future<Output = ()> + Send + 'static,
+) -> Result<()> {
+    if a.batch < 1 {
+        return Err(WorkerError::Invalid("--batch must be at least 1".into()));
+    }
+    if a.buffer_batches < 1 {
+        return Err(WorkerError::Invalid(
+            "--buffer-batches must be at least 1".into(),
+        ));
     }
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
         .enable_all()
         .build()?;
-    rt.block_on(run_async(a))
-}
-
-/// Who this worker registers as: `--worker-id`, else `--worker-name`, else the host name.
-fn identity(a: &WorkerArgs) -> Result<WorkerIdentity> {
-    if let Some(id) = a.worker_id {
-        return Ok(WorkerIdentity::Id(id));
-    }
-    if let Some(n) = &a.worker_name {
-        return Ok(WorkerIdentity::Name(n.clone()));
-    }
-    let host = gethostname::gethostname()
-        .to_string_lossy()
-        .trim()
-        .to_string();
-    anyhow::ensure!(
-        !host.is_empty(),
-        "this host has no name to register with: pass --worker-name or --worker-id"
-    );
-    Ok(WorkerIdentity::Name(host))
+    rt.block_on(run_async(a, terminated))
 }
 
 /// How long a farm worker waits before asking again when no experiment is running.
 const FARM_POLL: Duration = Duration::from_secs(2);
 
-async fn run_async(a: WorkerArgs) -> Result<()> {
-    let connector = a.connect.connector()?;
-    let who = identity(&a)?;
+async fn run_async(
+    a: WorkerConfig,
+    terminated: impl std::future::Future<Output = ()> + Send + 'static,
+) -> Result<()> {
+    let (connector, who) = (&a.connector, &a.who);
     let term = Arc::new(AtomicBool::new(false));
     {
         let term = term.clone();
         tokio::spawn(async move {
-            crate::learner::terminated().await;
+            terminated.await;
             term.store(true, Ordering::Relaxed);
         });
     }
-    if !a.farm {
-        let id = a.experiment.clone().unwrap_or_default();
-        return run_experiment(&a, &connector, &who, &id, &term).await;
+    if let Flight::Experiment(id) = &a.flight {
+        return run_experiment(&a, connector, who, id, &term).await;
     }
     let mut attempt = 0;
     while !term.load(Ordering::Relaxed) {
@@ -102,7 +93,7 @@ async fn run_async(a: WorkerArgs) -> Result<()> {
             Ok((Some(id), _)) => {
                 attempt = 0;
                 tracing::info!(experiment = %id, "farm: assigned");
-                run_experiment(&a, &connector, &who, &id, &term).await?;
+                run_experiment(&a, connector, who, &id, &term).await?;
             }
             Ok((None, true)) => {
                 println!("the farm has finished: every experiment reached its max_env_steps");
@@ -110,7 +101,11 @@ async fn run_async(a: WorkerArgs) -> Result<()> {
             }
             Ok((None, false)) => tokio::time::sleep(FARM_POLL).await,
             Err(e) if e.is_permanent() || attempt + 1 >= REGISTER_ATTEMPTS => {
-                return Err(e).with_context(|| format!("learner {}", a.connect.learner));
+                return Err(WorkerError::Learner {
+                    learner: a.learner.clone(),
+                    who: who.to_string(),
+                    source: e,
+                });
             }
             Err(e) => {
                 tracing::info!("farm: {e}; retrying");
@@ -124,7 +119,7 @@ async fn run_async(a: WorkerArgs) -> Result<()> {
 
 /// Fly experiment `experiment` until its end (`max_env_steps`), `--steps`, or SIGTERM (`term`).
 async fn run_experiment(
-    a: &WorkerArgs,
+    a: &WorkerConfig,
     connector: &concerto_client::Connector,
     who: &WorkerIdentity,
     experiment: &str,
@@ -135,7 +130,11 @@ async fn run_experiment(
     let (client, reg) = connector
         .register_with_retry(experiment, who, REGISTER_ATTEMPTS)
         .await
-        .with_context(|| format!("learner {}, {who}", a.connect.learner))?;
+        .map_err(|source| WorkerError::Learner {
+            learner: a.learner.clone(),
+            who: who.to_string(),
+            source,
+        })?;
     tracing::info!(%who, worker_id = reg.worker_id, last_sequence = reg.last_sequence, "registered");
     if reg.finished {
         println!(
@@ -162,7 +161,7 @@ async fn run_experiment(
                 break;
             }
             Err(e) if e.is_permanent() || t0.elapsed() > Duration::from_secs(60) => {
-                bail!("no policy from the learner: {e}")
+                return Err(WorkerError::NoPolicy(e));
             }
             Err(_) => tokio::time::sleep(Duration::from_millis(200)).await,
         }
@@ -237,17 +236,18 @@ async fn run_experiment(
         a.status_file.clone(),
         stop.clone(),
     ));
-    let metrics_server = match a.metrics {
-        Some(addr) => {
-            let l = tokio::net::TcpListener::bind(addr)
+    let metrics_server = match &a.metrics {
+        Some(m) => {
+            let l = tokio::net::TcpListener::bind(m.addr)
                 .await
-                .with_context(|| format!("--metrics {addr}"))?;
+                .map_err(|source| WorkerError::Bind {
+                    addr: m.addr,
+                    source,
+                })?;
             let status = status.clone();
-            let render =
+            let render: Render =
                 Arc::new(move || status.lock().unwrap_or_else(|e| e.into_inner()).render());
-            Some(tokio::spawn(concerto_server::metrics::serve_registry(
-                l, render,
-            )))
+            Some((m.serve)(l, render))
         }
         None => None,
     };
@@ -273,15 +273,13 @@ async fn run_experiment(
     }
     stop.store(true, Ordering::Relaxed);
     drop(brx);
-    let end = bench
-        .join()
-        .map_err(|_| anyhow::anyhow!("bench thread panicked"))??;
+    let end = bench.join().map_err(|_| WorkerError::BenchPanicked)??;
     poller.abort();
     let _ = reporter.await;
     if let Some(m) = metrics_server {
         m.abort();
     }
-    uploaded.context("upload")?;
+    uploaded.map_err(WorkerError::Upload)?;
     let st = {
         let mut st = status.lock().unwrap_or_else(|e| e.into_inner());
         st.update(up.status(), &counters);
@@ -293,7 +291,7 @@ async fn run_experiment(
     println!("{}", serde_json::to_string(&st)?);
     if let Some(out) = &a.out {
         // A farm worker flies several experiments: one directory each.
-        let out = if a.farm {
+        let out = if a.flight == Flight::Farm {
             out.join(experiment)
         } else {
             out.clone()

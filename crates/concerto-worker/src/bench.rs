@@ -6,7 +6,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use anyhow::Result;
+use crate::error::Result;
 use concerto_client::{HandOver, PolicySlot, SlotClock};
 use concerto_policy::{Batcher, RunMetrics};
 use concerto_rollout::Worker;

@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use anyhow::{Context, Result, bail};
+use crate::error::{Result, WorkerError};
 use concerto_client::Registration;
 use concerto_experiment::{ResolvedRun, RunConfig};
 use concerto_plant::{BenchPlan, NamedCondition};
@@ -28,15 +28,14 @@ impl Bench {
         params: Option<&Path>,
         condition: Option<NamedCondition>,
     ) -> Result<Bench> {
-        let mut run_spec = concerto_wire::from_proto(
-            reg.spec
-                .as_ref()
-                .context("the learner sent no experiment spec (is it older than this worker?)")?,
-        )
-        .map_err(|e| anyhow::anyhow!("the learner's experiment spec: {e}"))?;
+        let sent = reg.spec.as_ref().ok_or_else(|| {
+            WorkerError::Spec("the learner sent none (is it older than this worker?)".into())
+        })?;
+        let mut run_spec =
+            concerto_wire::from_proto(sent).map_err(|e| WorkerError::Spec(e.to_string()))?;
         if let Some(p) = params {
-            run_spec.plant_toml = std::fs::read_to_string(p)
-                .with_context(|| format!("cannot read {}", p.display()))?;
+            run_spec.plant_toml =
+                std::fs::read_to_string(p).map_err(WorkerError::io("cannot read", p))?;
         }
         let run = run_spec
             .resolve(&concerto_experiment::Limits {
@@ -45,9 +44,9 @@ impl Bench {
             })
             .map_err(|e| match params {
                 Some(p) if e.field.starts_with("plant_toml") => {
-                    anyhow::anyhow!("{}: {e}", p.display())
+                    WorkerError::Invalid(format!("{}: {e}", p.display()))
                 }
-                _ => anyhow::anyhow!("the learner's experiment spec: {e}"),
+                _ => WorkerError::Spec(e.to_string()),
             })?;
         // The worker's own draw when the experiment has a bench distribution (keyed by the
         // durable worker id, so a restarted worker flies the same bench).
@@ -58,13 +57,13 @@ impl Bench {
         if let Some(c) = condition
             && c != run.spec.condition
         {
-            bail!(
+            return Err(WorkerError::Invalid(format!(
                 "--condition {c}, but experiment `{experiment}` trains on `{}`",
                 run.spec.condition
-            );
+            )));
         }
         let cfg: RunConfig = serde_json::from_str(&reg.run_config_json)
-            .context("learner sent an unreadable run configuration")?;
+            .map_err(|e| WorkerError::Spec(format!("its run configuration does not read: {e}")))?;
         let worker = Worker::new(
             reg.worker_id,
             &cfg.rollout,
@@ -75,10 +74,10 @@ impl Bench {
         )?;
         let obs_dim = cfg.rollout.layout().obs_dim();
         if obs_dim != reg.obs_dim {
-            bail!(
+            return Err(WorkerError::Invalid(format!(
                 "observation size {obs_dim} differs from the learner's {}",
                 reg.obs_dim
-            );
+            )));
         }
         Ok(Bench {
             run,
