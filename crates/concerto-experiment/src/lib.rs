@@ -6,6 +6,7 @@
 //!   and from it.
 //! * [`RunSpec::resolve`]: every `validate()` of the core plus the size bounds of [`Limits`]; pure.
 //! * [`Session`]: the learner, the ledger, the benches' reports and the one order of a step.
+//! * [`LocalBenches`]: the embedded run's benches and its bench loop, around a `Session`.
 //! * [`Summary`]: summary.json, the same keys for both runs; [`MetricsRow`]: a metrics.csv row.
 //! * [`improvement`]: the paper's 1 − cost / baseline, the one formula every table uses.
 //! * [`parse_farm`]: a farm file's experiments (entries and matrices of RunSpecs).
@@ -17,6 +18,7 @@ mod error;
 mod farm;
 mod host;
 mod improvement;
+mod local;
 mod metrics_row;
 pub mod paper;
 mod resolve;
@@ -31,6 +33,7 @@ pub use error::SpecError;
 pub use farm::{FarmEntry, FarmError, parse_farm};
 pub use host::HostContract;
 pub use improvement::{improvement, improvement_pct};
+pub use local::{Flown, LocalBenches};
 pub use metrics_row::MetricsRow;
 pub use resolve::{Limits, ResolvedRun, RunConfig, parse_benches, replay_bytes, truncate};
 pub use robustness::{BenchScore, RobustnessError, score_on_benches};

@@ -6,12 +6,12 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Args;
-use concerto_control::EpisodeSummary;
 use concerto_experiment::{BenchScore, Limits, RunSpec, parse_benches, score_on_benches};
 use concerto_plant::BenchDistribution;
 use serde::Serialize;
 
 use super::evaluate_plot::plot;
+use super::evaluate_table::print_table;
 use super::load_policy_averaged;
 
 #[derive(Args, Debug)]
@@ -54,34 +54,34 @@ pub struct EvaluateArgs {
 
 /// Median and worst over the benches.
 #[derive(Debug, Serialize)]
-struct EvaluationSummary {
-    version: u64,
+pub(super) struct EvaluationSummary {
+    pub(super) version: u64,
     /// The first version averaged into the scored actor (= `version` without `--average`).
-    first_version: u64,
-    benches: u64,
-    seed: u64,
+    pub(super) first_version: u64,
+    pub(super) benches: u64,
+    pub(super) seed: u64,
     /// Over the `scored_benches` where both the policy and the 1000 Hz PID have a score.
-    median_improvement_pct: Option<f64>,
-    worst_improvement_pct: Option<f64>,
-    scored_benches: u64,
+    pub(super) median_improvement_pct: Option<f64>,
+    pub(super) worst_improvement_pct: Option<f64>,
+    pub(super) scored_benches: u64,
     /// Benches the 1000 Hz PID alone damages (passes 90°): no improvement is stated there.
-    pid_1000hz_damage_events: u64,
+    pub(super) pid_1000hz_damage_events: u64,
     /// Over the 2000 Hz PID (Table 3's second comparison), on the benches where both score.
-    median_improvement_vs_2000hz_pct: Option<f64>,
-    worst_improvement_vs_2000hz_pct: Option<f64>,
-    median_cost: [Option<f64>; 3],
+    pub(super) median_improvement_vs_2000hz_pct: Option<f64>,
+    pub(super) worst_improvement_vs_2000hz_pct: Option<f64>,
+    pub(super) median_cost: [Option<f64>; 3],
     /// The improvement over the 1000 Hz PID on the wings' true angles rather than the measured
     /// ones (the same benches; equal to the above without sensor noise): median and worst.
-    median_true_improvement_pct: Option<f64>,
-    worst_true_improvement_pct: Option<f64>,
+    pub(super) median_true_improvement_pct: Option<f64>,
+    pub(super) worst_true_improvement_pct: Option<f64>,
     /// Median true-angle cost of the policy and the 1000 Hz PID.
-    median_true_cost: [Option<f64>; 2],
+    pub(super) median_true_cost: [Option<f64>; 2],
     /// The median cost of the 1000 Hz PID alone with the run's partner derivative filter, when
     /// the run has one (the improvement stays against the plain PID).
     #[serde(skip_serializing_if = "Option::is_none")]
-    median_cost_pid_1000hz_filtered: Option<f64>,
-    damage_events: u64,
-    peak_abs_error_deg: f64,
+    pub(super) median_cost_pid_1000hz_filtered: Option<f64>,
+    pub(super) damage_events: u64,
+    pub(super) peak_abs_error_deg: f64,
 }
 
 pub(super) fn median(mut v: Vec<f64>) -> Option<f64> {
@@ -146,101 +146,6 @@ fn summarise(
             .iter()
             .map(|s| s.policy.peak_abs_error_deg)
             .fold(0.0, f64::max),
-    }
-}
-
-fn cost(v: Option<f64>) -> String {
-    v.map_or("-".into(), |x| format!("{x:.5}"))
-}
-
-/// An episode's cost, or why it has none.
-fn scored(e: &EpisodeSummary) -> String {
-    if e.terminated {
-        "damaged".into()
-    } else {
-        cost(e.avg_reward)
-    }
-}
-
-fn print_table(scores: &[BenchScore], s: &EvaluationSummary) {
-    println!(
-        "{:>5} {:>9} {:>5} {:>7} {:>10} {:>10} {:>10} {:>8} {:>8} {:>8}",
-        "bench",
-        "noise°",
-        "delay",
-        "limit",
-        "policy",
-        "PID 1000",
-        "PID 2000",
-        "vs 1000",
-        "true",
-        "peak|E|°"
-    );
-    for b in scores {
-        println!(
-            "{:>5} {:>9.3} {:>5} {:>7} {:>10} {:>10} {:>10} {:>8} {:>8} {:>8.1}",
-            b.index,
-            b.realism.angle_noise_deg,
-            b.realism.actuation_delay_steps,
-            b.realism
-                .torque_limit
-                .map_or("-".into(), |l| format!("{l:.3}")),
-            scored(&b.policy),
-            scored(&b.pid_1000hz),
-            scored(&b.pid_2000hz),
-            b.improvement_pct()
-                .map_or("-".into(), |p| format!("{p:.1}%")),
-            b.true_improvement_pct()
-                .map_or("-".into(), |p| format!("{p:.1}%")),
-            b.policy.peak_abs_error_deg
-        );
-    }
-    let worst = scores.iter().min_by(|a, b| {
-        let key = |s: &BenchScore| s.improvement_pct().unwrap_or(f64::INFINITY);
-        key(a).total_cmp(&key(b))
-    });
-    if let Some(w) = worst.filter(|w| !w.factors.is_empty()) {
-        let f: Vec<String> = w
-            .factors
-            .iter()
-            .map(|(name, x)| format!("{name} ×{x:.3}"))
-            .collect();
-        println!("worst bench {}: {}", w.index, f.join(", "));
-    }
-    let pct = |v: Option<f64>| v.map_or("-".into(), |p| format!("{p:.1} %"));
-    println!(
-        "{} on {} benches (seed {}): improvement over the 1000 Hz PID median {}, worst {} (on {} benches; the PID alone damaged {}); over the 2000 Hz PID median {}, worst {}; median cost policy {} / PID 1000 {} / PID 2000 {}; damage events {}; peak |E| {:.1}°",
-        if s.first_version == s.version {
-            format!("version {}", s.version)
-        } else {
-            format!("the mean of versions {}..={}", s.first_version, s.version)
-        },
-        s.benches,
-        s.seed,
-        pct(s.median_improvement_pct),
-        pct(s.worst_improvement_pct),
-        s.scored_benches,
-        s.pid_1000hz_damage_events,
-        pct(s.median_improvement_vs_2000hz_pct),
-        pct(s.worst_improvement_vs_2000hz_pct),
-        cost(s.median_cost[0]),
-        cost(s.median_cost[1]),
-        cost(s.median_cost[2]),
-        s.damage_events,
-        s.peak_abs_error_deg
-    );
-    println!(
-        "on the wings' true angles (without the sensor noise): improvement over the 1000 Hz PID median {}, worst {}; median cost policy {} / PID 1000 {}",
-        pct(s.median_true_improvement_pct),
-        pct(s.worst_true_improvement_pct),
-        cost(s.median_true_cost[0]),
-        cost(s.median_true_cost[1]),
-    );
-    if let Some(c) = s.median_cost_pid_1000hz_filtered {
-        println!(
-            "the 1000 Hz PID alone with this run's partner derivative filter: median cost {}",
-            cost(Some(c))
-        );
     }
 }
 

@@ -6,6 +6,7 @@
 mod act;
 mod evaluate;
 mod evaluate_plot;
+mod evaluate_table;
 mod export;
 
 use std::path::{Path, PathBuf};

@@ -4,6 +4,7 @@
 
 mod collect;
 mod plots;
+mod studies;
 pub use plots::register_font;
 mod tables;
 

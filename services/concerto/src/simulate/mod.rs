@@ -9,16 +9,19 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use concerto_control::{
-    ClassicalRate, ControllerKind, EpisodeStats, EpisodeSummary, SlotOwner, classical_loop,
+    ClassicalRate, ControllerKind, EpisodeStats, EpisodeSummary, classical_loop,
 };
 use concerto_experiment::RunConfig;
-use concerto_plant::{DEG, DT, Measurement, Plant};
+use concerto_plant::{DEG, Plant};
 use concerto_rollout::{Flight, RolloutConfig, build_loop};
 use concerto_sac::Policy;
 use serde::Serialize;
 
 use crate::args::ConditionArgs;
 use crate::policy::load_policy;
+
+mod trace;
+use trace::{Row, owner_name, trace_header};
 
 #[derive(Args, Debug)]
 pub struct SimulateArgs {
@@ -245,59 +248,5 @@ fn print_text(r: &Report) {
     match s.terminated_at {
         Some(k) => println!("terminated: yes, a tracking error passed 90 deg at step {k}"),
         None => println!("terminated: no"),
-    }
-}
-
-fn trace_header(obs_dim: usize) -> String {
-    let mut cols = vec!["step".to_string(), "t".to_string()];
-    for name in ["phi", "phi_dot", "theta", "theta_dot", "torque"] {
-        cols.extend((1..=4).map(|i| format!("{name}{i}")));
-    }
-    cols.push("reward".into());
-    cols.push("owner".into());
-    for name in ["meas_phi", "meas_phi_dot"] {
-        cols.extend((1..=4).map(|i| format!("{name}{i}")));
-    }
-    cols.extend((0..obs_dim).map(|i| format!("obs{i}")));
-    cols.join(",")
-}
-
-fn owner_name(o: SlotOwner) -> &'static str {
-    match o {
-        SlotOwner::Classical => "classical",
-        SlotOwner::Policy => "policy",
-        SlotOwner::Empty => "empty",
-    }
-}
-
-/// One trace row: the true state at t_k, the torque over [t_k, t_k+1), r at t_k, the slot's owner,
-/// what the bench measured at t_k (what the observation and the supervisor see; the true state
-/// but for `[realism]` noise and delay) and the observation built from it.
-struct Row<'a> {
-    k: u64,
-    state: &'a [f64; 16],
-    torque: &'a [f64; 4],
-    cost: f64,
-    owner: &'a str,
-    measured: &'a Measurement,
-    obs: &'a [f32],
-}
-
-impl Row<'_> {
-    fn write(&self, w: &mut impl Write) -> Result<()> {
-        // `{}` prints the shortest decimal that parses back to the same f64 (f32 for the observation).
-        write!(w, "{},{}", self.k, self.k as f64 * DT)?;
-        for v in self.state.iter().chain(self.torque.iter()) {
-            write!(w, ",{v}")?;
-        }
-        write!(w, ",{},{}", self.cost, self.owner)?;
-        for v in self.measured.phi.iter().chain(self.measured.phi_dot.iter()) {
-            write!(w, ",{v}")?;
-        }
-        for v in self.obs {
-            write!(w, ",{v}")?;
-        }
-        writeln!(w)?;
-        Ok(())
     }
 }
