@@ -176,12 +176,7 @@ fn bad_batches_are_refused_with_the_right_code() -> anyhow::Result<()> {
             .into_iter()
             .flatten()
             .filter(|t| t.name().starts_with("layer"))
-            .flat_map(|t| {
-                t.raw_data()
-                    .chunks_exact(4)
-                    .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                    .collect::<Vec<_>>()
-            })
+            .flat_map(|t| bytemuck::pod_collect_to_vec::<u8, f32>(t.raw_data()))
             .collect();
         assert_eq!(layers, flat, "the ONNX layers are the flat weights");
         let e = p

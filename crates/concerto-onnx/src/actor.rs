@@ -174,11 +174,7 @@ mod tests {
                 assert_eq!(bt.dims, vec![o as i64]);
                 for t in [wt, bt] {
                     assert_eq!(t.data_type(), DataType::Float as i32);
-                    flat.extend(
-                        t.raw_data()
-                            .chunks_exact(4)
-                            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])),
-                    );
+                    flat.extend(bytemuck::pod_collect_to_vec::<u8, f32>(t.raw_data()));
                 }
             }
             assert_eq!(flat, w);

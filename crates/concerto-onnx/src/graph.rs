@@ -68,7 +68,7 @@ impl Graph {
             name: Some(name.to_string()),
             dims: dims.iter().map(|&d| d as i64).collect(),
             data_type: Some(tensor_proto::DataType::Float as i32),
-            raw_data: Some(values.iter().flat_map(|v| v.to_le_bytes()).collect()),
+            raw_data: Some(bytemuck::cast_slice(values).to_vec()),
             ..Default::default()
         });
         name.to_string()
@@ -80,7 +80,7 @@ impl Graph {
             name: Some(name.to_string()),
             dims: vec![values.len() as i64],
             data_type: Some(tensor_proto::DataType::Int64 as i32),
-            raw_data: Some(values.iter().flat_map(|v| v.to_le_bytes()).collect()),
+            raw_data: Some(bytemuck::cast_slice(values).to_vec()),
             ..Default::default()
         });
         name.to_string()

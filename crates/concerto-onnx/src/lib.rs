@@ -38,3 +38,8 @@ pub enum OnnxError {
     #[error("actor spec as JSON: {0}")]
     Json(#[from] serde_json::Error),
 }
+
+#[cfg(target_endian = "big")]
+compile_error!(
+    "ONNX raw data is little-endian, and the initialisers are written with bytemuck casts"
+);

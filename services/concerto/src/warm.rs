@@ -114,11 +114,8 @@ fn read_file(w: &WarmStart, path: &Path) -> Result<WarmActor> {
         what(),
         t.dtype()
     );
-    let weights: Vec<f32> = t
-        .data()
-        .chunks_exact(4)
-        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-        .collect();
+    // safetensors checked the length against the shape; the data may be unaligned.
+    let weights: Vec<f32> = bytemuck::pod_collect_to_vec(t.data());
     ensure!(
         weights.len() == spec.num_params(),
         "{}: {} weights for a {spec} of {}",

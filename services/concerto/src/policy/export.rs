@@ -96,9 +96,8 @@ fn onnx_bytes(s: &StoredPolicy) -> Result<Vec<u8>> {
 
 fn safetensors_bytes(s: &StoredPolicy) -> Result<Vec<u8>> {
     let w = s.policy.weights();
-    let bytes: Vec<u8> = w.iter().flat_map(|v| v.to_le_bytes()).collect();
-    let view =
-        TensorView::new(Dtype::F32, vec![w.len()], &bytes).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let view = TensorView::new(Dtype::F32, vec![w.len()], bytemuck::cast_slice(w))
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
     let mut info = HashMap::new();
     info.insert(
         "format".to_string(),
