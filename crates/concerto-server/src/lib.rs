@@ -18,6 +18,7 @@ mod identity;
 mod learner_service;
 mod limits;
 pub mod metrics;
+mod options;
 mod policy_service;
 mod registry;
 pub mod repair;
@@ -30,7 +31,8 @@ use concerto_experiment::{WarmActor, WarmStart};
 use concerto_store::PolicyStore;
 
 pub use error::ServerError;
-pub use server::{MAX_MESSAGE, ServerOptions, serve};
+pub use options::ServerOptions;
+pub use server::{MAX_MESSAGE, serve};
 
 /// Reads the actor a `CreateExperiment`'s warm start names: a path on the learner's machine, or,
 /// with the store given, one of the learner's own experiments (`experiment:ID`). The shell

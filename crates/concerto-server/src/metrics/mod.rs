@@ -1,16 +1,17 @@
-//! Prometheus metrics of the learner and their HTTP endpoint (`GET` anything → the exposition).
+//! Prometheus metrics of the learner (`experiment.rs`: one experiment's handles) and their HTTP
+//! endpoint (`endpoint.rs`: `GET` anything → the exposition).
 //!
 //! Every series is labelled with its `experiment`; per-worker series add `worker` (the worker id).
 //! An experiment's series are created at zero when the experiment opens, so a dashboard's `rate()`
 //! has a series to show before the first rejected batch or checkpoint.
 
-use std::collections::BTreeMap;
-use std::sync::Arc;
+mod endpoint;
+mod experiment;
 
 use crate::error::Result;
 use prometheus::{
-    Counter, CounterVec, Encoder, Gauge, GaugeVec, Histogram, HistogramOpts, HistogramVec,
-    IntCounter, IntCounterVec, IntGauge, IntGaugeVec, Opts, Registry, TextEncoder,
+    CounterVec, Encoder, GaugeVec, HistogramOpts, HistogramVec, IntCounterVec, IntGaugeVec, Opts,
+    Registry, TextEncoder,
 };
 
 /// Checkpoint durations span a small replay (milliseconds) to a full 1M-transition ring (seconds).
@@ -202,30 +203,6 @@ impl Metrics {
         })
     }
 
-    /// The handles of one experiment's series, created at zero.
-    pub fn experiment(self: &Arc<Self>, id: &str) -> ExperimentMetrics {
-        let l = [id];
-        ExperimentMetrics {
-            id: id.to_string(),
-            all: self.clone(),
-            transitions_accepted: self.transitions_accepted.with_label_values(&l),
-            batches_rejected: self.batches_rejected.with_label_values(&l),
-            batches_duplicate: self.batches_duplicate.with_label_values(&l),
-            batches_abandoned: self.batches_abandoned.with_label_values(&l),
-            sac_updates: self.sac_updates.with_label_values(&l),
-            forgone_updates: self.forgone_updates.with_label_values(&l),
-            achieved_ratio: self.achieved_ratio.with_label_values(&l),
-            lag_transitions: self.lag_transitions.with_label_values(&l),
-            checkpoint_failures: self.checkpoint_failures.with_label_values(&l),
-            checkpoint_duration: self.checkpoint_duration.with_label_values(&l),
-            policy_version: self.policy_version.with_label_values(&l),
-            replay_size: self.replay_size.with_label_values(&l),
-            env_steps: self.env_steps.with_label_values(&l),
-            best_avg_reward: None,
-            workers: BTreeMap::new(),
-        }
-    }
-
     /// An experiment that could not be restored: `damaged` (one of its files is not what was
     /// written) or `failed`.
     pub fn experiment_failed_to_open(&self, damaged: bool) {
@@ -240,126 +217,5 @@ impl Metrics {
     }
 }
 
-/// One worker's series. Its average cost appears with the first finite value it reports (a gauge
-/// at 0 would read as a perfect cost).
-struct WorkerMetrics {
-    avg_reward: Option<Gauge>,
-    env_steps: IntGauge,
-    transitions_accepted: IntCounter,
-}
-
-/// One experiment's series, resolved once so the ingest path does no label lookups.
-pub struct ExperimentMetrics {
-    id: String,
-    all: Arc<Metrics>,
-    pub transitions_accepted: IntCounter,
-    pub batches_rejected: IntCounter,
-    pub batches_duplicate: IntCounter,
-    pub batches_abandoned: IntCounter,
-    pub sac_updates: IntCounter,
-    forgone_updates: Counter,
-    achieved_ratio: Gauge,
-    lag_transitions: Gauge,
-    pub checkpoint_failures: IntCounter,
-    pub checkpoint_duration: Histogram,
-    pub policy_version: IntGauge,
-    pub replay_size: IntGauge,
-    pub env_steps: IntGauge,
-    /// Created with the first best value, for the same reason as a worker's average cost.
-    best_avg_reward: Option<Gauge>,
-    workers: BTreeMap<u32, WorkerMetrics>,
-}
-
-impl ExperimentMetrics {
-    pub fn set_running(&self) {
-        self.all.experiments.with_label_values(&["running"]).inc();
-    }
-
-    /// A running experiment stopped by an error or a panic.
-    pub fn set_failed(&self) {
-        self.all.experiments.with_label_values(&["running"]).dec();
-        self.all.experiments.with_label_values(&["failed"]).inc();
-    }
-
-    /// A running experiment that reached its `max_env_steps`.
-    pub fn set_finished(&self) {
-        self.all.experiments.with_label_values(&["running"]).dec();
-        self.all.experiments.with_label_values(&["finished"]).inc();
-    }
-
-    /// An accepted batch of `n` transitions from worker `w`, with what the worker reported.
-    pub fn worker_batch(&mut self, w: u32, n: u64, avg_reward: Option<f64>, env_steps: u64) {
-        let (id, all) = (&self.id, &self.all);
-        let l = || [id.clone(), w.to_string()];
-        let m = self.workers.entry(w).or_insert_with(|| WorkerMetrics {
-            avg_reward: None,
-            env_steps: all.worker_env_steps.with_label_values(&l()),
-            transitions_accepted: all.worker_transitions_accepted.with_label_values(&l()),
-        });
-        m.transitions_accepted.inc_by(n);
-        m.env_steps
-            .set(i64::try_from(env_steps).unwrap_or(i64::MAX));
-        if let Some(avg_reward) = avg_reward.filter(|v| v.is_finite()) {
-            m.avg_reward
-                .get_or_insert_with(|| all.avg_reward.with_label_values(&l()))
-                .set(avg_reward);
-        }
-        self.transitions_accepted.inc_by(n);
-    }
-
-    /// The experiment's PID reference, if its bench has one (set once, at start).
-    pub fn set_pid_1000hz_cost(&self, v: Option<f64>) {
-        if let Some(v) = v.filter(|v| v.is_finite()) {
-            self.all
-                .pid_1000hz_cost
-                .with_label_values(&[self.id.as_str()])
-                .set(v);
-        }
-    }
-
-    /// How well the learner keeps pace ([`concerto_learner::PaceStats`]).
-    pub fn set_pace(&self, p: &concerto_learner::PaceStats) {
-        self.achieved_ratio.set(p.achieved_updates_per_transition);
-        self.lag_transitions.set(p.lag_transitions);
-        let more = p.forgone_updates - self.forgone_updates.get();
-        if more > 0.0 {
-            self.forgone_updates.inc_by(more);
-        }
-    }
-
-    pub fn set_best_avg_reward(&mut self, v: f64) {
-        let (id, all) = (&self.id, &self.all);
-        self.best_avg_reward
-            .get_or_insert_with(|| all.best_avg_reward.with_label_values(&[id.as_str()]))
-            .set(v);
-    }
-}
-
-/// Serve `GET /metrics` (any path) in Prometheus text format on `listener`.
-pub async fn serve(listener: tokio::net::TcpListener, metrics: Arc<Metrics>) {
-    serve_registry(listener, Arc::new(move || metrics.render())).await
-}
-
-/// Serve whatever `render` returns (the learner's or a worker's registry) as `GET /metrics` (any
-/// path answers the same), on axum: its accept loop backs off on errors such as running out of
-/// file descriptors. Each answer closes its connection, so a plain `GET` read to the end works.
-pub async fn serve_registry(
-    listener: tokio::net::TcpListener,
-    render: Arc<dyn Fn() -> Vec<u8> + Send + Sync>,
-) {
-    let app = axum::Router::new().fallback(move || {
-        let body = render();
-        async move {
-            (
-                [
-                    (http::header::CONTENT_TYPE, "text/plain; version=0.0.4"),
-                    (http::header::CONNECTION, "close"),
-                ],
-                body,
-            )
-        }
-    });
-    if let Err(e) = axum::serve(listener, app).await {
-        tracing::error!("the metrics endpoint stopped: {e}");
-    }
-}
+pub use endpoint::{serve, serve_registry};
+pub use experiment::ExperimentMetrics;
