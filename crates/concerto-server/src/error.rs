@@ -28,8 +28,6 @@ pub enum ServerError {
     Session(#[from] concerto_experiment::SessionError),
     #[error("{0}")]
     WarmStart(#[from] concerto_experiment::WarmStartError),
-    #[error("{0}")]
-    Learner(#[from] concerto_learner::LearnerError),
     #[error("the metrics registry: {0}")]
     Metrics(#[from] prometheus::Error),
     #[error("TLS certificate or key: {0}")]

@@ -23,8 +23,6 @@ pub enum WorkerError {
     NoPolicy(concerto_client::ClientError),
     #[error("upload: {0}")]
     Upload(concerto_client::ClientError),
-    #[error("{0}")]
-    Client(#[from] concerto_client::ClientError),
     #[error("{what} {}: {source}", path.display())]
     Io {
         what: &'static str,
