@@ -68,7 +68,7 @@ pub struct Experiment {
     pub store: PolicyStore,
     /// Set by the periodic ticker; the thread checkpoints after its current command.
     pub checkpoint_due: Arc<AtomicBool>,
-    /// Worker names and leases (`identity/`); taken briefly by the gRPC handlers.
+    /// Worker names and leases (concerto-farm's rules, `identity.rs`); taken briefly by the gRPC handlers.
     pub identities: Mutex<Identities>,
     /// The 1000 Hz PID's cost on this experiment's bench (Table 3's reference), computed once.
     pub pid_1000hz: Option<f64>,
@@ -148,7 +148,7 @@ pub struct Options {
     /// built with `--features fault-injection`): the thread of this experiment panics on its
     /// first batch.
     pub panic_experiment: Option<String>,
-    /// How long a worker's lease outlives its last unary push (`identity/`).
+    /// How long a worker's lease outlives its last unary push (concerto-farm's `Identities`).
     pub lease_ttl: std::time::Duration,
     /// Experiments this learner holds at most, failed and damaged ones included
     /// (`--max-experiments`).
