@@ -243,26 +243,18 @@ async fn apply(a: &ApplyArgs) -> Result<()> {
         .list_experiments(v1::ListExperimentsRequest {})
         .await?
         .into_inner();
-    let existing: std::collections::BTreeSet<String> = listed
+    let held: std::collections::BTreeSet<String> = listed
         .experiments
         .into_iter()
         .map(|r| r.experiment_id)
         .collect();
-    // The learner's bound, checked before anything is created.
-    let new = entries
-        .iter()
-        .filter(|e| !existing.contains(&e.id))
-        .map(|e| e.id.as_str())
-        .collect::<std::collections::BTreeSet<_>>()
-        .len();
-    let max = listed.max_experiments as usize;
-    anyhow::ensure!(
-        max == 0 || existing.len() + new <= max,
-        "{}: {new} new experiments beside the {} the learner holds would be {}, beyond its --max-experiments {max}; nothing was created",
-        a.farm.display(),
-        existing.len(),
-        existing.len() + new
-    );
+    // The learner's bound, checked before anything is created (concerto-farm's rule).
+    let plan = concerto_farm::plan_apply(
+        entries.iter().map(|e| e.id.as_str()),
+        &held,
+        listed.max_experiments as usize,
+    )
+    .map_err(|e| anyhow::anyhow!("{}: {e}", a.farm.display()))?;
     let (mut created, mut same, mut refused) = (0, 0, 0);
     for e in &entries {
         let r = c
@@ -273,7 +265,7 @@ async fn apply(a: &ApplyArgs) -> Result<()> {
             })
             .await;
         match r {
-            Ok(_) if existing.contains(&e.id) => {
+            Ok(_) if plan.existing.contains(&e.id) => {
                 same += 1;
                 println!("{:<32} unchanged", e.id);
             }
