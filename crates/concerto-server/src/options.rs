@@ -55,28 +55,3 @@ pub struct ServerOptions {
     /// Largest replay ring one experiment may ask for, MiB.
     pub max_replay_mib: u64,
 }
-
-impl ServerOptions {
-    /// The options of `concerto learner --data DATA` with every other flag at its default.
-    pub fn new(data: PathBuf) -> Self {
-        ServerOptions {
-            listen: SocketAddr::from(([127, 0, 0, 1], 50051)),
-            data,
-            metrics: None,
-            checkpoint_secs: 60.0,
-            no_wal: false,
-            fsync: Fsync::Interval,
-            tls_cert: None,
-            tls_key: None,
-            token_file: None,
-            idle_timeout_secs: 300,
-            keepalive_secs: 30,
-            max_streams_per_connection: 64,
-            lease_secs: 30,
-            stream_window_kib: 64,
-            decode_budget_mib: 256,
-            max_experiments: 256,
-            max_replay_mib: 2048,
-        }
-    }
-}

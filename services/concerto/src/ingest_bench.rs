@@ -70,7 +70,7 @@ async fn bench(a: IngestBench) -> Result<()> {
         no_wal: a.no_wal,
         fsync: a.fsync,
         stream_window_kib: a.stream_window_kib,
-        ..ServerOptions::new(data.clone())
+        ..crate::learner::LearnerArgs::with_data(&data)?.options()?
     };
     let server = tokio::spawn(serve(largs, crate::warm::reader(), listener, async move {
         let _ = stop_rx.await;

@@ -107,6 +107,21 @@ pub struct LearnerArgs {
 }
 
 impl LearnerArgs {
+    /// The flags of `concerto learner --data DATA`, every other one at its default (the defaults
+    /// live in the flags alone).
+    pub fn with_data(data: &std::path::Path) -> Result<LearnerArgs> {
+        #[derive(clap::Parser)]
+        struct Only {
+            #[command(flatten)]
+            serve: LearnerArgs,
+        }
+        let data = data.as_os_str().to_owned();
+        Ok(
+            <Only as clap::Parser>::try_parse_from(["learner".into(), "--data".into(), data])?
+                .serve,
+        )
+    }
+
     /// The server's options of these flags.
     pub fn options(&self) -> Result<ServerOptions> {
         let a = self.clone();
