@@ -90,7 +90,11 @@ fn the_dependency_direction_is_the_code_maps() -> Result<()> {
     ] {
         assert_eq!(ours(leaf)?, BTreeSet::new(), "{leaf}");
     }
-    // burn is concerto-sac's: nothing a bench host links reaches it.
+    // burn is concerto-sac's test reference (a dev-dependency): not even the learner links it.
+    for learner_side in ["concerto-sac", "concerto-learner", "concerto-server", "concerto"] {
+        assert_lacks(learner_side, &["burn"])?;
+    }
+    // Nothing a bench host links reaches the learning core.
     for no_burn in [
         "concerto-plant",
         "concerto-control",

@@ -8,7 +8,7 @@ use std::collections::BTreeMap;
 
 use concerto_learner::{Admission, FlatBatch, Learner, Ledger, Pace, PaceStats, Publication};
 use concerto_policy::BenchProgress;
-use concerto_sac::{Device, Policy};
+use concerto_sac::Policy;
 use serde::{Deserialize, Serialize};
 
 use crate::{Aggregate, ResolvedRun, Summary};
@@ -170,9 +170,9 @@ pub struct SessionBook {
 
 impl Session {
     /// A fresh session: a new learner for the resolved run.
-    pub fn new(run: ResolvedRun, device: &Device) -> Result<Session, SessionError> {
+    pub fn new(run: ResolvedRun) -> Result<Session, SessionError> {
         let c = &run.config;
-        let learner = Learner::new(c.learner.clone(), &c.sac, c.rollout.layout(), device)
+        let learner = Learner::new(c.learner.clone(), &c.sac, c.rollout.layout())
             .map_err(|e| SessionError::Failed(e.to_string()))?;
         Ok(Session::from_parts(run, learner, SessionBook::default()))
     }
@@ -509,7 +509,7 @@ mod tests {
         spec.config_toml =
             "[sac]\nlearning_starts = 1000000\nreplay_capacity = 1000\nbatch_size = 16\n".into();
         let run = spec.resolve(&Limits::default()).unwrap();
-        Session::new(run, &concerto_sac::cpu_device()).unwrap()
+        Session::new(run).unwrap()
     }
 
     /// A batch of `n` transitions of `worker`, flown by policy `version`, claiming `env_steps`.

@@ -88,11 +88,7 @@ mod tests {
     fn session(toml: &str) -> Session {
         let mut spec = RunSpec::new(NamedCondition::Hz40Standard);
         spec.config_toml = toml.into();
-        Session::new(
-            spec.resolve(&Limits::default()).unwrap(),
-            &concerto_sac::cpu_device(),
-        )
-        .unwrap()
+        Session::new(spec.resolve(&Limits::default()).unwrap()).unwrap()
     }
 
     fn from() -> WarmSource {

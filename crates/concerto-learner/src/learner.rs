@@ -4,7 +4,7 @@ use std::collections::VecDeque;
 
 use concerto_composer::{Composer, ComposerConfig, RewardWindow};
 use concerto_policy::Transition;
-use concerto_sac::{Device, ObsLayout, Sac, SacConfig, UpdateStats};
+use concerto_sac::{ObsLayout, Sac, SacConfig, UpdateStats};
 use serde::{Deserialize, Serialize};
 
 use crate::lineage::WarmSource;
@@ -106,9 +106,8 @@ impl Learner {
         cfg: LearnerConfig,
         sac_cfg: &SacConfig,
         layout: ObsLayout,
-        device: &Device,
     ) -> Result<Self, LearnerError> {
-        let mut sac = Sac::new(sac_cfg, layout, 4, device)?;
+        let mut sac = Sac::new(sac_cfg, layout, 4)?;
         sac.set_threads(cfg.threads);
         let composer = match &cfg.composer {
             Some(c) => {

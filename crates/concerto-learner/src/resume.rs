@@ -13,7 +13,7 @@ use std::collections::BTreeMap;
 
 use concerto_composer::{Composer, RewardWindow};
 use concerto_policy::FlatBatch;
-use concerto_sac::{Device, ObsLayout, ReplayBuffer, ReplayMark, ReplayRestore, SacConfig};
+use concerto_sac::{ObsLayout, ReplayBuffer, ReplayMark, ReplayRestore, SacConfig};
 use serde::{Deserialize, Serialize};
 
 use crate::{Learner, LearnerConfig, LearnerError};
@@ -148,7 +148,6 @@ impl Learner {
         cfg: LearnerConfig,
         sac_cfg: &SacConfig,
         layout: ObsLayout,
-        device: &Device,
         ck: &LearnerCheckpoint,
         fill: F,
     ) -> Result<Self, E>
@@ -156,7 +155,7 @@ impl Learner {
         E: From<LearnerError>,
         F: FnOnce(&mut ReplayRestore<'_>) -> Result<(), E>,
     {
-        let mut l = Learner::new(cfg, sac_cfg, layout, device)?;
+        let mut l = Learner::new(cfg, sac_cfg, layout)?;
         l.sac
             .load_state_bytes(&ck.sac_state)
             .map_err(LearnerError::from)?;

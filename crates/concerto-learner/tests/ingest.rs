@@ -17,13 +17,7 @@ fn transition(dim: usize, reward: f32) -> Transition {
 
 fn learner() -> (Learner, usize) {
     let layout = RolloutConfig::default().layout();
-    let l = Learner::new(
-        LearnerConfig::default(),
-        &SacConfig::default(),
-        layout,
-        &concerto_sac::cpu_device(),
-    )
-    .unwrap();
+    let l = Learner::new(LearnerConfig::default(), &SacConfig::default(), layout).unwrap();
     (l, layout.obs_dim())
 }
 
@@ -76,13 +70,7 @@ fn first_publication_is_the_initial_actor_and_versions_grow() {
 
 fn learner_of(cfg: SacConfig) -> Learner {
     let layout = RolloutConfig::default().layout();
-    Learner::new(
-        LearnerConfig::default(),
-        &cfg,
-        layout,
-        &concerto_sac::cpu_device(),
-    )
-    .unwrap()
+    Learner::new(LearnerConfig::default(), &cfg, layout).unwrap()
 }
 
 /// `train_together` over learners of two shapes (grouped by shape, at most GROUP_LIMIT per group)

@@ -57,7 +57,7 @@ use std::path::{Path, PathBuf};
 use bytes::Buf;
 use concerto_experiment::WorkerReport;
 use concerto_learner::{Learner, LearnerCheckpoint, LearnerConfig, LearnerCounters, Ledger};
-use concerto_sac::{Device, ObsLayout, ReplayBuffer, ReplayMark, ReplayRestore, SacConfig};
+use concerto_sac::{ObsLayout, ReplayBuffer, ReplayMark, ReplayRestore, SacConfig};
 use serde::{Deserialize, Serialize};
 
 use crate::atomic::write_atomically_with;
@@ -244,7 +244,6 @@ impl Checkpointer {
         cfg: LearnerConfig,
         sac_cfg: &SacConfig,
         layout: ObsLayout,
-        device: &Device,
     ) -> Result<(Learner, Header, Checkpointer)> {
         let dir = experiment_dir.join(DIR);
         let state = dir.join(STATE);
@@ -255,7 +254,7 @@ impl Checkpointer {
             sac_state,
             replay: header.replay,
         };
-        let learner = Learner::restore(cfg, sac_cfg, layout, device, &ck, |r| {
+        let learner = Learner::restore(cfg, sac_cfg, layout, &ck, |r| {
             let dims = (r.obs_dim(), r.act_dim());
             for s in &header.segments {
                 read_segment(&segment_path(&dir, s.first), s, dims, Some(&mut *r))?;
@@ -737,12 +736,12 @@ mod tests {
 
     fn learner(capacity: usize) -> Learner {
         let (l, s, layout) = configs(capacity);
-        Learner::new(l, &s, layout, &concerto_sac::cpu_device()).unwrap()
+        Learner::new(l, &s, layout).unwrap()
     }
 
     fn restore(dir: &Path, capacity: usize) -> Result<(Learner, Header, Checkpointer)> {
         let (l, s, layout) = configs(capacity);
-        Checkpointer::restore(dir, l, &s, layout, &concerto_sac::cpu_device())
+        Checkpointer::restore(dir, l, &s, layout)
     }
 
     /// Batch `i` of the test stream (what a worker would send; the same for every learner).
@@ -1095,8 +1094,7 @@ mod tests {
             learning_starts: usize::MAX / 2,
             ..SacConfig::default()
         };
-        let dev = concerto_sac::cpu_device();
-        let mut l = Learner::new(LearnerConfig::default(), &sac, layout, &dev).unwrap();
+        let mut l = Learner::new(LearnerConfig::default(), &sac, layout).unwrap();
         let od = l.obs_dim();
         let rows = |l: &mut Learner, n: usize, seed: u64| {
             let b = batch(seed, od);
@@ -1179,8 +1177,7 @@ mod tests {
     }
 
     fn restore_timing(d: &Path, sac: &SacConfig, layout: ObsLayout) -> Learner {
-        let dev = concerto_sac::cpu_device();
-        Checkpointer::restore(d, LearnerConfig::default(), sac, layout, &dev)
+        Checkpointer::restore(d, LearnerConfig::default(), sac, layout)
             .unwrap()
             .0
     }

@@ -3,7 +3,7 @@
 //! clock (`bench_updates`) and as this thread's CPU time (`/proc/thread-self/schedstat`, so
 //! the figure holds on a loaded machine).
 
-use concerto_sac::{ActorKind, ObsLayout, Sac, SacConfig, bench_updates, cpu_device};
+use concerto_sac::{ActorKind, ObsLayout, Sac, SacConfig, bench_updates};
 
 fn cpu_ns() -> Option<u64> {
     std::fs::read_to_string("/proc/thread-self/schedstat")
@@ -15,7 +15,7 @@ fn cpu_ns() -> Option<u64> {
 }
 
 fn cpu_ms_per_update(cfg: &SacConfig, layout: ObsLayout, n: usize) -> Option<f64> {
-    let mut sac = Sac::new(cfg, layout, 4, &cpu_device()).ok()?;
+    let mut sac = Sac::new(cfg, layout, 4).ok()?;
     let od = layout.obs_dim();
     for k in 0..sac.min_transitions().max(256) {
         let x = (k as f32 * 0.37).sin();

@@ -2,8 +2,6 @@
 //! ConcertoRL §3.1–3.2: the PID owns the even 0.5 ms slots, this policy the odd ones; one
 //! transition spans two slots. Written top to bottom CleanRL-style in [`Sac::update`].
 
-use burn::tensor::Device;
-
 use crate::config::SacConfig;
 use crate::critic::init_critic;
 use crate::error::check_slice;
@@ -30,15 +28,14 @@ pub struct UpdateStats {
 /// Online soft actor-critic on flat `f32` observations / actions in `[-1, 1]`.
 ///
 /// The parameters live as flat host vectors only (the checkpoint format, stepped by the host-side
-/// [`FlatOptimizer`]); an update stacks them into burn tensors for its forward and backward
-/// passes (`pass/`, flex backend, gradients written out) and reads the gradients back.
+/// [`FlatOptimizer`]); an update stacks them into arrays with a leading network axis for its
+/// forward and written-out backward passes (`pass/`, matmuls on `gemm`) and reads the gradients
+/// back.
 pub struct Sac {
     pub(crate) cfg: SacConfig,
     pub(crate) spec: ActorSpec,
     pub(crate) obs_dim: usize,
     pub(crate) act_dim: usize,
-    /// Plain (non-autodiff) device of the update's tensors.
-    pub(crate) device: Device,
     pub(crate) actor_w: Vec<f32>,
     pub(crate) critic_w: Vec<f32>,
     pub(crate) target_w: Vec<f32>,
@@ -64,15 +61,9 @@ pub struct Sac {
 const MAGIC: &[u8; 8] = b"CSAC\0\0\0\x03";
 
 impl Sac {
-    /// Builds an agent for `layout` (obs_dim = `layout.obs_dim()`) and `act_dim` actions on
-    /// `device` (a plain device such as `Device::flex()`; autodiff is enabled internally).
+    /// Builds an agent for `layout` (obs_dim = `layout.obs_dim()`) and `act_dim` actions.
     /// The `Concerto` actor needs `act_dim == layout.wings`.
-    pub fn new(
-        cfg: &SacConfig,
-        layout: ObsLayout,
-        act_dim: usize,
-        device: &Device,
-    ) -> Result<Self, SacError> {
+    pub fn new(cfg: &SacConfig, layout: ObsLayout, act_dim: usize) -> Result<Self, SacError> {
         cfg.validate()?;
         let spec = cfg.actor_spec(layout, act_dim);
         spec.validate()?;
@@ -83,7 +74,6 @@ impl Sac {
             )));
         }
         let obs_dim = layout.obs_dim();
-        let device = device.clone().without_autodiff();
         let actor_w = spec.init_weights(&mut stream_rng(cfg.seed, STREAM_ACTOR_INIT, 0));
         let critic_w = init_critic(
             obs_dim + act_dim,
@@ -94,7 +84,6 @@ impl Sac {
             spec,
             obs_dim,
             act_dim,
-            device,
             actor_opt: FlatOptimizer::new(cfg, cfg.lr_actor, actor_w.len()),
             critic_opt: FlatOptimizer::new(cfg, cfg.lr_critic, critic_w.len()),
             alpha_opt: FlatOptimizer::new(cfg, cfg.lr_alpha, 1),
@@ -257,7 +246,7 @@ impl Sac {
     pub fn update(&mut self) -> Result<UpdateStats, SacError> {
         Sac::update_group(&mut [self])?
             .pop()
-            .ok_or_else(|| SacError::Backend("empty group".into()))?
+            .ok_or_else(|| SacError::Internal("empty group".into()))?
     }
 
     /// True if `self` and `other` can share a group update ([`Sac::update_group`]): same
@@ -318,7 +307,7 @@ impl Sac {
         {
             let out = stepped
                 .next()
-                .ok_or_else(|| SacError::Backend("missing group result".into()))?;
+                .ok_or_else(|| SacError::Internal("missing group result".into()))?;
             s.credit = (s.credit - 1.0).max(0.0);
             match out {
                 Ok(_) => s.updates += 1,
@@ -373,7 +362,7 @@ impl Sac {
         }
         self.policy
             .as_ref()
-            .ok_or_else(|| SacError::Backend("policy cache".into()))
+            .ok_or_else(|| SacError::Internal("policy cache".into()))
     }
 
     /// Action for `obs` (learner side): `tanh(μ)` if `deterministic`, else a sample from the

@@ -52,7 +52,7 @@ pub fn bench_updates(
             seed: cfg.seed + k as u64,
             ..cfg.clone()
         };
-        let mut sac = Sac::new(&c, layout, act_dim, &burn::tensor::Device::flex())?;
+        let mut sac = Sac::new(&c, layout, act_dim)?;
         sac.set_threads(threads);
         let n = sac.min_transitions().max(2 * cfg.batch_size);
         for _ in 0..n {

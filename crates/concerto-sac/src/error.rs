@@ -45,9 +45,9 @@ pub enum SacError {
     /// poisoned was not applied (see `Sac::update`).
     #[error("training diverged: {0}")]
     Diverged(String),
-    /// An error reported by burn (record (de)serialisation, tensor read-back).
-    #[error("burn: {0}")]
-    Backend(String),
+    /// A broken invariant of the update (a bug: shapes and groups are checked before it runs).
+    #[error("internal error of the update: {0}")]
+    Internal(String),
 }
 
 /// The length / finiteness check of every slice handed in (one implementation, concerto-policy's).

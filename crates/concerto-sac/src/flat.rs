@@ -28,7 +28,7 @@ pub(crate) fn to_flat<M: Module>(module: &M) -> Result<Vec<f32>, SacError> {
     };
     module.visit(&mut c);
     match c.err {
-        Some(e) => Err(SacError::Backend(e)),
+        Some(e) => Err(SacError::Internal(e)),
         None => Ok(c.out),
     }
 }
@@ -97,7 +97,7 @@ pub(crate) fn grads_flat<M: Module>(module: &M, grads: &Gradients) -> Result<Vec
     };
     module.visit(&mut c);
     match c.err {
-        Some(e) => Err(SacError::Backend(e)),
+        Some(e) => Err(SacError::Internal(e)),
         None => Ok(c.out),
     }
 }

@@ -150,7 +150,7 @@ fn policy_matches_burn_actor() {
     let layout = ObsLayout::new(3, 4);
     for kind in [ActorKind::Mlp, ActorKind::Concerto] {
         let cfg = small_cfg(kind);
-        let mut sac = Sac::new(&cfg, layout, 4, &dev()).unwrap();
+        let mut sac = Sac::new(&cfg, layout, 4).unwrap();
         fill(&mut sac, 100, 1);
         for _ in 0..5 {
             sac.update().unwrap();
@@ -199,7 +199,7 @@ fn policy_matches_burn_actor() {
 fn actor_weights_round_trip() {
     let layout = ObsLayout::new(2, 3);
     for kind in [ActorKind::Mlp, ActorKind::Concerto] {
-        let mut sac = Sac::new(&small_cfg(kind), layout, 4, &dev()).unwrap();
+        let mut sac = Sac::new(&small_cfg(kind), layout, 4).unwrap();
         let w = sac.actor_weights();
         assert_eq!(w.len(), sac.actor_spec().num_params());
         let w2: Vec<f32> = w
@@ -231,7 +231,7 @@ fn actor_weights_round_trip() {
 fn polyak_moves_targets_by_tau() {
     let mut cfg = small_cfg(ActorKind::Mlp);
     cfg.tau = 0.05;
-    let mut sac = Sac::new(&cfg, ObsLayout::new(2, 2), 4, &dev()).unwrap();
+    let mut sac = Sac::new(&cfg, ObsLayout::new(2, 2), 4).unwrap();
     let theta0 = sac.critic_weights();
     assert_eq!(sac.target_weights(), theta0, "targets start as copies");
     fill(&mut sac, 100, 9);
@@ -253,7 +253,7 @@ fn polyak_moves_targets_by_tau() {
 fn same_seed_same_weights() {
     for kind in [ActorKind::Mlp, ActorKind::Concerto] {
         let run = || {
-            let mut sac = Sac::new(&small_cfg(kind), ObsLayout::new(2, 2), 4, &dev()).unwrap();
+            let mut sac = Sac::new(&small_cfg(kind), ObsLayout::new(2, 2), 4).unwrap();
             fill(&mut sac, 200, 5);
             let mut s = Vec::new();
             for _ in 0..50 {
@@ -275,7 +275,6 @@ fn same_seed_same_weights() {
             },
             ObsLayout::new(2, 2),
             4,
-            &dev(),
         )
         .unwrap();
         assert_ne!(other.actor_weights(), a.0);
@@ -286,14 +285,14 @@ fn same_seed_same_weights() {
 fn checkpoint_resumes_bit_exactly() {
     let cfg = small_cfg(ActorKind::Concerto);
     let layout = ObsLayout::new(2, 2);
-    let mut a = Sac::new(&cfg, layout, 4, &dev()).unwrap();
+    let mut a = Sac::new(&cfg, layout, 4).unwrap();
     fill(&mut a, 150, 3);
     for _ in 0..20 {
         a.update().unwrap();
     }
     let state = a.state_bytes();
     let replay = a.export_replay();
-    let mut b = Sac::new(&cfg, layout, 4, &dev()).unwrap();
+    let mut b = Sac::new(&cfg, layout, 4).unwrap();
     b.load_state_bytes(&state).unwrap();
     b.import_replay(&replay).unwrap();
     assert_eq!(b.actor_weights(), a.actor_weights());
@@ -307,14 +306,14 @@ fn checkpoint_resumes_bit_exactly() {
     let before = b.actor_weights();
     assert!(b.load_state_bytes(&state[..state.len() / 2]).is_err());
     assert!(b.load_state_bytes(b"garbage").is_err());
-    let mut other = Sac::new(&cfg, ObsLayout::new(3, 2), 4, &dev()).unwrap();
+    let mut other = Sac::new(&cfg, ObsLayout::new(3, 2), 4).unwrap();
     assert!(other.load_state_bytes(&state).is_err());
     assert_eq!(b.actor_weights(), before);
 }
 
 #[test]
 fn push_validates() {
-    let mut sac = Sac::new(&small_cfg(ActorKind::Mlp), ObsLayout::new(2, 2), 4, &dev()).unwrap();
+    let mut sac = Sac::new(&small_cfg(ActorKind::Mlp), ObsLayout::new(2, 2), 4).unwrap();
     let o = [0.0; 24];
     assert!(sac.push(&o, &[0.0; 3], 0.0, &o, false).is_err());
     assert!(sac.push(&o, &[0.0; 4], f32::NAN, &o, false).is_err());
@@ -327,15 +326,7 @@ fn push_validates() {
     assert_eq!(sac.updates_due(), 1);
     assert!(sac.maybe_update().unwrap().is_some());
     assert_eq!(sac.updates_due(), 0);
-    assert!(
-        Sac::new(
-            &small_cfg(ActorKind::Concerto),
-            ObsLayout::new(2, 2),
-            3,
-            &dev()
-        )
-        .is_err()
-    );
+    assert!(Sac::new(&small_cfg(ActorKind::Concerto), ObsLayout::new(2, 2), 3).is_err());
     assert_eq!(sac.act(&[0.0; 5], true), vec![0.0; 4]);
 }
 
@@ -362,7 +353,7 @@ fn learns_a_bandit() {
         seed: 1,
         ..SacConfig::default()
     };
-    let mut sac = Sac::new(&cfg, layout, 1, &dev()).unwrap();
+    let mut sac = Sac::new(&cfg, layout, 1).unwrap();
     let mut rng = StdRng::seed_from_u64(0);
     let obs =
         |rng: &mut StdRng| -> Vec<f32> { (0..3).map(|_| rng.random_range(-1.0..1.0)).collect() };
@@ -390,7 +381,7 @@ fn learns_a_bandit() {
 
 #[test]
 fn divergence_is_reported_before_the_step() {
-    let mut sac = Sac::new(&small_cfg(ActorKind::Mlp), ObsLayout::new(2, 2), 4, &dev()).unwrap();
+    let mut sac = Sac::new(&small_cfg(ActorKind::Mlp), ObsLayout::new(2, 2), 4).unwrap();
     let huge = [3e38f32; 24];
     for _ in 0..64 {
         sac.push(&huge, &[0.0; 4], -1.0, &huge, false).unwrap();
@@ -403,7 +394,7 @@ fn divergence_is_reported_before_the_step() {
 
 #[test]
 fn a_diverged_update_is_skipped_and_training_goes_on() {
-    let mut sac = Sac::new(&small_cfg(ActorKind::Mlp), ObsLayout::new(2, 2), 4, &dev()).unwrap();
+    let mut sac = Sac::new(&small_cfg(ActorKind::Mlp), ObsLayout::new(2, 2), 4).unwrap();
     let huge = [3e38f32; 24];
     for _ in 0..64 {
         sac.push(&huge, &[0.0; 4], -1.0, &huge, false).unwrap();
@@ -418,7 +409,7 @@ fn a_diverged_update_is_skipped_and_training_goes_on() {
     assert_eq!((sac.actor_weights(), sac.critic_weights()), (a, c));
     // The skip count survives a checkpoint round trip.
     let bytes = sac.state_bytes();
-    let mut other = Sac::new(&small_cfg(ActorKind::Mlp), ObsLayout::new(2, 2), 4, &dev()).unwrap();
+    let mut other = Sac::new(&small_cfg(ActorKind::Mlp), ObsLayout::new(2, 2), 4).unwrap();
     other.load_state_bytes(&bytes).unwrap();
     assert_eq!(other.num_skipped(), due as u64);
 }

@@ -76,16 +76,13 @@ fn written_out_gradients_match_autodiff() {
         let dims = Dims::whole(b, od, ad);
 
         let critic_w: Vec<&[f32]> = critics.iter().map(Vec::as_slice).collect();
-        let stacked = shape.stack(&critic_w, &plain);
+        let stacked = shape.stack(&critic_w);
         let x = twin_input(&obs, &act, b, od, ad);
-        let (loss, grads) = critic_gradients(&stacked, &shape, x, &y, &dims, &plain).unwrap();
+        let (loss, grads) = critic_gradients(&stacked, &shape, x, &y, &dims).unwrap();
         let actor_w: Vec<&[f32]> = actors.iter().map(Vec::as_slice).collect();
-        let actor = stack_actor(&spec, &actor_w, &plain);
+        let actor = stack_actor(&spec, &actor_w);
         let eps_refs: Vec<&[f32]> = eps.iter().map(Vec::as_slice).collect();
-        let ap = actor_gradients(
-            &spec, &actor, &stacked, &obs, &eps_refs, &alpha, &dims, &plain,
-        )
-        .unwrap();
+        let ap = actor_gradients(&spec, &actor, &stacked, &obs, &eps_refs, &alpha, &dims).unwrap();
 
         let template = TwinCritic::new(od + ad, &cfg.critic_hidden, &mut rng, &ad_dev);
         for k in 0..2 {
@@ -136,7 +133,7 @@ fn agent(kind: ActorKind, seed: u64, lr_actor: f64) -> Sac {
         seed,
         ..SacConfig::default()
     };
-    let mut sac = Sac::new(&cfg, ObsLayout::new(2, 2), 4, &Device::flex()).unwrap();
+    let mut sac = Sac::new(&cfg, ObsLayout::new(2, 2), 4).unwrap();
     let mut rng = StdRng::seed_from_u64(seed + 100);
     for k in 0..150 {
         let o = uniform(&mut rng, 24);
@@ -193,7 +190,7 @@ fn group_of_other_shapes_is_refused_and_not_ready_agents_are_left_alone() {
         replay_capacity: 1000,
         ..SacConfig::default()
     };
-    let mut empty = Sac::new(&cfg, ObsLayout::new(2, 2), 4, &Device::flex()).unwrap();
+    let mut empty = Sac::new(&cfg, ObsLayout::new(2, 2), 4).unwrap();
     let out = Sac::update_group(&mut [&mut a, &mut empty]).unwrap();
     assert!(out[0].is_ok());
     assert!(matches!(out[1], Err(SacError::NotReady { .. })));

@@ -6,15 +6,14 @@
 
 use std::borrow::Cow;
 
-use burn::tensor::Device;
 use rand::Rng;
 use rand_distr::StandardNormal;
 
 use crate::agent::{Sac, UpdateStats};
+use crate::pass::ActorNet;
 use crate::pass::mlp::StackedMlp;
 use crate::pass::squash::{LogStdRange, Squashed, squash, squash_backward};
-use crate::pass::stack::{CriticShape, stack_actor, tensor3, unstack_actor};
-use crate::pass::{ActorNet, host};
+use crate::pass::stack::{CriticShape, stack_actor, unstack_actor};
 use crate::rng::{STREAM_UPDATE, stream_rng};
 use crate::{ActorSpec, SacError};
 
@@ -71,7 +70,6 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
     let first = &group[0];
     let (b, od, ad) = (first.cfg.batch_size, first.obs_dim, first.act_dim);
     let threads = first.threads;
-    let device = first.device.clone();
     let spec = first.spec.clone();
     let critic_shape = CriticShape::new(od + ad, &first.cfg.critic_hidden);
     let dims = Dims::whole(b, od, ad);
@@ -109,9 +107,9 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
     let actor_w: Vec<&[f32]> = group.iter().map(|s| s.actor_w.as_slice()).collect();
     let critic_w: Vec<&[f32]> = group.iter().map(|s| s.critic_w.as_slice()).collect();
     let target_w: Vec<&[f32]> = group.iter().map(|s| s.target_w.as_slice()).collect();
-    let actor = stack_actor(&spec, &actor_w, &device);
-    let critic = critic_shape.stack(&critic_w, &device);
-    let target = critic_shape.stack(&target_w, &device);
+    let actor = stack_actor(&spec, &actor_w);
+    let critic = critic_shape.stack(&critic_w);
+    let target = critic_shape.stack(&target_w);
 
     // The minibatch's rows in `threads` contiguous shares, each pass run on every share at once
     // and the shares' sums added in share order (deterministic for a given count; one share is
@@ -124,8 +122,7 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
     let y_shares = over_shares(&shares, |_, r0, r1| {
         let n = r1 - r0;
         let next_obs = rows_of(&next_obs, e, b, od, r0, r1);
-        let (out_next, _) = actor.forward(tensor3(next_obs.to_vec(), [e, n, od], &device));
-        let out_next = host(out_next)?;
+        let (out_next, _) = actor.forward(&next_obs, n);
         let next: Vec<Squashed> = out_next
             .chunks_exact(n * 2 * ad)
             .zip(&draws)
@@ -133,8 +130,7 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
             .collect();
         let next_a: Vec<f32> = next.iter().flat_map(|s| s.action.iter().copied()).collect();
         let x_next = twin_input(&next_obs, &next_a, n, od, ad);
-        let (q_next, _) = target.forward(tensor3(x_next, [2 * e, n, od + ad], &device));
-        let q_next = host(q_next)?;
+        let (q_next, _) = target.forward(x_next, n);
         Ok((0..e)
             .map(|k| {
                 let d = &draws[k];
@@ -161,7 +157,7 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
         );
         let y = &y_shares[i];
         let dims = Dims { b: n, ..dims };
-        critic_gradients(&critic, &critic_shape, x, y, &dims, &device)
+        critic_gradients(&critic, &critic_shape, x, y, &dims)
     })?;
     let (critic_loss, grads) = add_shares(critic_shares);
     let mut out: Vec<Result<UpdateStats, SacError>> = Vec::with_capacity(e);
@@ -176,15 +172,13 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
     // 3. Actor loss J_π(φ) = E[α log π_φ(ã|s) − min_j Q_θj(s, ã)], ã = tanh(μ + σ ε), through the
     //    just-updated critics held constant; one optimiser step on φ per agent.
     let critic_w: Vec<&[f32]> = group.iter().map(|s| s.critic_w.as_slice()).collect();
-    let critic = critic_shape.stack(&critic_w, &device);
+    let critic = critic_shape.stack(&critic_w);
     let alphas: Vec<f32> = draws.iter().map(|d| d.alpha).collect();
     let actor_shares = over_shares(&shares, |_, r0, r1| {
         let eps_pi: Vec<&[f32]> = draws.iter().map(|d| &d.eps_pi[r0 * ad..r1 * ad]).collect();
         let dims = Dims { b: r1 - r0, ..dims };
         let obs = rows_of(&obs, e, b, od, r0, r1);
-        actor_gradients(
-            &spec, &actor, &critic, &obs, &eps_pi, &alphas, &dims, &device,
-        )
+        actor_gradients(&spec, &actor, &critic, &obs, &eps_pi, &alphas, &dims)
     })?;
     let ap = ActorSums::of(actor_shares);
 
@@ -350,13 +344,11 @@ pub(crate) fn critic_gradients(
     x: Vec<f32>,
     y: &[Vec<f32>],
     dims: &Dims,
-    device: &Device,
 ) -> Result<(Vec<f32>, Vec<Vec<f32>>), SacError> {
-    let (e, b, width) = (y.len(), dims.b, dims.od + dims.ad);
+    let (e, b) = (y.len(), dims.b);
     // The mean is over the whole minibatch even when these are only some of its rows.
     let scale = dims.minibatch as f32;
-    let (q, tape) = critic.forward(tensor3(x, [2 * e, b, width], device));
-    let q = host(q)?;
+    let (q, tape) = critic.forward(x, b);
     let mut loss = vec![0.0f32; e];
     let mut dq = vec![0.0f32; 2 * e * b];
     for (k, y) in y.iter().enumerate() {
@@ -370,8 +362,8 @@ pub(crate) fn critic_gradients(
         }
         loss[k] /= scale;
     }
-    let (grads, _) = critic.backward(&tape, tensor3(dq, [2 * e, b, 1], device), true, None);
-    let grads = grads.ok_or_else(|| SacError::Backend("no critic gradients".into()))?;
+    let (grads, _) = critic.backward(&tape, dq, true, None);
+    let grads = grads.ok_or_else(|| SacError::Internal("no critic gradients".into()))?;
     Ok((loss, shape.unstack(grads, e)?))
 }
 
@@ -392,7 +384,6 @@ pub(crate) struct ActorPass {
 /// held constant. `∂J_π/∂ã` comes from the critic's backward pass into its action columns (the
 /// smaller twin takes the gradient of the min), then through the head (`squash.rs`) and the
 /// actor's backward pass.
-#[allow(clippy::too_many_arguments)]
 pub(crate) fn actor_gradients(
     spec: &ActorSpec,
     actor: &ActorNet,
@@ -401,14 +392,12 @@ pub(crate) fn actor_gradients(
     eps: &[&[f32]],
     alpha: &[f32],
     dims: &Dims,
-    device: &Device,
 ) -> Result<ActorPass, SacError> {
     let Dims { b, od, ad, .. } = *dims;
     let scale = dims.minibatch as f32;
     let e = eps.len();
     let range = LogStdRange::of(spec);
-    let (out, actor_tape) = actor.forward(tensor3(obs.to_vec(), [e, b, od], device));
-    let out = host(out)?;
+    let (out, actor_tape) = actor.forward(obs, b);
     let pi: Vec<Squashed> = out
         .chunks_exact(b * 2 * ad)
         .zip(eps)
@@ -416,8 +405,7 @@ pub(crate) fn actor_gradients(
         .collect();
     let pi_a: Vec<f32> = pi.iter().flat_map(|s| s.action.iter().copied()).collect();
     let x = twin_input(obs, &pi_a, b, od, ad);
-    let (q, critic_tape) = critic.forward(tensor3(x, [2 * e, b, od + ad], device));
-    let q = host(q)?;
+    let (q, critic_tape) = critic.forward(x, b);
     let (mut loss, mut q_mean) = (vec![0.0f32; e], vec![0.0f32; e]);
     let mut dq = vec![0.0f32; 2 * e * b];
     for k in 0..e {
@@ -435,13 +423,8 @@ pub(crate) fn actor_gradients(
         q_mean[k] /= scale;
         loss[k] /= scale;
     }
-    let (_, d_x) = critic.backward(
-        &critic_tape,
-        tensor3(dq, [2 * e, b, 1], device),
-        false,
-        Some((od, ad)),
-    );
-    let d_x = host(d_x.ok_or_else(|| SacError::Backend("no action gradient".into()))?)?;
+    let (_, d_x) = critic.backward(&critic_tape, dq, false, Some((od, ad)));
+    let d_x = d_x.ok_or_else(|| SacError::Internal("no action gradient".into()))?;
     let n = b * ad;
     let mut d_out = Vec::with_capacity(e * b * 2 * ad);
     for k in 0..e {
@@ -451,7 +434,7 @@ pub(crate) fn actor_gradients(
         let d_logp = alpha[k] / scale;
         d_out.extend(squash_backward(&pi[k], eps[k], &d_a, d_logp, ad, range));
     }
-    let grads = actor.backward(&actor_tape, tensor3(d_out, [e, b, 2 * ad], device))?;
+    let grads = actor.backward(&actor_tape, d_out)?;
     Ok(ActorPass {
         loss,
         q_mean,

@@ -1,4 +1,4 @@
-//! The §3.6 Concerto actor of `E` experiments as one graph (docs/actor.md), its backward pass
+//! The §3.6 Concerto actor of `E` experiments side by side (docs/actor.md), its backward pass
 //! written out. Per experiment:
 //!
 //! * `f = s F` — the subtraction feature map as one matmul by the constant `F [obs, feat]`
@@ -8,64 +8,128 @@
 //!
 //! Backward: `∂g = ∂z_m W_mᵀ`, `∂p = ∂g ⊙ v ⊙ σ(p)(1 − σ(p))`, `∂v = ∂g ⊙ σ(p)`.
 
-use burn::tensor::Tensor;
-use burn::tensor::activation::{relu, sigmoid};
+use super::matmul::{Mat, matmul};
+use super::mlp::{LayerGrads, affine, input_grads, layer_grads};
 
-use super::mlp::{LayerGrads, layer_grads, relu_backward};
-
-/// Weights of `E` Concerto actors: the three trained layers `[E, in, out]` / `[E, 1, out]`
-/// (gate/value, mix, head) and the shared feature matrix `[1, obs, feat]`.
+/// Weights of `E` Concerto actors: the three trained layers `[E, in, out]` / `[E, out]`
+/// (gate/value, mix, head) and the shared feature matrix `[obs, feat]`.
 #[derive(Clone)]
 pub(crate) struct StackedConcerto {
-    pub(crate) features: Tensor<3>,
-    pub(crate) w: [Tensor<3>; 3],
-    pub(crate) b: [Tensor<3>; 3],
+    pub(crate) e: usize,
+    pub(crate) obs: usize,
+    pub(crate) feat: usize,
     pub(crate) hidden: usize,
+    /// `2·act`.
+    pub(crate) out: usize,
+    pub(crate) features: Vec<f32>,
+    pub(crate) w: [Vec<f32>; 3],
+    pub(crate) b: [Vec<f32>; 3],
 }
 
 /// What the backward pass needs of a forward pass.
 pub(crate) struct ConcertoTape {
-    f: Tensor<3>,
-    gate: Tensor<3>,
-    value: Tensor<3>,
-    g: Tensor<3>,
-    z: Tensor<3>,
+    rows: usize,
+    f: Vec<f32>,
+    /// `[p | v]`, `[E, rows, 2h]`.
+    gv: Vec<f32>,
+    /// `σ(p)`, `[E, rows, h]`.
+    gate: Vec<f32>,
+    g: Vec<f32>,
+    z: Vec<f32>,
+}
+
+/// The logistic function with the values burn's flex backend gives (`1/(1 + e^−x)` for `x ≥ 0`,
+/// `e^x/(1 + e^x)` below: no overflow on either side), with one `exp` of `−|x|` and a select
+/// instead of a branch on the sign, which mispredicts on every other unit.
+#[inline]
+fn sigmoid(x: f32) -> f32 {
+    let e = (-x.abs()).exp();
+    let (num, den) = (if x >= 0.0 { 1.0 } else { e }, 1.0 + e);
+    num / den
 }
 
 impl StackedConcerto {
-    /// Network output `[E, B, 2·act]` of `obs [E, B, obs]`, and its tape.
-    pub(crate) fn forward(&self, obs: Tensor<3>) -> (Tensor<3>, ConcertoTape) {
-        let h = self.hidden;
-        let f = obs.matmul(self.features.clone());
-        let gv = f.clone().matmul(self.w[0].clone()) + self.b[0].clone();
-        let gate = sigmoid(gv.clone().narrow(2, 0, h));
-        let value = gv.narrow(2, h, h);
-        let g = gate.clone() * value.clone();
-        let z = relu(g.clone().matmul(self.w[1].clone()) + self.b[1].clone());
-        let out = z.clone().matmul(self.w[2].clone()) + self.b[2].clone();
-        (
-            out,
-            ConcertoTape {
-                f,
-                gate,
-                value,
-                g,
-                z,
-            },
-        )
+    /// Network output `[E, rows, 2·act]` of `obs [E, rows, obs]`, and its tape.
+    pub(crate) fn forward(&self, obs: &[f32], rows: usize) -> (Vec<f32>, ConcertoTape) {
+        let (e, h, hf) = (self.e, self.hidden, self.feat);
+        let mut f = vec![0.0f32; e * rows * hf];
+        for k in 0..e {
+            matmul(
+                &mut f[k * rows * hf..],
+                Mat::rows(&obs[k * rows * self.obs..], rows, self.obs),
+                Mat::rows(&self.features, self.obs, hf),
+            );
+        }
+        let mut gv = vec![0.0f32; e * rows * 2 * h];
+        affine(
+            &mut gv,
+            &f,
+            &self.w[0],
+            &self.b[0],
+            e,
+            rows,
+            (hf, 2 * h),
+            false,
+        );
+        let mut gate = Vec::with_capacity(e * rows * h);
+        let mut g = Vec::with_capacity(e * rows * h);
+        for row in gv.chunks_exact(2 * h) {
+            let (p, v) = row.split_at(h);
+            for (p, v) in p.iter().zip(v) {
+                let s = sigmoid(*p);
+                gate.push(s);
+                g.push(s * v);
+            }
+        }
+        let mut z = vec![0.0f32; e * rows * h];
+        affine(&mut z, &g, &self.w[1], &self.b[1], e, rows, (h, h), true);
+        let mut out = vec![0.0f32; e * rows * self.out];
+        affine(
+            &mut out,
+            &z,
+            &self.w[2],
+            &self.b[2],
+            e,
+            rows,
+            (h, self.out),
+            false,
+        );
+        let tape = ConcertoTape {
+            rows,
+            f,
+            gv,
+            gate,
+            g,
+            z,
+        };
+        (out, tape)
     }
 
     /// Weight gradients of the three layers from `dout = ∂L/∂out`.
-    pub(crate) fn backward(&self, tape: &ConcertoTape, dout: Tensor<3>) -> LayerGrads {
-        let (w_head, b_head) = layer_grads(&tape.z, &dout);
-        let dz = relu_backward(dout.matmul(self.w[2].clone().swap_dims(1, 2)), &tape.z);
-        let (w_mix, b_mix) = layer_grads(&tape.g, &dz);
-        let dg = dz.matmul(self.w[1].clone().swap_dims(1, 2));
-        let sig_grad = tape.gate.clone() * tape.gate.clone().neg().add_scalar(1.0);
-        let dp = dg.clone() * tape.value.clone() * sig_grad;
-        let dv = dg * tape.gate.clone();
-        let dgv = Tensor::cat(vec![dp, dv], 2);
-        let (w_gv, b_gv) = layer_grads(&tape.f, &dgv);
+    pub(crate) fn backward(&self, tape: &ConcertoTape, dout: &[f32]) -> LayerGrads {
+        let (e, h, rows) = (self.e, self.hidden, tape.rows);
+        let head = (h, self.out);
+        let (w_head, b_head) = layer_grads(&tape.z, dout, e, rows, head);
+        let dz = input_grads(dout, &self.w[2], e, rows, head, (0, h), Some(&tape.z));
+        let (w_mix, b_mix) = layer_grads(&tape.g, &dz, e, rows, (h, h));
+        let dg = input_grads(&dz, &self.w[1], e, rows, (h, h), (0, h), None);
+        // [∂p | ∂v] per row, the layout of [p | v].
+        let mut dgv = Vec::with_capacity(e * rows * 2 * h);
+        for ((dg, gate), gv) in dg
+            .chunks_exact(h)
+            .zip(tape.gate.chunks_exact(h))
+            .zip(tape.gv.chunks_exact(2 * h))
+        {
+            let value = &gv[h..];
+            dgv.extend(
+                dg.iter()
+                    .zip(gate)
+                    .zip(value)
+                    .map(|((d, s), v)| d * v * (s * (-s + 1.0))),
+            );
+            dgv.extend(dg.iter().zip(gate).map(|(d, s)| d * s));
+        }
+        let (w_gv, b_gv) = layer_grads(&tape.f, &dgv, e, rows, (self.feat, 2 * h));
         LayerGrads {
             w: vec![w_gv, w_mix, w_head],
             b: vec![b_gv, b_mix, b_head],

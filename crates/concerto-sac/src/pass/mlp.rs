@@ -1,69 +1,167 @@
-//! `N` independent ReLU MLPs evaluated as one graph: layer `l` holds the weights of all `N`
-//! networks as `[N, in, out]` and their biases as `[N, 1, out]`, so every layer is one batched
-//! matmul and one broadcast add whatever `N` is. The twin critics of `E` experiments are one such
-//! stack (`N = 2E`), the MLP actors of `E` experiments another (`N = E`).
+//! `N` independent ReLU MLPs evaluated side by side: layer `l` holds the weights of all `N`
+//! networks as `[N, in, out]` and their biases as `[N, out]`, row-major host vectors. The twin
+//! critics of `E` experiments are one such stack (`N = 2E`), the MLP actors of `E` experiments
+//! another (`N = E`).
 //!
 //! The backward pass is written out (no autodiff graph): for `z_l = a_{l−1} W_l + b_l`,
 //! `a_l = relu(z_l)`,
 //!
 //! * `∂L/∂W_l = a_{l−1}ᵀ ∂L/∂z_l`, `∂L/∂b_l = Σ_batch ∂L/∂z_l`,
 //! * `∂L/∂a_{l−1} = ∂L/∂z_l W_lᵀ`, `∂L/∂z_{l−1} = ∂L/∂a_{l−1} ⊙ 1[a_{l−1} > 0]`.
+//!
+//! Each product is one `gemm` call per network ([`matmul`]); the bias add and the ReLU (forward)
+//! and the ReLU mask (backward) are one loop over the product's output, in place.
 
-use burn::tensor::Tensor;
-use burn::tensor::activation::relu;
+use super::matmul::{Mat, matmul};
 
 /// The weights of `N` stacked networks, one entry per layer.
 #[derive(Clone)]
 pub(crate) struct StackedMlp {
+    /// Networks on the leading axis.
+    pub(crate) n: usize,
+    /// Widths `[in, h₀, …, out]`.
+    pub(crate) dims: Vec<usize>,
     /// `[N, in, out]` per layer.
-    pub(crate) w: Vec<Tensor<3>>,
-    /// `[N, 1, out]` per layer.
-    pub(crate) b: Vec<Tensor<3>>,
+    pub(crate) w: Vec<Vec<f32>>,
+    /// `[N, out]` per layer.
+    pub(crate) b: Vec<Vec<f32>>,
 }
 
 /// The input of every layer, kept by [`StackedMlp::forward`] for the backward pass.
 pub(crate) struct MlpTape {
-    inputs: Vec<Tensor<3>>,
+    rows: usize,
+    inputs: Vec<Vec<f32>>,
 }
 
-/// Gradients of a [`StackedMlp`], same shapes as its weights.
+/// Gradients of stacked layers, same shapes as their weights.
 pub(crate) struct LayerGrads {
-    pub(crate) w: Vec<Tensor<3>>,
-    pub(crate) b: Vec<Tensor<3>>,
+    pub(crate) w: Vec<Vec<f32>>,
+    pub(crate) b: Vec<Vec<f32>>,
 }
 
-/// `∂L/∂W = aᵀ dz`, `∂L/∂b = Σ_batch dz` of one layer.
-pub(crate) fn layer_grads(input: &Tensor<3>, dz: &Tensor<3>) -> (Tensor<3>, Tensor<3>) {
-    (
-        input.clone().swap_dims(1, 2).matmul(dz.clone()),
-        dz.clone().sum_dim(1),
-    )
+/// ReLU as burn's flex backend computes it (NaN passes through, `−0` becomes `0`).
+#[inline]
+pub(crate) fn relu(x: f32) -> f32 {
+    if x.is_nan() || x > 0.0 { x } else { 0.0 }
 }
 
-/// `∂L/∂z` of a ReLU layer from `∂L/∂a` and its output `a`: `∂L/∂a` zeroed where `a ≤ 0`.
-///
-/// The extra handle on `da` is deliberate: flex fills a uniquely owned tensor in place with a
-/// scalar loop (a fifth of an update), a shared one out of place with its SIMD kernel.
-pub(crate) fn relu_backward(da: Tensor<3>, a: &Tensor<3>) -> Tensor<3> {
-    let shared = da.clone();
-    let dz = da.mask_fill(a.clone().lower_equal_elem(0.0), 0.0);
-    drop(shared);
-    dz
+/// `out = x W + b` for each of `n` networks (`x [n, rows, i]`, `w [n, i, o]`, `b [n, o]`,
+/// `out [n, rows, o]`), then `relu` on it if asked, in the same pass over `out`.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn affine(
+    out: &mut [f32],
+    x: &[f32],
+    w: &[f32],
+    b: &[f32],
+    n: usize,
+    rows: usize,
+    (i, o): (usize, usize),
+    relu_after: bool,
+) {
+    for k in 0..n {
+        let out_k = &mut out[k * rows * o..(k + 1) * rows * o];
+        matmul(
+            out_k,
+            Mat::rows(&x[k * rows * i..], rows, i),
+            Mat::rows(&w[k * i * o..], i, o),
+        );
+        let bias = &b[k * o..(k + 1) * o];
+        for row in out_k.chunks_exact_mut(o) {
+            for (z, b) in row.iter_mut().zip(bias) {
+                let v = *z + b;
+                *z = if relu_after { relu(v) } else { v };
+            }
+        }
+    }
+}
+
+/// `(∂L/∂W, ∂L/∂b) = (xᵀ dz, Σ_rows dz)` of `n` stacked layers (`x [n, rows, i]`,
+/// `dz [n, rows, o]`). The bias sum runs row by row from zero, as burn's did.
+pub(crate) fn layer_grads(
+    x: &[f32],
+    dz: &[f32],
+    n: usize,
+    rows: usize,
+    (i, o): (usize, usize),
+) -> (Vec<f32>, Vec<f32>) {
+    let mut gw = vec![0.0f32; n * i * o];
+    let mut gb = vec![0.0f32; n * o];
+    for k in 0..n {
+        let dz_k = &dz[k * rows * o..(k + 1) * rows * o];
+        matmul(
+            &mut gw[k * i * o..],
+            Mat::rows(&x[k * rows * i..], rows, i).t(),
+            Mat::rows(dz_k, rows, o),
+        );
+        let gb_k = &mut gb[k * o..(k + 1) * o];
+        for row in dz_k.chunks_exact(o) {
+            for (s, d) in gb_k.iter_mut().zip(row) {
+                *s += d;
+            }
+        }
+    }
+    (gw, gb)
+}
+
+/// `∂L/∂x = dz Wᵀ` of `n` stacked layers (`dz [n, rows, o]`, `w [n, i, o]`) restricted to the
+/// input rows `cols = (start, len)` of `W`, then zeroed where `mask` (the layer's input, a ReLU
+/// output) is `≤ 0` if given: `[n, rows, len]`.
+pub(crate) fn input_grads(
+    dz: &[f32],
+    w: &[f32],
+    n: usize,
+    rows: usize,
+    (i, o): (usize, usize),
+    (start, len): (usize, usize),
+    mask: Option<&[f32]>,
+) -> Vec<f32> {
+    let mut dx = vec![0.0f32; n * rows * len];
+    for k in 0..n {
+        let dx_k = &mut dx[k * rows * len..(k + 1) * rows * len];
+        matmul(
+            dx_k,
+            Mat::rows(&dz[k * rows * o..], rows, o),
+            Mat::rows(&w[k * i * o..], i, o).row_range(start, len).t(),
+        );
+        if let Some(a) = mask {
+            // `len == i` here: the mask is the whole input.
+            // A select, not a conditional store: it vectorises (the branchy form cost a fifth
+            // of an update in mispredictions).
+            for (d, a) in dx_k.iter_mut().zip(&a[k * rows * i..(k + 1) * rows * i]) {
+                *d = if *a <= 0.0 { 0.0 } else { *d };
+            }
+        }
+    }
+    dx
 }
 
 impl StackedMlp {
-    /// Output `[N, B, out_L]` of `x [N, B, in]` (ReLU after every layer but the last), and the
-    /// tape of the layer inputs.
-    pub(crate) fn forward(&self, x: Tensor<3>) -> (Tensor<3>, MlpTape) {
+    fn layer(&self, l: usize) -> (usize, usize) {
+        (self.dims[l], self.dims[l + 1])
+    }
+
+    /// Output `[N, rows, out_L]` of `x [N, rows, in]` (ReLU after every layer but the last),
+    /// and the tape of the layer inputs.
+    pub(crate) fn forward(&self, x: Vec<f32>, rows: usize) -> (Vec<f32>, MlpTape) {
         let last = self.w.len() - 1;
         let mut inputs = Vec::with_capacity(self.w.len());
         let mut a = x;
-        for (l, (w, b)) in self.w.iter().zip(&self.b).enumerate() {
-            inputs.push(a.clone());
-            let z = a.matmul(w.clone()) + b.clone();
-            a = if l < last { relu(z) } else { z };
+        for l in 0..self.w.len() {
+            let (i, o) = self.layer(l);
+            let mut z = vec![0.0f32; self.n * rows * o];
+            affine(
+                &mut z,
+                &a,
+                &self.w[l],
+                &self.b[l],
+                self.n,
+                rows,
+                (i, o),
+                l < last,
+            );
+            inputs.push(std::mem::replace(&mut a, z));
         }
-        (a, MlpTape { inputs })
+        (a, MlpTape { rows, inputs })
     }
 
     /// Backward pass from `dout = ∂L/∂output`: the weight gradients (if `weights`) and
@@ -71,27 +169,35 @@ impl StackedMlp {
     pub(crate) fn backward(
         &self,
         tape: &MlpTape,
-        dout: Tensor<3>,
+        dout: Vec<f32>,
         weights: bool,
         cols: Option<(usize, usize)>,
-    ) -> (Option<LayerGrads>, Option<Tensor<3>>) {
-        let n = self.w.len();
+    ) -> (Option<LayerGrads>, Option<Vec<f32>>) {
+        let (n, rows) = (self.w.len(), tape.rows);
         let mut gw = Vec::with_capacity(n);
         let mut gb = Vec::with_capacity(n);
         let mut dz = dout;
         let mut dx = None;
         for l in (0..n).rev() {
+            let (i, o) = self.layer(l);
             if weights {
-                let (w, b) = layer_grads(&tape.inputs[l], &dz);
+                let (w, b) = layer_grads(&tape.inputs[l], &dz, self.n, rows, (i, o));
                 gw.push(w);
                 gb.push(b);
             }
             if l > 0 {
-                let da = dz.matmul(self.w[l].clone().swap_dims(1, 2));
-                dz = relu_backward(da, &tape.inputs[l]);
-            } else if let Some((start, len)) = cols {
-                let w_in = self.w[0].clone().narrow(1, start, len).swap_dims(1, 2);
-                dx = Some(dz.clone().matmul(w_in));
+                let mask = Some(tape.inputs[l].as_slice());
+                dz = input_grads(&dz, &self.w[l], self.n, rows, (i, o), (0, i), mask);
+            } else if let Some(cols) = cols {
+                dx = Some(input_grads(
+                    &dz,
+                    &self.w[0],
+                    self.n,
+                    rows,
+                    (i, o),
+                    cols,
+                    None,
+                ));
             }
         }
         gw.reverse();

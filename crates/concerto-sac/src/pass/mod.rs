@@ -1,31 +1,24 @@
 //! Forward and backward passes of SAC's networks for a group of `E` experiments of one shape,
-//! every tensor with a leading network axis, the backward passes written out (no autodiff
-//! graph, no module rebuilt from flat vectors): burn (flex backend) runs the batched matmuls
-//! and the elementwise ops of the hidden layers; the tanh-Gaussian head, losses and targets are
-//! a few floats per row and run on the host (`squash.rs`, `group.rs`). With `E = 1` this is a
-//! single agent's update; every slice of a stacked op is computed as the solo op would be, so an
-//! experiment's trajectory does not depend on the group it was updated in
-//! (`tests::group_update_equals_solo`).
+//! every array with a leading network axis, the backward passes written out (no autodiff
+//! graph): the matmuls are direct `gemm` calls with the bias add, ReLU and masks fused into one
+//! loop over each output (`matmul.rs`, `mlp.rs`, `concerto.rs`); the tanh-Gaussian head, losses
+//! and targets are a few floats per row (`squash.rs`, `update.rs`). burn's autodiff on the same
+//! networks is the tests' reference (`tests_group::written_out_gradients_match_autodiff`). With
+//! `E = 1` this is a single agent's update; every slice of a stacked op is computed as the solo
+//! op would be, so an experiment's trajectory does not depend on the group it was updated in
+//! (`tests_group::group_update_equals_solo`).
 
 pub(crate) mod concerto;
+pub(crate) mod matmul;
 pub(crate) mod mlp;
 pub(crate) mod squash;
 pub(crate) mod stack;
-
-use burn::tensor::Tensor;
 
 use crate::SacError;
 use concerto::{ConcertoTape, StackedConcerto};
 use mlp::{LayerGrads, MlpTape, StackedMlp};
 
-/// A tensor's values on the host, row-major.
-pub(crate) fn host<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>, SacError> {
-    t.into_data()
-        .try_into_vec::<f32>()
-        .map_err(|e| SacError::Backend(format!("{e:?}")))
-}
-
-/// Stacked actors of either kind (boxed: a tensor handle is large, the Concerto net holds seven).
+/// Stacked actors of either kind.
 #[derive(Clone)]
 pub(crate) enum ActorNet {
     Mlp(Box<StackedMlp>),
@@ -39,15 +32,15 @@ pub(crate) enum ActorTape {
 }
 
 impl ActorNet {
-    /// `[mean | raw log σ]` per row, `[E, B, 2·act]`, of `obs [E, B, obs]`.
-    pub(crate) fn forward(&self, obs: Tensor<3>) -> (Tensor<3>, ActorTape) {
+    /// `[mean | raw log σ]` per row, `[E, rows, 2·act]`, of `obs [E, rows, obs]`.
+    pub(crate) fn forward(&self, obs: &[f32], rows: usize) -> (Vec<f32>, ActorTape) {
         match self {
             ActorNet::Mlp(m) => {
-                let (out, tape) = m.forward(obs);
+                let (out, tape) = m.forward(obs.to_vec(), rows);
                 (out, ActorTape::Mlp(Box::new(tape)))
             }
             ActorNet::Concerto(c) => {
-                let (out, tape) = c.forward(obs);
+                let (out, tape) = c.forward(obs, rows);
                 (out, ActorTape::Concerto(Box::new(tape)))
             }
         }
@@ -57,15 +50,15 @@ impl ActorNet {
     pub(crate) fn backward(
         &self,
         tape: &ActorTape,
-        dout: Tensor<3>,
+        dout: Vec<f32>,
     ) -> Result<LayerGrads, SacError> {
         match (self, tape) {
             (ActorNet::Mlp(m), ActorTape::Mlp(t)) => m
                 .backward(t, dout, true, None)
                 .0
-                .ok_or_else(|| SacError::Backend("no actor gradients".into())),
-            (ActorNet::Concerto(c), ActorTape::Concerto(t)) => Ok(c.backward(t, dout)),
-            _ => Err(SacError::Backend("actor tape of another kind".into())),
+                .ok_or_else(|| SacError::Internal("no actor gradients".into())),
+            (ActorNet::Concerto(c), ActorTape::Concerto(t)) => Ok(c.backward(t, &dout)),
+            _ => Err(SacError::Internal("actor tape of another kind".into())),
         }
     }
 }

@@ -1,17 +1,11 @@
 //! Per-experiment flat parameter vectors (the source of truth, the checkpoint format) to
-//! stacked tensors with a leading network axis, and gradients back. One copy each way per
+//! stacked arrays with a leading network axis, and gradients back. One copy each way per
 //! update; the flat orders are `ActorSpec`'s (actor) and `critic.rs`'s (twin critics).
 
-use burn::tensor::{Device, Tensor, TensorData};
-
+use super::ActorNet;
 use super::concerto::StackedConcerto;
 use super::mlp::{LayerGrads, StackedMlp};
-use super::{ActorNet, host};
 use crate::{ActorKind, ActorSpec, SacError};
-
-pub(crate) fn tensor3(v: Vec<f32>, shape: [usize; 3], device: &Device) -> Tensor<3> {
-    Tensor::from_data(TensorData::new(v, shape), device)
-}
 
 /// The twin critic's layer widths `[in, h₀, h₁, …, 1]` and where each piece sits in its flat
 /// vector: `w_first [in, 2h₀]` (columns `0..h₀` critic 1), `b_first [2h₀]`, every stacked
@@ -58,7 +52,7 @@ impl CriticShape {
 
     /// The twin critics of `flats.len()` experiments as `N = 2E` stacked networks (experiment
     /// `e`'s critic `j` is network `2e + j`).
-    pub(crate) fn stack(&self, flats: &[&[f32]], device: &Device) -> StackedMlp {
+    pub(crate) fn stack(&self, flats: &[&[f32]]) -> StackedMlp {
         let n = 2 * flats.len();
         let (ow, ob) = self.offsets();
         let (i0, h0) = (self.dims[0], self.dims[1]);
@@ -76,8 +70,8 @@ impl CriticShape {
                 b0.extend_from_slice(&f[ob[0] + j * h0..ob[0] + (j + 1) * h0]);
             }
         }
-        w.push(tensor3(w0, [n, i0, h0], device));
-        b.push(tensor3(b0, [n, 1, h0], device));
+        w.push(w0);
+        b.push(b0);
         for l in 1..self.layers() {
             let (i, o) = (self.dims[l], self.dims[l + 1]);
             let mut wl = Vec::with_capacity(n * i * o);
@@ -86,10 +80,15 @@ impl CriticShape {
                 wl.extend_from_slice(&f[ow[l]..ow[l] + 2 * i * o]);
                 bl.extend_from_slice(&f[ob[l]..ob[l] + 2 * o]);
             }
-            w.push(tensor3(wl, [n, i, o], device));
-            b.push(tensor3(bl, [n, 1, o], device));
+            w.push(wl);
+            b.push(bl);
         }
-        StackedMlp { w, b }
+        StackedMlp {
+            n,
+            dims: self.dims.clone(),
+            w,
+            b,
+        }
     }
 
     /// Gradients of `e` experiments' stacked critics back into one flat vector each.
@@ -99,9 +98,9 @@ impl CriticShape {
         let mut out = vec![vec![0.0f32; self.num_params()]; e];
         let mut gw = g.w.into_iter();
         let mut gb = g.b.into_iter();
-        let missing = || SacError::Backend("missing critic gradient".into());
-        let w0 = host(gw.next().ok_or_else(missing)?)?;
-        let b0 = host(gb.next().ok_or_else(missing)?)?;
+        let missing = || SacError::Internal("missing critic gradient".into());
+        let w0 = gw.next().ok_or_else(missing)?;
+        let b0 = gb.next().ok_or_else(missing)?;
         for (k, flat) in out.iter_mut().enumerate() {
             for j in 0..2 {
                 let net = 2 * k + j;
@@ -116,8 +115,8 @@ impl CriticShape {
         }
         for l in 1..self.layers() {
             let (i, o) = (self.dims[l], self.dims[l + 1]);
-            let wl = host(gw.next().ok_or_else(missing)?)?;
-            let bl = host(gb.next().ok_or_else(missing)?)?;
+            let wl = gw.next().ok_or_else(missing)?;
+            let bl = gb.next().ok_or_else(missing)?;
             for (k, flat) in out.iter_mut().enumerate() {
                 let (sw, sb) = (2 * i * o, 2 * o);
                 flat[ow[l]..ow[l] + sw].copy_from_slice(&wl[k * sw..(k + 1) * sw]);
@@ -129,7 +128,7 @@ impl CriticShape {
 }
 
 /// The actors of `flats.len()` experiments of one `spec`, stacked (`N = E`).
-pub(crate) fn stack_actor(spec: &ActorSpec, flats: &[&[f32]], device: &Device) -> ActorNet {
+pub(crate) fn stack_actor(spec: &ActorSpec, flats: &[&[f32]]) -> ActorNet {
     let e = flats.len();
     let mut w = Vec::new();
     let mut b = Vec::new();
@@ -142,24 +141,30 @@ pub(crate) fn stack_actor(spec: &ActorSpec, flats: &[&[f32]], device: &Device) -
             bl.extend_from_slice(&f[pos + i * o..pos + i * o + o]);
         }
         pos += i * o + o;
-        w.push(tensor3(wl, [e, i, o], device));
-        b.push(tensor3(bl, [e, 1, o], device));
+        w.push(wl);
+        b.push(bl);
     }
     match spec.kind {
-        ActorKind::Mlp => ActorNet::Mlp(Box::new(StackedMlp { w, b })),
+        ActorKind::Mlp => {
+            let mut dims = vec![spec.layout.obs_dim()];
+            dims.extend(spec.layers().iter().map(|&(_, o)| o));
+            ActorNet::Mlp(Box::new(StackedMlp { n: e, dims, w, b }))
+        }
         ActorKind::Concerto => {
-            let (d, f) = (spec.layout.obs_dim(), spec.layout.feature_dim());
-            let m = concerto_policy::feature_matrix(&spec.layout);
-            let take3 = |v: Vec<Tensor<3>>| -> [Tensor<3>; 3] {
+            let take3 = |v: Vec<Vec<f32>>| -> [Vec<f32>; 3] {
                 let mut it = v.into_iter();
                 let mut next = || it.next().expect("Concerto actor has three layers");
                 [next(), next(), next()]
             };
             ActorNet::Concerto(Box::new(StackedConcerto {
-                features: tensor3(m, [1, d, f], device),
+                e,
+                obs: spec.layout.obs_dim(),
+                feat: spec.layout.feature_dim(),
+                hidden: spec.concerto_hidden,
+                out: 2 * spec.act_dim,
+                features: concerto_policy::feature_matrix(&spec.layout),
                 w: take3(w),
                 b: take3(b),
-                hidden: spec.concerto_hidden,
             }))
         }
     }
@@ -173,7 +178,6 @@ pub(crate) fn unstack_actor(
 ) -> Result<Vec<Vec<f32>>, SacError> {
     let mut out = vec![Vec::with_capacity(spec.num_params()); e];
     for ((i, o), (gw, gb)) in spec.layers().into_iter().zip(g.w.into_iter().zip(g.b)) {
-        let (gw, gb) = (host(gw)?, host(gb)?);
         for (k, flat) in out.iter_mut().enumerate() {
             flat.extend_from_slice(&gw[k * i * o..(k + 1) * i * o]);
             flat.extend_from_slice(&gb[k * o..(k + 1) * o]);

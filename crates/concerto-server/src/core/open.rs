@@ -109,7 +109,6 @@ fn open(
     };
     let _span = tracing::info_span!("open_experiment", experiment = %id).entered();
     let cfg = &run.config;
-    let device = concerto_sac::cpu_device();
     let layout = cfg.rollout.layout();
     let restoring = Checkpointer::exists(dir)?;
     // Every experiment is checkpointed when it is created: one without a checkpoint lost files.
@@ -155,9 +154,8 @@ fn open(
     store.set_info("run_spec", &run.spec)?;
     store.set_info("run_config", cfg)?;
     let (session, wal_from, ckpt) = if restoring {
-        let (l, h, ckpt) =
-            Checkpointer::restore(dir, cfg.learner.clone(), &cfg.sac, layout, &device)
-                .map_err(|e| ServerError::Restore(Box::new(e.into())))?;
+        let (l, h, ckpt) = Checkpointer::restore(dir, cfg.learner.clone(), &cfg.sac, layout)
+            .map_err(|e| ServerError::Restore(Box::new(e.into())))?;
         tracing::info!(experiment = %id, updates = l.sac().num_updates(), version = l.version(), replay = l.replay().len(), "checkpoint loaded");
         let book = SessionBook {
             ledger: h.ledger,
@@ -165,7 +163,7 @@ fn open(
         };
         (Session::from_parts(run.clone(), l, book), h.wal_from, ckpt)
     } else {
-        let mut session = Session::new(run.clone(), &device)?;
+        let mut session = Session::new(run.clone())?;
         if let Some(w) = warm {
             session.warm_start(&w.spec, &w.weights, w.from.clone())?;
         }

@@ -83,7 +83,7 @@ impl Embedded {
             .as_ref()
             .map(crate::warm::read)
             .transpose()?;
-        let mut session = Session::new(run.clone(), &concerto_sac::cpu_device())?;
+        let mut session = Session::new(run.clone())?;
         if let Some(w) = warm {
             let from = w.from.clone();
             session
