@@ -91,7 +91,12 @@ fn the_dependency_direction_is_the_code_maps() -> Result<()> {
         assert_eq!(ours(leaf)?, BTreeSet::new(), "{leaf}");
     }
     // burn is concerto-sac's test reference (a dev-dependency): not even the learner links it.
-    for learner_side in ["concerto-sac", "concerto-learner", "concerto-server", "concerto"] {
+    for learner_side in [
+        "concerto-sac",
+        "concerto-learner",
+        "concerto-server",
+        "concerto",
+    ] {
         assert_lacks(learner_side, &["burn"])?;
     }
     // Nothing a bench host links reaches the learning core.

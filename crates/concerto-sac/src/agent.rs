@@ -297,6 +297,12 @@ impl Sac {
         }
         let mut stepped = if ready.is_empty() {
             Vec::new()
+        } else if ready[0].threads > 1 {
+            // The whole update on one of the pool's threads: its shares are then joins inside
+            // the pool (the other share stolen by a thread that is still awake from the last
+            // one), not two hand-overs from this thread to the pool and back per pass, each a
+            // sleep and a wake-up.
+            rayon::scope(|_| crate::update::step(&mut ready))?
         } else {
             crate::update::step(&mut ready)?
         }

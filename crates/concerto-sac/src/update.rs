@@ -117,10 +117,13 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
     let shares = row_shares(b, threads);
     let rew: Vec<&[f32]> = group.iter().map(|s| s.batch.rew.as_slice()).collect();
 
-    // 1. Soft TD target, no gradient:
-    //    y = r + γ (1 − d) [ min_j Q̄_j(s', a') − α log π(a'|s') ],  a' ~ π(·|s').
-    let y_shares = over_shares(&shares, |_, r0, r1| {
+    // Steps 1 and 2 run on every share at once in one pass (a row's target is needed by that
+    // row's critic loss only), step 3 in a second: two joins of the shares per update.
+    let critic_shares = over_shares(&shares, |r0, r1| {
         let n = r1 - r0;
+
+        // 1. Soft TD target, no gradient:
+        //    y = r + γ (1 − d) [ min_j Q̄_j(s', a') − α log π(a'|s') ],  a' ~ π(·|s').
         let next_obs = rows_of(&next_obs, e, b, od, r0, r1);
         let (out_next, _) = actor.forward(&next_obs, n);
         let next: Vec<Squashed> = out_next
@@ -131,7 +134,7 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
         let next_a: Vec<f32> = next.iter().flat_map(|s| s.action.iter().copied()).collect();
         let x_next = twin_input(&next_obs, &next_a, n, od, ad);
         let (q_next, _) = target.forward(x_next, n);
-        Ok((0..e)
+        let y: Vec<Vec<f32>> = (0..e)
             .map(|k| {
                 let d = &draws[k];
                 (0..n)
@@ -140,14 +143,12 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
                         let next_v = min_q - d.alpha * next[k].logp[r];
                         rew[k][r0 + r] + d.not_done_gamma[r0 + r] * next_v
                     })
-                    .collect::<Vec<f32>>()
+                    .collect()
             })
-            .collect::<Vec<Vec<f32>>>())
-    })?;
+            .collect();
 
-    // 2. Critic loss J_Q(θ) = Σ_j E[(Q_θj(s, a) − y)²]; one optimiser step on θ per agent.
-    let critic_shares = over_shares(&shares, |i, r0, r1| {
-        let n = r1 - r0;
+        // 2. Critic loss J_Q(θ) = Σ_j E[(Q_θj(s, a) − y)²]; one optimiser step on θ per agent
+        //    (below, on the shares' summed gradient).
         let x = twin_input(
             &rows_of(&obs, e, b, od, r0, r1),
             &rows_of(&act, e, b, ad, r0, r1),
@@ -155,9 +156,7 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
             od,
             ad,
         );
-        let y = &y_shares[i];
-        let dims = Dims { b: n, ..dims };
-        critic_gradients(&critic, &critic_shape, x, y, &dims)
+        critic_gradients(&critic, &critic_shape, x, &y, &Dims { b: n, ..dims })
     })?;
     let (critic_loss, grads) = add_shares(critic_shares);
     let mut out: Vec<Result<UpdateStats, SacError>> = Vec::with_capacity(e);
@@ -174,7 +173,7 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
     let critic_w: Vec<&[f32]> = group.iter().map(|s| s.critic_w.as_slice()).collect();
     let critic = critic_shape.stack(&critic_w);
     let alphas: Vec<f32> = draws.iter().map(|d| d.alpha).collect();
-    let actor_shares = over_shares(&shares, |_, r0, r1| {
+    let actor_shares = over_shares(&shares, |r0, r1| {
         let eps_pi: Vec<&[f32]> = draws.iter().map(|d| &d.eps_pi[r0 * ad..r1 * ad]).collect();
         let dims = Dims { b: r1 - r0, ..dims };
         let obs = rows_of(&obs, e, b, od, r0, r1);
@@ -224,21 +223,17 @@ pub(crate) fn row_shares(b: usize, threads: usize) -> Vec<(usize, usize)> {
     (0..n).map(|i| (i * b / n, (i + 1) * b / n)).collect()
 }
 
-/// `f(share index, r0, r1)` for every share, on the rayon pool when there are several, in share
+/// `f(r0, r1)` for every share `r0..r1`, on the rayon pool when there are several, in share
 /// order.
 fn over_shares<T: Send>(
     shares: &[(usize, usize)],
-    f: impl Fn(usize, usize, usize) -> Result<T, SacError> + Sync,
+    f: impl Fn(usize, usize) -> Result<T, SacError> + Sync,
 ) -> Result<Vec<T>, SacError> {
     use rayon::prelude::*;
     if let [(r0, r1)] = shares {
-        return Ok(vec![f(0, *r0, *r1)?]);
+        return Ok(vec![f(*r0, *r1)?]);
     }
-    shares
-        .par_iter()
-        .enumerate()
-        .map(|(i, &(r0, r1))| f(i, r0, r1))
-        .collect()
+    shares.par_iter().map(|&(r0, r1)| f(r0, r1)).collect()
 }
 
 /// Rows `r0..r1` of each of the `e` agents of a stacked `[e, b, width]` array (borrowed when that
