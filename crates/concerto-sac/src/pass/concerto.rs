@@ -8,7 +8,7 @@
 //!
 //! Backward: `∂g = ∂z_m W_mᵀ`, `∂p = ∂g ⊙ v ⊙ σ(p)(1 − σ(p))`, `∂v = ∂g ⊙ σ(p)`.
 
-use super::matmul::{Mat, matmul};
+use super::matmul::{Mat, push_product};
 use super::mlp::{LayerGrads, affine, input_grads, layer_grads};
 
 /// Weights of `E` Concerto actors: the three trained layers `[E, in, out]` / `[E, out]`
@@ -52,25 +52,15 @@ impl StackedConcerto {
     /// Network output `[E, rows, 2·act]` of `obs [E, rows, obs]`, and its tape.
     pub(crate) fn forward(&self, obs: &[f32], rows: usize) -> (Vec<f32>, ConcertoTape) {
         let (e, h, hf) = (self.e, self.hidden, self.feat);
-        let mut f = vec![0.0f32; e * rows * hf];
+        let mut f = Vec::with_capacity(e * rows * hf);
         for k in 0..e {
-            matmul(
-                &mut f[k * rows * hf..],
+            push_product(
+                &mut f,
                 Mat::rows(&obs[k * rows * self.obs..], rows, self.obs),
                 Mat::rows(&self.features, self.obs, hf),
             );
         }
-        let mut gv = vec![0.0f32; e * rows * 2 * h];
-        affine(
-            &mut gv,
-            &f,
-            &self.w[0],
-            &self.b[0],
-            e,
-            rows,
-            (hf, 2 * h),
-            false,
-        );
+        let gv = affine(&f, &self.w[0], &self.b[0], e, rows, (hf, 2 * h), false);
         let mut gate = Vec::with_capacity(e * rows * h);
         let mut g = Vec::with_capacity(e * rows * h);
         for row in gv.chunks_exact(2 * h) {
@@ -81,19 +71,8 @@ impl StackedConcerto {
                 g.push(s * v);
             }
         }
-        let mut z = vec![0.0f32; e * rows * h];
-        affine(&mut z, &g, &self.w[1], &self.b[1], e, rows, (h, h), true);
-        let mut out = vec![0.0f32; e * rows * self.out];
-        affine(
-            &mut out,
-            &z,
-            &self.w[2],
-            &self.b[2],
-            e,
-            rows,
-            (h, self.out),
-            false,
-        );
+        let z = affine(&g, &self.w[1], &self.b[1], e, rows, (h, h), true);
+        let out = affine(&z, &self.w[2], &self.b[2], e, rows, (h, self.out), false);
         let tape = ConcertoTape {
             rows,
             f,

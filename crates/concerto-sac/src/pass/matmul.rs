@@ -59,36 +59,35 @@ impl<'a> Mat<'a> {
     }
 }
 
-/// `out = a · b`, `out` row-major `a.rows × b.cols` (its first `a.rows · b.cols` elements; what
-/// was there is overwritten, not read).
+/// Appends `a · b`, row-major `a.rows × b.cols`, to `out`, with no pass over the new elements
+/// before `gemm` writes them (zeroing them first was 4 % of an update).
 ///
-/// Panics if the shapes do not chain or a view or `out` is too short: the passes compute every
-/// shape from the configuration, so a mismatch is a bug, never input.
-pub(crate) fn matmul(out: &mut [f32], a: Mat<'_>, b: Mat<'_>) {
+/// Panics if the shapes do not chain or a view is too short: the passes compute every shape
+/// from the configuration, so a mismatch is a bug, never input.
+pub(crate) fn push_product(out: &mut Vec<f32>, a: Mat<'_>, b: Mat<'_>) {
     let (m, k, n) = (a.rows, a.cols, b.cols);
     assert_eq!(b.rows, k, "matmul: inner dimensions {k} and {}", b.rows);
     assert!(a.in_bounds() && b.in_bounds(), "matmul: view out of bounds");
-    assert!(
-        out.len() >= m * n,
-        "matmul: output of {} < {m}·{n}",
-        out.len()
-    );
     if m == 0 || n == 0 {
         return;
     }
     if k == 0 {
-        out[..m * n].fill(0.0);
+        out.resize(out.len() + m * n, 0.0);
         return;
     }
+    out.reserve(m * n);
+    let dst = out.spare_capacity_mut()[..m * n].as_mut_ptr().cast::<f32>();
     // SAFETY: gemm reads `a` at `i·rs + p·cs` for `i < m`, `p < k` and `b` likewise, all inside
-    // their slices (checked above), and writes `out` at `i·n + j` for `i < m`, `j < n`, inside
-    // `out` (checked above); `out` is a unique borrow, so it aliases neither input.
+    // their slices (checked above). With `read_dst = false` it writes, and never reads, every
+    // element `i·n + j` (`i < m`, `j < n`) of `dst`: the `m·n` reserved elements past `out`'s
+    // length, which alias neither input (`out` is a unique borrow). So after the call those
+    // elements are initialised and the length may cover them.
     unsafe {
         gemm::gemm(
             m,
             n,
             k,
-            out.as_mut_ptr(),
+            dst,
             1,
             n as isize,
             false,
@@ -105,7 +104,16 @@ pub(crate) fn matmul(out: &mut [f32], a: Mat<'_>, b: Mat<'_>) {
             false,
             gemm::Parallelism::None,
         );
+        out.set_len(out.len() + m * n);
     }
+}
+
+/// `a · b`, row-major `a.rows × b.cols`.
+#[cfg(test)]
+fn product(a: Mat<'_>, b: Mat<'_>) -> Vec<f32> {
+    let mut out = Vec::new();
+    push_product(&mut out, a, b);
+    out
 }
 
 #[cfg(test)]
@@ -133,21 +141,19 @@ mod tests {
         let (m, k, n) = (7, 5, 3);
         let a: Vec<f32> = (0..m * k).map(|i| (i as f32 * 0.37).sin()).collect();
         let b: Vec<f32> = (0..k * n).map(|i| (i as f32 * 0.11).cos()).collect();
-        let mut out = vec![f32::NAN; m * n];
-        matmul(&mut out, Mat::rows(&a, m, k), Mat::rows(&b, k, n));
-        close(&out, &naive(&a, &b, m, k, n));
+        let mut out = vec![f32::NAN];
+        push_product(&mut out, Mat::rows(&a, m, k), Mat::rows(&b, k, n));
+        assert!(out[0].is_nan(), "what was there stays");
+        close(&out[1..], &naive(&a, &b, m, k, n));
 
         // aᵀ·a through the transposed view equals the product of the copied transpose.
         let at: Vec<f32> = (0..k * m).map(|i| a[(i % m) * k + i / m]).collect();
-        let mut ata = vec![0.0f32; k * k];
-        matmul(&mut ata, Mat::rows(&a, m, k).t(), Mat::rows(&a, m, k));
+        let ata = product(Mat::rows(&a, m, k).t(), Mat::rows(&a, m, k));
         close(&ata, &naive(&at, &a, k, m, k));
 
         // Rows 2..5 of b, transposed.
-        let mut part = vec![0.0f32; m * 3];
         let a3: Vec<f32> = a.iter().take(m * 3).copied().collect();
-        matmul(
-            &mut part,
+        let part = product(
             Mat::rows(&a3, m, 3),
             Mat::rows(&b, k, n).row_range(2, 3).t().t(),
         );
@@ -158,7 +164,6 @@ mod tests {
     #[should_panic(expected = "out of bounds")]
     fn a_view_past_its_data_is_refused() {
         let a = vec![0.0f32; 5];
-        let mut out = vec![0.0f32; 4];
-        matmul(&mut out, Mat::rows(&a, 2, 3), Mat::rows(&a, 3, 1));
+        product(Mat::rows(&a, 2, 3), Mat::rows(&a, 3, 1));
     }
 }

@@ -12,7 +12,7 @@
 //! Each product is one `gemm` call per network ([`matmul`]); the bias add and the ReLU (forward)
 //! and the ReLU mask (backward) are one loop over the product's output, in place.
 
-use super::matmul::{Mat, matmul};
+use super::matmul::{Mat, push_product};
 
 /// The weights of `N` stacked networks, one entry per layer.
 #[derive(Clone)]
@@ -45,11 +45,9 @@ pub(crate) fn relu(x: f32) -> f32 {
     if x.is_nan() || x > 0.0 { x } else { 0.0 }
 }
 
-/// `out = x W + b` for each of `n` networks (`x [n, rows, i]`, `w [n, i, o]`, `b [n, o]`,
-/// `out [n, rows, o]`), then `relu` on it if asked, in the same pass over `out`.
-#[allow(clippy::too_many_arguments)]
+/// `x W + b` for each of `n` networks (`x [n, rows, i]`, `w [n, i, o]`, `b [n, o]`; the
+/// result `[n, rows, o]`), then `relu` on it if asked, in the same pass over the product.
 pub(crate) fn affine(
-    out: &mut [f32],
     x: &[f32],
     w: &[f32],
     b: &[f32],
@@ -57,14 +55,15 @@ pub(crate) fn affine(
     rows: usize,
     (i, o): (usize, usize),
     relu_after: bool,
-) {
+) -> Vec<f32> {
+    let mut out = Vec::with_capacity(n * rows * o);
     for k in 0..n {
-        let out_k = &mut out[k * rows * o..(k + 1) * rows * o];
-        matmul(
-            out_k,
+        push_product(
+            &mut out,
             Mat::rows(&x[k * rows * i..], rows, i),
             Mat::rows(&w[k * i * o..], i, o),
         );
+        let out_k = &mut out[k * rows * o..];
         let bias = &b[k * o..(k + 1) * o];
         for row in out_k.chunks_exact_mut(o) {
             for (z, b) in row.iter_mut().zip(bias) {
@@ -73,6 +72,7 @@ pub(crate) fn affine(
             }
         }
     }
+    out
 }
 
 /// `(∂L/∂W, ∂L/∂b) = (xᵀ dz, Σ_rows dz)` of `n` stacked layers (`x [n, rows, i]`,
@@ -84,12 +84,12 @@ pub(crate) fn layer_grads(
     rows: usize,
     (i, o): (usize, usize),
 ) -> (Vec<f32>, Vec<f32>) {
-    let mut gw = vec![0.0f32; n * i * o];
+    let mut gw = Vec::with_capacity(n * i * o);
     let mut gb = vec![0.0f32; n * o];
     for k in 0..n {
         let dz_k = &dz[k * rows * o..(k + 1) * rows * o];
-        matmul(
-            &mut gw[k * i * o..],
+        push_product(
+            &mut gw,
             Mat::rows(&x[k * rows * i..], rows, i).t(),
             Mat::rows(dz_k, rows, o),
         );
@@ -115,14 +115,14 @@ pub(crate) fn input_grads(
     (start, len): (usize, usize),
     mask: Option<&[f32]>,
 ) -> Vec<f32> {
-    let mut dx = vec![0.0f32; n * rows * len];
+    let mut dx = Vec::with_capacity(n * rows * len);
     for k in 0..n {
-        let dx_k = &mut dx[k * rows * len..(k + 1) * rows * len];
-        matmul(
-            dx_k,
+        push_product(
+            &mut dx,
             Mat::rows(&dz[k * rows * o..], rows, o),
             Mat::rows(&w[k * i * o..], i, o).row_range(start, len).t(),
         );
+        let dx_k = &mut dx[k * rows * len..];
         if let Some(a) = mask {
             // `len == i` here: the mask is the whole input.
             // A select, not a conditional store: it vectorises (the branchy form cost a fifth
@@ -148,17 +148,7 @@ impl StackedMlp {
         let mut a = x;
         for l in 0..self.w.len() {
             let (i, o) = self.layer(l);
-            let mut z = vec![0.0f32; self.n * rows * o];
-            affine(
-                &mut z,
-                &a,
-                &self.w[l],
-                &self.b[l],
-                self.n,
-                rows,
-                (i, o),
-                l < last,
-            );
+            let z = affine(&a, &self.w[l], &self.b[l], self.n, rows, (i, o), l < last);
             inputs.push(std::mem::replace(&mut a, z));
         }
         (a, MlpTape { rows, inputs })
