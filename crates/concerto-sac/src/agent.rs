@@ -60,6 +60,19 @@ pub struct Sac {
 
 const MAGIC: &[u8; 8] = b"CSAC\0\0\0\x03";
 
+/// `f()` on one of rayon's pool threads when an update runs on several (`threads > 1`), on the
+/// calling thread otherwise. On a pool thread the update's row shares are joins inside the pool,
+/// the other share taken by a thread still awake from the last one, instead of two hand-overs
+/// from the caller to the pool and back per pass, each a sleep and a wake-up. Nested calls run
+/// inline (already on the pool).
+fn on_pool<R: Send>(threads: usize, f: impl FnOnce() -> R + Send) -> R {
+    if threads > 1 {
+        rayon::scope(|_| f())
+    } else {
+        f()
+    }
+}
+
 impl Sac {
     /// Builds an agent for `layout` (obs_dim = `layout.obs_dim()`) and `act_dim` actions.
     /// The `Concerto` actor needs `act_dim == layout.wings`.
@@ -297,14 +310,9 @@ impl Sac {
         }
         let mut stepped = if ready.is_empty() {
             Vec::new()
-        } else if ready[0].threads > 1 {
-            // The whole update on one of the pool's threads: its shares are then joins inside
-            // the pool (the other share stolen by a thread that is still awake from the last
-            // one), not two hand-overs from this thread to the pool and back per pass, each a
-            // sleep and a wake-up.
-            rayon::scope(|_| crate::update::step(&mut ready))?
         } else {
-            crate::update::step(&mut ready)?
+            let threads = ready[0].threads;
+            on_pool(threads, || crate::update::step(&mut ready))?
         }
         .into_iter();
         for (s, slot) in ready
@@ -341,6 +349,16 @@ impl Sac {
         limit: usize,
     ) -> Result<Vec<Option<UpdateStats>>, SacError> {
         let due: Vec<usize> = group.iter().map(|s| s.updates_due().min(limit)).collect();
+        let threads = group.iter().map(|s| s.threads).max().unwrap_or(1);
+        // All the owed updates in one hand-over to the pool (see `on_pool`), not one each.
+        on_pool(threads, || Sac::run_due(group, &due))
+    }
+
+    /// `due[i]` updates of agent `i`, round by round, the agents owing one stepping together.
+    fn run_due(
+        group: &mut [&mut Sac],
+        due: &[usize],
+    ) -> Result<Vec<Option<UpdateStats>>, SacError> {
         let mut last = vec![None; group.len()];
         for round in 0..due.iter().copied().max().unwrap_or(0) {
             let mut members: Vec<&mut Sac> = Vec::new();
