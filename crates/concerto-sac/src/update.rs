@@ -1,7 +1,7 @@
 //! The SAC gradient step (Haarnoja et al. 2018; ConcertoRL §3.1–3.2, §4.1), for a group of agents
 //! of one shape at once, written top to bottom CleanRL-style in [`step`]. Each agent keeps its own
 //! weights, optimiser state, temperature, replay and random streams; the group only shares the
-//! tensor ops (a leading experiment axis), so the per-op cost is paid once for the group. A solo
+//! passes (a leading experiment axis: one loop over the networks per layer). A solo
 //! [`Sac::update`] is a group of one.
 
 use std::borrow::Cow;

@@ -1,6 +1,6 @@
 //! The tanh-squashed Gaussian head of the SAC actor on the host, forward and backward, for
 //! `rows` rows of `act` actions (the network's output `[mean | raw log σ]` per row). It is
-//! a few floats per row: one host pass instead of a dozen tiny tensor ops.
+//! a few floats per row: one host pass over the rows.
 //!
 //! Forward (SAC appendix C, eq. 21; CleanRL's log σ squashing):
 //!
