@@ -38,14 +38,13 @@ pub(crate) struct ConcertoTape {
     z: Vec<f32>,
 }
 
-/// The logistic function with the values burn's flex backend gives (`1/(1 + e^−x)` for `x ≥ 0`,
-/// `e^x/(1 + e^x)` below: no overflow on either side), with one `exp` of `−|x|` and a select
+/// The logistic function of `x` from `e = exp(−|x|)`, with the values burn's flex backend gives
+/// (`1/(1 + e^−x)` for `x ≥ 0`, `e^x/(1 + e^x)` below: no overflow on either side); a select
 /// instead of a branch on the sign, which mispredicts on every other unit.
 #[inline]
-fn sigmoid(x: f32) -> f32 {
-    let e = (-x.abs()).exp();
-    let (num, den) = (if x >= 0.0 { 1.0 } else { e }, 1.0 + e);
-    num / den
+fn logistic(x: f32, e: f32) -> f32 {
+    let num = if x >= 0.0 { 1.0 } else { e };
+    num / (1.0 + e)
 }
 
 impl StackedConcerto {
@@ -61,14 +60,22 @@ impl StackedConcerto {
             );
         }
         let gv = affine(&f, &self.w[0], &self.b[0], e, rows, (hf, 2 * h), false);
-        let mut gate = Vec::with_capacity(e * rows * h);
-        let mut g = Vec::with_capacity(e * rows * h);
-        for row in gv.chunks_exact(2 * h) {
+        // σ(p) in two loops: the `exp`s (scalar libm calls) first, then the divisions and the
+        // gate's product, which vectorise (one loop of both stalled on every `divss`).
+        let mut gate: Vec<f32> = gv
+            .chunks_exact(2 * h)
+            .flat_map(|row| row[..h].iter().map(|p| (-p.abs()).exp()))
+            .collect();
+        let mut g = vec![0.0f32; e * rows * h];
+        for ((s, g), row) in gate
+            .chunks_exact_mut(h)
+            .zip(g.chunks_exact_mut(h))
+            .zip(gv.chunks_exact(2 * h))
+        {
             let (p, v) = row.split_at(h);
-            for (p, v) in p.iter().zip(v) {
-                let s = sigmoid(*p);
-                gate.push(s);
-                g.push(s * v);
+            for (((s, g), p), v) in s.iter_mut().zip(g).zip(p).zip(v) {
+                *s = logistic(*p, *s);
+                *g = *s * v;
             }
         }
         let z = affine(&g, &self.w[1], &self.b[1], e, rows, (h, h), true);
