@@ -1,10 +1,11 @@
 //! Matrix products of the passes on the `gemm` crate, called directly.
 //!
-//! Why not through burn: at SAC's sizes (batch 128, layers of 32–128 units) an update is ~35
-//! small matmuls, and burn's per-op cost around each one (a fresh output buffer, dispatch, a
-//! separate pass for every bias add, ReLU, mask and sum) was half of an update
-//! (docs/performance.md). Here the caller owns the output buffer and fuses the elementwise work
-//! into one loop over it. The call is the one burn's flex backend makes for the same product
+//! Why not through burn: at SAC's sizes (batch 128, layers of 32–128 units) an update of the
+//! default preset is 30 small batched matmuls (47 `gemm` calls, one per network), and what burn
+//! did around each one (a fresh output buffer, copies, dispatch, a separate pass for every bias
+//! add, ReLU, mask and sum) was about a quarter of an update: elementwise kernels 10 %, copies
+//! 10 %, allocator and dispatch 7 % (docs/performance.md's profile). Here the caller owns the
+//! output buffer and fuses the elementwise work into one loop over it. The call is the one burn's flex backend makes for the same product
 //! (`gemm::gemm`, `read_dst = false`, α = 0, β = 1, no parallelism), so the products are
 //! bit-identical to the burn passes they replace.
 
@@ -34,7 +35,7 @@ impl<'a> Mat<'a> {
     pub(crate) fn row_range(self, start: usize, len: usize) -> Self {
         debug_assert!(start + len <= self.rows);
         Mat {
-            data: &self.data[(start * self.rs).min(self.data.len())..],
+            data: &self.data[start * self.rs..],
             rows: len,
             ..self
         }

@@ -115,6 +115,10 @@ pub(crate) fn input_grads(
     (start, len): (usize, usize),
     mask: Option<&[f32]>,
 ) -> Vec<f32> {
+    debug_assert!(
+        mask.is_none() || (start, len) == (0, i),
+        "a mask covers the whole input"
+    );
     let mut dx = Vec::with_capacity(n * rows * len);
     for k in 0..n {
         push_product(
@@ -124,7 +128,6 @@ pub(crate) fn input_grads(
         );
         let dx_k = &mut dx[k * rows * len..];
         if let Some(a) = mask {
-            // `len == i` here: the mask is the whole input.
             // A select, not a conditional store: it vectorises (the branchy form cost a fifth
             // of an update in mispredictions).
             for (d, a) in dx_k.iter_mut().zip(&a[k * rows * i..(k + 1) * rows * i]) {
