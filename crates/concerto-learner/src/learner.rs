@@ -41,10 +41,11 @@ pub struct LearnerConfig {
     /// forgiven, so a learner slower than its benches trains on recent data instead of owing an
     /// ever-growing backlog (the error buffer of Reverb's `SampleToInsertRatio`).
     pub max_lag_transitions: u64,
-    /// Cores one update of this experiment runs on: its minibatch's rows in this many shares at
-    /// once (rayon's pool, shared by every experiment of the process, so they never oversubscribe
-    /// the machine). One seed and one `threads` give one run; another `threads` rounds its sums
-    /// in another order.
+    /// Cores one update of this experiment runs on (rayon's pool, shared by every experiment of
+    /// the process, so they never oversubscribe the machine): from 2 on, its critic and actor
+    /// halves at once, the actor scored by the critics before the update's critic step
+    /// (`concerto_sac::Sac::set_threads`). One seed and one `threads` give one run; another
+    /// `threads` gives another.
     pub threads: usize,
 }
 

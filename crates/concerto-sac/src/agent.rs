@@ -54,17 +54,17 @@ pub struct Sac {
     acts: u64,
     pushes: u64,
     credit: f64,
-    /// Row shares of an update run at once ([`Sac::set_threads`]).
+    /// Threads an update runs on ([`Sac::set_threads`]).
     pub(crate) threads: usize,
 }
 
 const MAGIC: &[u8; 8] = b"CSAC\0\0\0\x03";
 
 /// `f()` on one of rayon's pool threads when an update runs on several (`threads > 1`), on the
-/// calling thread otherwise. On a pool thread the update's row shares are joins inside the pool,
-/// the other share taken by a thread still awake from the last one, instead of two hand-overs
-/// from the caller to the pool and back per pass, each a sleep and a wake-up. Nested calls run
-/// inline (already on the pool).
+/// calling thread otherwise. On a pool thread the update's join of its two halves stays inside
+/// the pool, the other half taken by a thread still awake from the last one, instead of a
+/// hand-over from the caller to the pool and back per update, each a sleep and a wake-up.
+/// Nested calls run inline (already on the pool).
 fn on_pool<R: Send>(threads: usize, f: impl FnOnce() -> R + Send) -> R {
     if threads > 1 {
         rayon::scope(|_| f())
@@ -118,9 +118,11 @@ impl Sac {
         })
     }
 
-    /// Run each update's passes as `n` shares of the minibatch's rows at once (on rayon's pool;
-    /// 1 = the whole minibatch on the calling thread). The result depends on `n` (sums are added
-    /// share by share) but not on timing: one `n`, one trajectory.
+    /// Run each update on `n` threads of rayon's pool (1 = on the calling thread). With `n ≥ 2`
+    /// the critic half (TD target, critic gradient and step) and the actor half (actor
+    /// gradient) run at once, the actor scored by the critics as they were before this update's
+    /// critic step; each half splits the minibatch's rows into ⌈n/2⌉ or ⌊n/2⌋ shares, added in
+    /// share order. The result depends on `n` but not on timing: one `n`, one trajectory.
     pub fn set_threads(&mut self, n: usize) {
         self.threads = n.max(1);
     }

@@ -3,7 +3,7 @@
 //! Online soft actor-critic for the ConcertoRL scheme (paper §3.1–3.6, §4.1): the PID owns the
 //! even 0.5 ms slots, the policy learnt here the odd ones. Pure computation on flat `f32`
 //! vectors: no I/O, no clock (except [`bench`]), no async, no globals, no threads but an update's
-//! row shares on rayon's pool ([`Sac::set_threads`]).
+//! two halves and row shares on rayon's pool ([`Sac::set_threads`]).
 //!
 //! * observations follow [`ObsLayout`] (§3.4, eqs. 95–97), actions are `act_dim` values in
 //!   `[-1, 1]` (the caller scales them to torque);
@@ -13,7 +13,8 @@
 //! * [`Sac`] trains on the host: an update stacks the flat parameters into arrays with a leading
 //!   network axis and runs forward and written-out backward passes on them (`pass/`: the matmuls
 //!   are direct `gemm` calls, the kernels burn's flex backend runs, with the bias add, ReLU and
-//!   masks fused into one loop over each product); burn's autodiff on the same networks is the
+//!   masks fused into one loop over each product; the head's and the gate's `exp`, `ln` and
+//!   `tanh` eight lanes at a time, `pass/vmath.rs`); burn's autodiff on the same networks is the
 //!   tests' reference, not a dependency of the training path. The host-side Adam / Lion
 //!   (`optim.rs`, same formulas as `burn::optim`, also a test reference) steps the flat vectors,
 //!   which stay the source of truth and the checkpoint format;
@@ -26,8 +27,10 @@
 //!
 //! **Determinism.** Every random draw (weight init, minibatch indices, policy noise) comes from
 //! a rand 0.9 `StdRng` derived from `(cfg.seed, stream, counter)` (`rng.rs`). Every `gemm` call
-//! runs on the calling thread (`Parallelism::None`), and an update's row shares add their sums
-//! in share order, so one seed and one thread count give bit-identical runs in a process
+//! runs on the calling thread (`Parallelism::None`), an update's row shares add their sums in
+//! share order, and a value either half of an update may compute is the same whoever computes
+//! it (`OnceLock` cells, `update.rs`), so one seed and one thread count give bit-identical runs
+//! of one build
 //! (`tests::same_seed_same_weights`), and a checkpoint (`Sac::state_bytes`) resumes bit-exactly.
 //!
 //! **Allocator.** An update allocates its activations afresh; with glibc's default trimming a

@@ -63,46 +63,101 @@ impl FlatOptimizer {
         self.t += 1;
         let [b1, b2] = self.betas;
         let (fb1, fb2) = (b1 as f32, b2 as f32);
-        match self.kind {
+        let rule = match self.kind {
             OptimizerKind::Adam => {
                 let t = self.t.min(i32::MAX as u64) as i32;
                 let bc1 = 1.0 - b1.powi(t);
                 let bc2 = 1.0 - b2.powi(t);
-                let step = (self.lr / bc1) as f32;
-                let inv_sqrt_bc2 = (1.0 / bc2.sqrt()) as f32;
-                let eps = self.eps as f32;
-                // Indexed over slices of one checked length: no bounds checks, so the loop
-                // vectorises (the flush is a compare-and-select).
-                let n = params
-                    .len()
-                    .min(grads.len())
-                    .min(self.m.len())
-                    .min(self.v.len());
-                let (p, g) = (&mut params[..n], &grads[..n]);
-                let (m, v) = (&mut self.m[..n], &mut self.v[..n]);
-                for i in 0..n {
-                    m[i] = flush(fb1 * m[i] + (1.0 - fb1) * g[i]);
-                    v[i] = flush(fb2 * v[i] + (1.0 - fb2) * g[i] * g[i]);
-                    p[i] -= step * m[i] / (v[i].sqrt() * inv_sqrt_bc2 + eps);
+                Rule::Adam {
+                    b1: fb1,
+                    b2: fb2,
+                    step: (self.lr / bc1) as f32,
+                    inv_sqrt_bc2: (1.0 / bc2.sqrt()) as f32,
+                    eps: self.eps as f32,
                 }
             }
-            OptimizerKind::Lion => {
-                let lr = self.lr as f32;
-                for ((p, &g), m) in params.iter_mut().zip(grads).zip(self.m.iter_mut()) {
-                    let c = fb1 * *m + (1.0 - fb1) * g;
-                    // sign(0) = 0 as in torch / burn (f32::signum(0.0) would be 1).
-                    let s = if c > 0.0 {
-                        1.0
-                    } else if c < 0.0 {
-                        -1.0
-                    } else {
-                        0.0
-                    };
-                    *p -= lr * s;
-                    // No flush here: Lion steps by the sign of a subnormal momentum too, and the
-                    // paper preset stays the reference algorithm.
-                    *m = fb2 * *m + (1.0 - fb2) * g;
-                }
+            OptimizerKind::Lion => Rule::Lion {
+                b1: fb1,
+                b2: fb2,
+                lr: self.lr as f32,
+            },
+        };
+        apply(rule, params, grads, &mut self.m, &mut self.v);
+    }
+}
+
+/// One step's scalars of either rule.
+#[derive(Clone, Copy)]
+enum Rule {
+    Adam {
+        b1: f32,
+        b2: f32,
+        step: f32,
+        inv_sqrt_bc2: f32,
+        eps: f32,
+    },
+    Lion {
+        b1: f32,
+        b2: f32,
+        lr: f32,
+    },
+}
+
+/// The elementwise update, in 8-wide AVX where the CPU has it (half the instructions of the
+/// SSE2 baseline build; the sqrt and division dominate, measured 6.6 % of an update). The same
+/// IEEE operations in the same order either way (no FMA contraction), so the same bits.
+fn apply(rule: Rule, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx") {
+        // SAFETY: the CPU has AVX, checked just above.
+        return unsafe { apply_avx(rule, p, g, m, v) };
+    }
+    apply_loop(rule, p, g, m, v)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+fn apply_avx(rule: Rule, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+    apply_loop(rule, p, g, m, v)
+}
+
+#[inline(always)]
+fn apply_loop(rule: Rule, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+    // Indexed over slices of one checked length: no bounds checks, so the loops vectorise
+    // (the flush and the sign are compare-and-selects).
+    let n = p.len().min(g.len()).min(m.len());
+    let (p, g, m) = (&mut p[..n], &g[..n], &mut m[..n]);
+    match rule {
+        Rule::Adam {
+            b1,
+            b2,
+            step,
+            inv_sqrt_bc2,
+            eps,
+        } => {
+            let n = n.min(v.len());
+            let v = &mut v[..n];
+            for i in 0..n {
+                m[i] = flush(b1 * m[i] + (1.0 - b1) * g[i]);
+                v[i] = flush(b2 * v[i] + (1.0 - b2) * g[i] * g[i]);
+                p[i] -= step * m[i] / (v[i].sqrt() * inv_sqrt_bc2 + eps);
+            }
+        }
+        Rule::Lion { b1, b2, lr } => {
+            for i in 0..n {
+                let c = b1 * m[i] + (1.0 - b1) * g[i];
+                // sign(0) = 0 as in torch / burn (f32::signum(0.0) would be 1).
+                let s = if c > 0.0 {
+                    1.0
+                } else if c < 0.0 {
+                    -1.0
+                } else {
+                    0.0
+                };
+                p[i] -= lr * s;
+                // No flush here: Lion steps by the sign of a subnormal momentum too, and the
+                // paper preset stays the reference algorithm.
+                m[i] = b2 * m[i] + (1.0 - b2) * g[i];
             }
         }
     }

@@ -197,49 +197,57 @@ fn group_of_other_shapes_is_refused_and_not_ready_agents_are_left_alone() {
     assert_eq!(empty.num_updates(), 0);
 }
 
-/// An update on two row shares (`set_threads(2)`) is reproducible — the same seed gives the same
-/// weights, bit for bit — and is the one-share update up to the order its sums are added in:
-/// after one update the losses agree to float rounding.
+/// On two threads (`set_threads(2)`) the critic half and the actor half of an update run at
+/// once. The critics step exactly as on one thread (the same whole-minibatch passes: the same
+/// bits); the actor is scored by the critics as they were before that step, so with a frozen
+/// critic (learning rate 0) the whole update is the one-thread update, bit for bit, and with a
+/// moving one only the actor differs. Two and three threads are each reproducible.
 #[test]
-fn an_update_on_two_shares_is_reproducible_and_the_solo_update_up_to_rounding() {
+fn two_threads_step_the_critics_as_one_and_score_the_actor_before_the_critic_step() {
     for kind in [ActorKind::Mlp, ActorKind::Concerto] {
-        let two = || {
+        let on = |threads: usize, lr_critic: f64| {
             let mut s = agent(kind, 5, 3e-4);
-            s.set_threads(2);
+            s.cfg.lr_critic = lr_critic;
+            s.critic_opt.lr = lr_critic;
+            s.set_threads(threads);
             s
         };
-        let (mut a, mut b, mut one) = (two(), two(), agent(kind, 5, 3e-4));
-        let first = a.update().unwrap();
-        let want = one.update().unwrap();
-        for (got, want) in [
-            (first.critic_loss, want.critic_loss),
-            (first.actor_loss, want.actor_loss),
-            (first.entropy, want.entropy),
-        ] {
+        let lr = SacConfig::default().lr_critic;
+        let (mut two, mut one) = (on(2, lr), on(1, lr));
+        let (got, want) = (two.update().unwrap(), one.update().unwrap());
+        assert_eq!(
+            got.critic_loss.to_bits(),
+            want.critic_loss.to_bits(),
+            "{kind:?}"
+        );
+        assert_eq!(two.critic_w, one.critic_w, "{kind:?}: the critic step");
+        assert_ne!(
+            two.actor_w, one.actor_w,
+            "{kind:?}: the actor saw other critics"
+        );
+
+        let (mut two, mut one) = (on(2, 0.0), on(1, 0.0));
+        for _ in 0..5 {
+            two.update().unwrap();
+            one.update().unwrap();
+        }
+        assert_eq!(
+            two.state_bytes(),
+            one.state_bytes(),
+            "{kind:?}: frozen critics"
+        );
+
+        for threads in [2, 3] {
+            let (mut a, mut b) = (on(threads, lr), on(threads, lr));
+            for _ in 0..10 {
+                a.update().unwrap();
+                b.update().unwrap();
+            }
+            assert_eq!(a.state_bytes(), b.state_bytes(), "{kind:?} on {threads}");
             assert!(
-                (got - want).abs() <= 1e-5 * want.abs().max(1.0),
-                "{kind:?}: {got} vs {want}"
+                !a.same_shape(&one),
+                "agents on another thread count never step together"
             );
         }
-        // One optimiser step moves a weight by at most its learning rate per unit of the
-        // normalised gradient, so rounding can move it at most twice that.
-        for (what, x, y, lr) in [
-            ("actor", &a.actor_w, &one.actor_w, a.cfg.lr_actor),
-            ("critic", &a.critic_w, &one.critic_w, a.cfg.lr_critic),
-        ] {
-            let worst = x
-                .iter()
-                .zip(y)
-                .fold(0.0f32, |m, (p, q)| m.max((p - q).abs()));
-            assert!(worst <= 2.0 * lr as f32 + 1e-6, "{kind:?} {what}: {worst}");
-        }
-        b.update().unwrap();
-        for _ in 0..10 {
-            a.update().unwrap();
-            b.update().unwrap();
-        }
-        assert_eq!(a.state_bytes(), b.state_bytes(), "{kind:?}");
-        // Agents on another share count never step together.
-        assert!(!a.same_shape(&one));
     }
 }

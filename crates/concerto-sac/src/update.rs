@@ -5,13 +5,15 @@
 //! [`Sac::update`] is a group of one.
 
 use std::borrow::Cow;
+use std::sync::OnceLock;
 
 use rand::Rng;
 use rand_distr::StandardNormal;
 
 use crate::agent::{Sac, UpdateStats};
+use crate::optim::FlatOptimizer;
 use crate::pass::ActorNet;
-use crate::pass::mlp::StackedMlp;
+use crate::pass::mlp::{MlpTape, StackedMlp};
 use crate::pass::squash::{LogStdRange, Squashed, squash, squash_backward};
 use crate::pass::stack::{CriticShape, stack_actor, unstack_actor};
 use crate::rng::{STREAM_UPDATE, stream_rng};
@@ -47,6 +49,16 @@ pub(crate) fn twin_input(obs: &[f32], act: &[f32], rows: usize, od: usize, ad: u
                 x.extend_from_slice(&act[i * ad..(i + 1) * ad]);
             }
         }
+    }
+    x
+}
+
+/// One twin's input `[s, a]` of every experiment: `[E, B, obs + act]`.
+fn critic_input(obs: &[f32], act: &[f32], od: usize, ad: usize) -> Vec<f32> {
+    let mut x = Vec::with_capacity(obs.len() + act.len());
+    for (o, a) in obs.chunks_exact(od).zip(act.chunks_exact(ad)) {
+        x.extend_from_slice(o);
+        x.extend_from_slice(a);
     }
     x
 }
@@ -109,21 +121,34 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
     let target_w: Vec<&[f32]> = group.iter().map(|s| s.target_w.as_slice()).collect();
     let actor = stack_actor(&spec, &actor_w);
     let critic = critic_shape.stack(&critic_w);
-    let target = critic_shape.stack(&target_w);
+    // The target critics one twin at a time (a share's TD target takes them one by one).
+    let targets = critic_shape.stack(&target_w).twins();
 
-    // The minibatch's rows in `threads` contiguous shares, each pass run on every share at once
-    // and the shares' sums added in share order (deterministic for a given count; one share is
-    // the whole minibatch, computed exactly as before there were shares).
-    let shares = row_shares(b, threads);
-    let rew: Vec<&[f32]> = group.iter().map(|s| s.batch.rew.as_slice()).collect();
+    // What the critic half reads of each agent (its rewards) and the one thing it changes (its
+    // critic weights and their optimiser).
+    let (mut critics, rew): (Vec<CriticState>, Vec<&[f32]>) = group
+        .iter_mut()
+        .map(|s| {
+            let s = &mut **s;
+            (
+                CriticState {
+                    w: &mut s.critic_w,
+                    opt: &mut s.critic_opt,
+                },
+                s.batch.rew.as_slice(),
+            )
+        })
+        .unzip();
+    let alphas: Vec<f32> = draws.iter().map(|d| d.alpha).collect();
 
-    // Steps 1 and 2 run on every share at once in one pass (a row's target is needed by that
-    // row's critic loss only), step 3 in a second: two joins of the shares per update.
-    let critic_shares = over_shares(&shares, |r0, r1| {
+    // Steps 1 and 2 in one pass over row shares (a row's target is needed by that row's critic
+    // loss only), the shares' sums added in share order (one share is the whole minibatch).
+    // Two pieces of a share's TD target, the next-state actor pass and the second target
+    // critic, sit in cells that whoever gets there first fills: the actor half fills them
+    // before its own work when it runs beside this one, which balances the two (a cell's value
+    // is the same whoever computes it).
+    let next_of = |r0: usize, r1: usize| {
         let n = r1 - r0;
-
-        // 1. Soft TD target, no gradient:
-        //    y = r + γ (1 − d) [ min_j Q̄_j(s', a') − α log π(a'|s') ],  a' ~ π(·|s').
         let next_obs = rows_of(&next_obs, e, b, od, r0, r1);
         let (out_next, _) = actor.forward(&next_obs, n);
         let next: Vec<Squashed> = out_next
@@ -132,54 +157,106 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
             .map(|(o, d)| squash(o, &d.eps_next[r0 * ad..r1 * ad], ad, range))
             .collect();
         let next_a: Vec<f32> = next.iter().flat_map(|s| s.action.iter().copied()).collect();
-        let x_next = twin_input(&next_obs, &next_a, n, od, ad);
-        let (q_next, _) = target.forward(x_next, n);
-        let y: Vec<Vec<f32>> = (0..e)
-            .map(|k| {
-                let d = &draws[k];
-                (0..n)
-                    .map(|r| {
-                        let min_q = q_next[2 * k * n + r].min(q_next[(2 * k + 1) * n + r]);
-                        let next_v = min_q - d.alpha * next[k].logp[r];
-                        rew[k][r0 + r] + d.not_done_gamma[r0 + r] * next_v
-                    })
-                    .collect()
-            })
-            .collect();
+        let x = critic_input(&next_obs, &next_a, od, ad);
+        NextPass { next, x }
+    };
+    let target_q =
+        |twin: usize, next: &NextPass, n: usize| targets[twin].forward(next.x.clone(), n).0;
+    let critic_share_of = |(r0, r1): (usize, usize)| TargetCells {
+        rows: (r0, r1),
+        next: OnceLock::new(),
+        second_q: OnceLock::new(),
+    };
+    let fill = |c: &TargetCells| {
+        let (r0, r1) = c.rows;
+        let next = c.next.get_or_init(|| next_of(r0, r1));
+        c.second_q.get_or_init(|| target_q(1, next, r1 - r0));
+    };
+    let critic_half = |cells: &[TargetCells]| {
+        let sums = over_cells(cells, |c| {
+            let (r0, r1) = c.rows;
+            let n = r1 - r0;
+            let x = twin_input(
+                &rows_of(&obs, e, b, od, r0, r1),
+                &rows_of(&act, e, b, ad, r0, r1),
+                n,
+                od,
+                ad,
+            );
+            let (q, tape) = critic.forward(x, n);
 
-        // 2. Critic loss J_Q(θ) = Σ_j E[(Q_θj(s, a) − y)²]; one optimiser step on θ per agent
-        //    (below, on the shares' summed gradient).
-        let x = twin_input(
-            &rows_of(&obs, e, b, od, r0, r1),
-            &rows_of(&act, e, b, ad, r0, r1),
-            n,
-            od,
-            ad,
-        );
-        critic_gradients(&critic, &critic_shape, x, &y, &Dims { b: n, ..dims })
-    })?;
-    let (critic_loss, grads) = add_shares(critic_shares);
-    let mut out: Vec<Result<UpdateStats, SacError>> = Vec::with_capacity(e);
-    for (k, s) in group.iter_mut().enumerate() {
-        let ok = diverged("critic", critic_loss[k], &grads[k]);
-        if ok.is_ok() {
-            s.critic_opt.step(&mut s.critic_w, &grads[k]);
+            // 1. Soft TD target, no gradient:
+            //    y = r + γ (1 − d) [ min_j Q̄_j(s', a') − α log π(a'|s') ],  a' ~ π(·|s').
+            let next = c.next.get_or_init(|| next_of(r0, r1));
+            let q1 = target_q(0, next, n);
+            let q2 = c.second_q.get_or_init(|| target_q(1, next, n));
+            let y: Vec<Vec<f32>> = (0..e)
+                .map(|k| {
+                    let d = &draws[k];
+                    (0..n)
+                        .map(|r| {
+                            let min_q = q1[k * n + r].min(q2[k * n + r]);
+                            let next_v = min_q - d.alpha * next.next[k].logp[r];
+                            rew[k][r0 + r] + d.not_done_gamma[r0 + r] * next_v
+                        })
+                        .collect()
+                })
+                .collect();
+
+            // 2. Critic loss J_Q(θ) = Σ_j E[(Q_θj(s, a) − y)²]; one optimiser step on θ per
+            //    agent (below, on the shares' summed gradient).
+            critic_loss_gradients(&critic, &critic_shape, q, &tape, &y, &Dims { b: n, ..dims })
+        })?;
+        Ok::<_, SacError>(add_shares(sums))
+    };
+
+    // 3. Actor loss J_π(φ) = E[α log π_φ(ã|s) − min_j Q_θj(s, ã)], ã = tanh(μ + σ ε), through
+    //    the critics `scorer` held constant; one optimiser step on φ per agent (below).
+    let actor_half = |shares: &[(usize, usize)], scorer: &StackedMlp| {
+        let sums = over_shares(shares, |r0, r1| {
+            let eps_pi: Vec<&[f32]> = draws.iter().map(|d| &d.eps_pi[r0 * ad..r1 * ad]).collect();
+            let dims = Dims { b: r1 - r0, ..dims };
+            let obs = rows_of(&obs, e, b, od, r0, r1);
+            actor_gradients(&spec, &actor, scorer, &obs, &eps_pi, &alphas, &dims)
+        })?;
+        Ok::<_, SacError>(ActorSums::of(sums))
+    };
+
+    let (critic_loss, mut out, ap) = match threads {
+        // One thread: the actor is scored by the critics this update just stepped (the order
+        // of CleanRL and Spinning Up), the whole minibatch in one share.
+        1 => {
+            let (loss, grads) = critic_half(&[critic_share_of((0, b))])?;
+            let out = step_critics(&mut critics, &loss, &grads);
+            let critic_w: Vec<&[f32]> = critics.iter().map(|c| c.w.as_slice()).collect();
+            let ap = actor_half(&[(0, b)], &critic_shape.stack(&critic_w))?;
+            (loss, out, ap)
         }
-        out.push(ok.map(|_| UpdateStats::default()));
-    }
-
-    // 3. Actor loss J_π(φ) = E[α log π_φ(ã|s) − min_j Q_θj(s, ã)], ã = tanh(μ + σ ε), through the
-    //    just-updated critics held constant; one optimiser step on φ per agent.
-    let critic_w: Vec<&[f32]> = group.iter().map(|s| s.critic_w.as_slice()).collect();
-    let critic = critic_shape.stack(&critic_w);
-    let alphas: Vec<f32> = draws.iter().map(|d| d.alpha).collect();
-    let actor_shares = over_shares(&shares, |r0, r1| {
-        let eps_pi: Vec<&[f32]> = draws.iter().map(|d| &d.eps_pi[r0 * ad..r1 * ad]).collect();
-        let dims = Dims { b: r1 - r0, ..dims };
-        let obs = rows_of(&obs, e, b, od, r0, r1);
-        actor_gradients(&spec, &actor, &critic, &obs, &eps_pi, &alphas, &dims)
-    })?;
-    let ap = ActorSums::of(actor_shares);
+        // Several: the critic half (with its optimiser step) and the actor half run at once,
+        // the actor scored by the critics as they were before this update's step, so neither
+        // waits for the other. Each half has ⌈N/2⌉ or ⌊N/2⌋ threads of row shares: at N = 2
+        // both are whole-minibatch passes, with no weight packed twice and one join per update
+        // (docs/performance.md).
+        n => {
+            let cells: Vec<TargetCells> = row_shares(b, n.div_ceil(2))
+                .into_iter()
+                .map(critic_share_of)
+                .collect();
+            let (critic_sums, actor_sums) = rayon::join(
+                || {
+                    let (loss, grads) = critic_half(&cells)?;
+                    let out = step_critics(&mut critics, &loss, &grads);
+                    Ok::<_, SacError>((loss, out))
+                },
+                || {
+                    cells.iter().for_each(fill);
+                    actor_half(&row_shares(b, n / 2), &critic)
+                },
+            );
+            let (loss, out) = critic_sums?;
+            (loss, out, actor_sums?)
+        }
+    };
 
     for (k, s) in group.iter_mut().enumerate() {
         if out[k].is_err() {
@@ -215,6 +292,57 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
         })();
     }
     Ok(out)
+}
+
+/// A share's next-state actor pass: `a' ~ π(·|s')` with `log π(a'|s')`, and the critics' input
+/// `[s', a']` of one twin, `[E, rows, obs + act]`.
+struct NextPass {
+    next: Vec<Squashed>,
+    x: Vec<f32>,
+}
+
+/// A critic share's rows and the pieces of its TD target that either half may compute.
+struct TargetCells {
+    rows: (usize, usize),
+    next: OnceLock<NextPass>,
+    /// `Q̄₂(s', a')`, `[E, rows]`.
+    second_q: OnceLock<Vec<f32>>,
+}
+
+/// `f(cell)` for every critic share, on the rayon pool when there are several, in share order.
+fn over_cells<T: Send>(
+    cells: &[TargetCells],
+    f: impl Fn(&TargetCells) -> Result<T, SacError> + Sync,
+) -> Result<Vec<T>, SacError> {
+    use rayon::prelude::*;
+    if let [c] = cells {
+        return Ok(vec![f(c)?]);
+    }
+    cells.par_iter().map(&f).collect()
+}
+
+/// One agent's critic weights and their optimiser.
+struct CriticState<'a> {
+    w: &'a mut Vec<f32>,
+    opt: &'a mut FlatOptimizer,
+}
+
+/// One optimiser step of each agent's critics on the summed gradient, unless its loss or
+/// gradient is not finite (then `Err(Diverged)` and nothing stepped).
+fn step_critics(
+    critics: &mut [CriticState],
+    loss: &[f32],
+    grads: &[Vec<f32>],
+) -> Vec<Result<UpdateStats, SacError>> {
+    let mut out = Vec::with_capacity(critics.len());
+    for (k, c) in critics.iter_mut().enumerate() {
+        let ok = diverged("critic", loss[k], &grads[k]);
+        if ok.is_ok() {
+            c.opt.step(c.w, &grads[k]);
+        }
+        out.push(ok.map(|_| UpdateStats::default()));
+    }
+    out
 }
 
 /// Rows `0..b` in `threads` contiguous shares (at most `b`, at least one).
@@ -333,6 +461,7 @@ impl Dims {
 /// Per agent: the critic loss `J_Q = Σ_j E[(Q_j(s, a) − y)²]` of the stacked twin critics on
 /// `x = [s, a]` (`[2E, B, in]`, [`twin_input`]) against the targets `y`, and its gradient in
 /// the flat critic order (`∂J_Q/∂Q_j = 2(Q_j − y)/B`, then the written-out backward pass).
+#[cfg(test)]
 pub(crate) fn critic_gradients(
     critic: &StackedMlp,
     shape: &CriticShape,
@@ -340,10 +469,22 @@ pub(crate) fn critic_gradients(
     y: &[Vec<f32>],
     dims: &Dims,
 ) -> Result<(Vec<f32>, Vec<Vec<f32>>), SacError> {
+    let (q, tape) = critic.forward(x, dims.b);
+    critic_loss_gradients(critic, shape, q, &tape, y, dims)
+}
+
+/// [`critic_gradients`] from the critics' forward pass `(q, tape)`.
+fn critic_loss_gradients(
+    critic: &StackedMlp,
+    shape: &CriticShape,
+    q: Vec<f32>,
+    tape: &MlpTape,
+    y: &[Vec<f32>],
+    dims: &Dims,
+) -> Result<(Vec<f32>, Vec<Vec<f32>>), SacError> {
     let (e, b) = (y.len(), dims.b);
     // The mean is over the whole minibatch even when these are only some of its rows.
     let scale = dims.minibatch as f32;
-    let (q, tape) = critic.forward(x, b);
     let mut loss = vec![0.0f32; e];
     let mut dq = vec![0.0f32; 2 * e * b];
     for (k, y) in y.iter().enumerate() {
@@ -357,7 +498,7 @@ pub(crate) fn critic_gradients(
         }
         loss[k] /= scale;
     }
-    let (grads, _) = critic.backward(&tape, dq, true, None);
+    let (grads, _) = critic.backward(tape, dq, true, None);
     let grads = grads.ok_or_else(|| SacError::Internal("no critic gradients".into()))?;
     Ok((loss, shape.unstack(grads, e)?))
 }

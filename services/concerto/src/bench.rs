@@ -33,7 +33,7 @@ pub struct SacBench {
     /// observation layout are the ones timed.
     #[arg(long)]
     pub config: Option<std::path::PathBuf>,
-    /// Cores one update runs on (`[learner] threads`): the minibatch's rows in this many shares.
+    /// Cores one update runs on (`[learner] threads`): from 2 on, its critic and actor halves at once.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=64))]
     pub threads: u32,
     /// Experiments of this shape updated together as one group (a leading experiment axis).

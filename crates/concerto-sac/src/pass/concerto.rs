@@ -10,6 +10,7 @@
 
 use super::matmul::{Mat, push_product};
 use super::mlp::{LayerGrads, affine, input_grads, layer_grads};
+use super::vmath::exp_all;
 
 /// Weights of `E` Concerto actors: the three trained layers `[E, in, out]` / `[E, out]`
 /// (gate/value, mix, head) and the shared feature matrix `[obs, feat]`.
@@ -60,12 +61,13 @@ impl StackedConcerto {
             );
         }
         let gv = affine(&f, &self.w[0], &self.b[0], e, rows, (hf, 2 * h), false);
-        // σ(p) in two loops: the `exp`s (scalar libm calls) first, then the divisions and the
-        // gate's product, which vectorise (one loop of both stalled on every `divss`).
+        // σ(p) in two loops: the `exp`s over all of them first (`vmath`), then the divisions
+        // and the gate's product, which vectorise.
         let mut gate: Vec<f32> = gv
             .chunks_exact(2 * h)
-            .flat_map(|row| row[..h].iter().map(|p| (-p.abs()).exp()))
+            .flat_map(|row| row[..h].iter().map(|p| -p.abs()))
             .collect();
+        exp_all(&mut gate);
         let mut g = vec![0.0f32; e * rows * h];
         for ((s, g), row) in gate
             .chunks_exact_mut(h)

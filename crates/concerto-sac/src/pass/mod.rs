@@ -13,6 +13,7 @@ pub(crate) mod matmul;
 pub(crate) mod mlp;
 pub(crate) mod squash;
 pub(crate) mod stack;
+pub(crate) mod vmath;
 
 use crate::SacError;
 use concerto::{ConcertoTape, StackedConcerto};

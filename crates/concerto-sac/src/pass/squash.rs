@@ -14,6 +14,8 @@
 //! * `∂L/∂μ = ∂L/∂u`, `∂L/∂log σ = ∂L/∂u · σ ε − ∂L/∂log π`,
 //! * `∂L/∂raw = ∂L/∂log σ · ½(max − min)(1 − tanh²(raw))`.
 
+use super::vmath::{exp_all, ln_all, tanh_all};
+
 /// `½·ln(2π)`.
 pub(crate) const HALF_LN_2PI: f32 = 0.918_938_5;
 /// ε inside `log(1 − tanh²u + ε)` of the squashing correction.
@@ -45,32 +47,45 @@ pub(crate) struct Squashed {
 }
 
 /// Samples `a = tanh(μ + σ ε)` for every row of `out` (`rows × 2·act`) with the caller's `ε`
-/// (`rows × act`), and `log π(a|s)` per row.
+/// (`rows × act`), and `log π(a|s)` per row. Each transcendental runs over all the rows at once
+/// ([`vmath`](super::vmath)).
 pub(crate) fn squash(out: &[f32], eps: &[f32], act: usize, range: LogStdRange) -> Squashed {
-    let rows = eps.len() / act;
     let half = 0.5 * (range.max - range.min);
-    let mut s = Squashed {
-        action: Vec::with_capacity(rows * act),
-        logp: Vec::with_capacity(rows),
-        tanh_raw: Vec::with_capacity(rows * act),
-        sigma: Vec::with_capacity(rows * act),
-    };
-    for (row, e) in out.chunks_exact(2 * act).zip(eps.chunks_exact(act)) {
-        let (mean, raw) = row.split_at(act);
-        let mut logp = e.iter().map(|e| -0.5 * e * e).sum::<f32>() - HALF_LN_2PI * act as f32;
-        for k in 0..act {
-            let t = raw[k].tanh();
-            let log_std = range.min + half * (t + 1.0);
-            let sigma = log_std.exp();
-            let a = (mean[k] + sigma * e[k]).tanh();
-            logp -= log_std + (1.0 - a * a + TANH_EPS).ln();
-            s.action.push(a);
-            s.tanh_raw.push(t);
-            s.sigma.push(sigma);
-        }
-        s.logp.push(logp);
+    let rows_of = || out.chunks_exact(2 * act);
+    let mut tanh_raw: Vec<f32> = rows_of().flat_map(|row| &row[act..]).copied().collect();
+    tanh_all(&mut tanh_raw);
+    let log_std: Vec<f32> = tanh_raw
+        .iter()
+        .map(|t| range.min + half * (t + 1.0))
+        .collect();
+    let mut sigma = log_std.clone();
+    exp_all(&mut sigma);
+    let mut action: Vec<f32> = rows_of()
+        .flat_map(|row| &row[..act])
+        .zip(&sigma)
+        .zip(eps)
+        .map(|((mean, sigma), e)| mean + sigma * e)
+        .collect();
+    tanh_all(&mut action);
+    let mut log_corr: Vec<f32> = action.iter().map(|a| 1.0 - a * a + TANH_EPS).collect();
+    ln_all(&mut log_corr);
+    let logp = eps
+        .chunks_exact(act)
+        .zip(log_std.chunks_exact(act).zip(log_corr.chunks_exact(act)))
+        .map(|(e, (log_std, log_corr))| {
+            let mut logp = e.iter().map(|e| -0.5 * e * e).sum::<f32>() - HALF_LN_2PI * act as f32;
+            for (s, c) in log_std.iter().zip(log_corr) {
+                logp -= s + c;
+            }
+            logp
+        })
+        .collect();
+    Squashed {
+        action,
+        logp,
+        tanh_raw,
+        sigma,
     }
-    s
 }
 
 /// `∂L/∂out` (`rows × 2·act`) from `∂L/∂a` (`rows × act`) and `∂L/∂log π` (the same for every row).
