@@ -63,10 +63,10 @@ impl StackedConcerto {
         let gv = affine(&f, &self.w[0], &self.b[0], e, rows, (hf, 2 * h), false);
         // σ(p) in two loops: the `exp`s over all of them first (`vmath`), then the divisions
         // and the gate's product, which vectorise.
-        let mut gate: Vec<f32> = gv
-            .chunks_exact(2 * h)
-            .flat_map(|row| row[..h].iter().map(|p| -p.abs()))
-            .collect();
+        let mut gate = Vec::with_capacity(e * rows * h);
+        for row in gv.chunks_exact(2 * h) {
+            gate.extend(row[..h].iter().map(|p| -p.abs()));
+        }
         exp_all(&mut gate);
         let mut g = vec![0.0f32; e * rows * h];
         for ((s, g), row) in gate

@@ -147,13 +147,14 @@ impl StackedMlp {
     /// twin critics (network `2e + j` is experiment `e`'s critic `j`) one twin at a time.
     pub(crate) fn twins(&self) -> [StackedMlp; 2] {
         [0, 1].map(|j| {
-            let pick = |v: &[f32], size: usize| -> Vec<f32> {
-                v.chunks_exact(size)
-                    .skip(j)
-                    .step_by(2)
-                    .flatten()
-                    .copied()
-                    .collect()
+            // One copy per network (`flatten().copied()` went element by element: 5 % of an
+            // update).
+            let pick = |v: &[f32], size: usize| {
+                let mut out = Vec::with_capacity(v.len() / 2);
+                for net in v.chunks_exact(size).skip(j).step_by(2) {
+                    out.extend_from_slice(net);
+                }
+                out
             };
             let layers = 0..self.w.len();
             StackedMlp {

@@ -51,8 +51,12 @@ pub(crate) struct Squashed {
 /// ([`vmath`](super::vmath)).
 pub(crate) fn squash(out: &[f32], eps: &[f32], act: usize, range: LogStdRange) -> Squashed {
     let half = 0.5 * (range.max - range.min);
-    let rows_of = || out.chunks_exact(2 * act);
-    let mut tanh_raw: Vec<f32> = rows_of().flat_map(|row| &row[act..]).copied().collect();
+    let n = eps.len();
+    let (mut mean, mut tanh_raw) = (Vec::with_capacity(n), Vec::with_capacity(n));
+    for row in out.chunks_exact(2 * act) {
+        mean.extend_from_slice(&row[..act]);
+        tanh_raw.extend_from_slice(&row[act..]);
+    }
     tanh_all(&mut tanh_raw);
     let log_std: Vec<f32> = tanh_raw
         .iter()
@@ -60,8 +64,8 @@ pub(crate) fn squash(out: &[f32], eps: &[f32], act: usize, range: LogStdRange) -
         .collect();
     let mut sigma = log_std.clone();
     exp_all(&mut sigma);
-    let mut action: Vec<f32> = rows_of()
-        .flat_map(|row| &row[..act])
+    let mut action: Vec<f32> = mean
+        .iter()
         .zip(&sigma)
         .zip(eps)
         .map(|((mean, sigma), e)| mean + sigma * e)
