@@ -19,13 +19,16 @@ CATEGORIES = [
     ("gemm microkernels", r"gemm_f32::microkernel"),
     ("gemm packing and driver", r"gemm_common::simd|gemm_f32::gemm|gemm_common::gemm"),
     ("libm of the host head (tanh, exp, log)", r"expm1f|tanhf|logf|expf"),
+    # The 8-lane kernels of pass/vmath.rs: wide's exp / ln / tanh, inlined into closures that
+    # perf names by the trait method they are called through.
+    ("8-lane exp / ln / tanh (wide)", r"wide::|core::ops::function::Fn::call"),
     ("memmove / memset", r"memmove|memset"),
     ("kernel page clearing (page faults)", r"clear_page"),
     (
         "burn elementwise kernels",
         r"zip_apply|mask_fill|unary_op|lower_equal|binary_op|macerator|broadcast_binary|reduce_dim|run_vectorized",
     ),
-    ("optimiser (flat Adam / Lion)", r"FlatOptimizer"),
+    ("optimiser (flat Adam / Lion)", r"FlatOptimizer|optim::apply"),
     (
         "host code of the update (head, losses, stacking, replay, rng)",
         r"concerto_sac|rand|chacha|Vec<T>|concerto_policy",
