@@ -53,16 +53,6 @@ pub(crate) fn twin_input(obs: &[f32], act: &[f32], rows: usize, od: usize, ad: u
     x
 }
 
-/// One twin's input `[s, a]` of every experiment: `[E, B, obs + act]`.
-fn critic_input(obs: &[f32], act: &[f32], od: usize, ad: usize) -> Vec<f32> {
-    let mut x = Vec::with_capacity(obs.len() + act.len());
-    for (o, a) in obs.chunks_exact(od).zip(act.chunks_exact(ad)) {
-        x.extend_from_slice(o);
-        x.extend_from_slice(a);
-    }
-    x
-}
-
 /// What one agent draws for its update: minibatch (into its `batch`) and the two ε ~ N(0, I) of the
 /// reparameterisation trick, from this update's own seeded stream.
 struct Draw {
@@ -125,8 +115,7 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
     let target_w: Vec<&[f32]> = group.iter().map(|s| s.target_w.as_slice()).collect();
     let actor = stack_actor(&spec, &actor_w);
     let critic = critic_shape.stack(&critic_w);
-    // The target critics one twin at a time (a share's TD target takes them one by one).
-    let targets = critic_shape.stack(&target_w).twins();
+    let target = critic_shape.stack(&target_w);
 
     // What the critic half reads of each agent (its rewards) and the one thing it changes (its
     // critic weights and their optimiser).
@@ -147,10 +136,10 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
 
     // Steps 1 and 2 in one pass over row shares (a row's target is needed by that row's critic
     // loss only), the shares' sums added in share order (one share is the whole minibatch).
-    // Two pieces of a share's TD target, the next-state actor pass and the second target
-    // critic, sit in cells that whoever gets there first fills: the actor half fills them
-    // before its own work when it runs beside this one, which balances the two (a cell's value
-    // is the same whoever computes it).
+    // A share's next-state actor pass sits in a cell that whoever gets there first fills: the
+    // actor half fills it before its own work when it runs beside this one, which evens out
+    // the two (by the multiply-adds of their matmuls, 6.2 M against 5.6 M instead of 7.0 M
+    // against 4.9 M: docs/performance.md). A cell's value is the same whoever computes it.
     let next_of = |r0: usize, r1: usize| {
         let n = r1 - r0;
         let next_obs = rows_of(&next_obs, e, b, od, r0, r1);
@@ -165,20 +154,15 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
             .map(|s| s.action.as_slice())
             .collect::<Vec<_>>()
             .concat();
-        let x = critic_input(&next_obs, &next_a, od, ad);
+        let x = twin_input(&next_obs, &next_a, n, od, ad);
         NextPass { next, x }
     };
-    let target_q =
-        |twin: usize, next: &NextPass, n: usize| targets[twin].forward(next.x.clone(), n).0;
     let critic_share_of = |(r0, r1): (usize, usize)| TargetCells {
         rows: (r0, r1),
         next: OnceLock::new(),
-        second_q: OnceLock::new(),
     };
     let fill = |c: &TargetCells| {
-        let (r0, r1) = c.rows;
-        let next = c.next.get_or_init(|| next_of(r0, r1));
-        c.second_q.get_or_init(|| target_q(1, next, r1 - r0));
+        c.next.get_or_init(|| next_of(c.rows.0, c.rows.1));
     };
     let critic_half = |cells: &[TargetCells]| {
         let sums = over_cells(cells, |c| {
@@ -196,14 +180,13 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
             // 1. Soft TD target, no gradient:
             //    y = r + γ (1 − d) [ min_j Q̄_j(s', a') − α log π(a'|s') ],  a' ~ π(·|s').
             let next = c.next.get_or_init(|| next_of(r0, r1));
-            let q1 = target_q(0, next, n);
-            let q2 = c.second_q.get_or_init(|| target_q(1, next, n));
+            let (q_next, _) = target.forward(next.x.clone(), n);
             let y: Vec<Vec<f32>> = (0..e)
                 .map(|k| {
                     let d = &draws[k];
                     (0..n)
                         .map(|r| {
-                            let min_q = q1[k * n + r].min(q2[k * n + r]);
+                            let min_q = q_next[2 * k * n + r].min(q_next[(2 * k + 1) * n + r]);
                             let next_v = min_q - d.alpha * next.next[k].logp[r];
                             rew[k][r0 + r] + d.not_done_gamma[r0 + r] * next_v
                         })
@@ -302,19 +285,17 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
     Ok(out)
 }
 
-/// A share's next-state actor pass: `a' ~ π(·|s')` with `log π(a'|s')`, and the critics' input
-/// `[s', a']` of one twin, `[E, rows, obs + act]`.
+/// A share's next-state actor pass: `a' ~ π(·|s')` with `log π(a'|s')`, and the target critics'
+/// input `[s', a']`, `[2E, rows, obs + act]` ([`twin_input`]).
 struct NextPass {
     next: Vec<Squashed>,
     x: Vec<f32>,
 }
 
-/// A critic share's rows and the pieces of its TD target that either half may compute.
+/// A critic share's rows and the piece of its TD target that either half may compute.
 struct TargetCells {
     rows: (usize, usize),
     next: OnceLock<NextPass>,
-    /// `Q̄₂(s', a')`, `[E, rows]`.
-    second_q: OnceLock<Vec<f32>>,
 }
 
 /// `f(cell)` for every critic share, on the rayon pool when there are several, in share order.

@@ -143,32 +143,6 @@ impl StackedMlp {
         (self.dims[l], self.dims[l + 1])
     }
 
-    /// The networks `j, j + 2, j + 4, …` of this stack as a stack of `N/2`, for `j` = 0 and 1:
-    /// twin critics (network `2e + j` is experiment `e`'s critic `j`) one twin at a time.
-    pub(crate) fn twins(&self) -> [StackedMlp; 2] {
-        [0, 1].map(|j| {
-            // One copy per network (`flatten().copied()` went element by element: 5 % of an
-            // update).
-            let pick = |v: &[f32], size: usize| {
-                let mut out = Vec::with_capacity(v.len() / 2);
-                for net in v.chunks_exact(size).skip(j).step_by(2) {
-                    out.extend_from_slice(net);
-                }
-                out
-            };
-            let layers = 0..self.w.len();
-            StackedMlp {
-                n: self.n / 2,
-                dims: self.dims.clone(),
-                w: layers
-                    .clone()
-                    .map(|l| pick(&self.w[l], self.dims[l] * self.dims[l + 1]))
-                    .collect(),
-                b: layers.map(|l| pick(&self.b[l], self.dims[l + 1])).collect(),
-            }
-        })
-    }
-
     /// Output `[N, rows, out_L]` of `x [N, rows, in]` (ReLU after every layer but the last),
     /// and the tape of the layer inputs.
     pub(crate) fn forward(&self, x: Vec<f32>, rows: usize) -> (Vec<f32>, MlpTape) {
