@@ -94,7 +94,7 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
             }
         })
         .collect();
-    // One copy per agent (a `flat_map(..).copied()` went element by element: 5 % of an update).
+    // One slice copy per agent, not a `flat_map(..).copied()` (element by element).
     let obs = group
         .iter()
         .map(|s| s.batch.obs.as_slice())
