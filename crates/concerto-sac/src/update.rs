@@ -165,7 +165,7 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
         c.next.get_or_init(|| next_of(c.rows.0, c.rows.1));
     };
     let critic_half = |cells: &[TargetCells]| {
-        let sums = over_cells(cells, |c| {
+        let sums = over_shares(cells, |c| {
             let (r0, r1) = c.rows;
             let n = r1 - r0;
             let x = twin_input(
@@ -204,7 +204,7 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
     // 3. Actor loss J_π(φ) = E[α log π_φ(ã|s) − min_j Q_θj(s, ã)], ã = tanh(μ + σ ε), through
     //    the critics `scorer` held constant; one optimiser step on φ per agent (below).
     let actor_half = |shares: &[(usize, usize)], scorer: &StackedMlp| {
-        let sums = over_shares(shares, |r0, r1| {
+        let sums = over_shares(shares, |&(r0, r1)| {
             let eps_pi: Vec<&[f32]> = draws.iter().map(|d| &d.eps_pi[r0 * ad..r1 * ad]).collect();
             let dims = Dims { b: r1 - r0, ..dims };
             let obs = rows_of(&obs, e, b, od, r0, r1);
@@ -298,18 +298,6 @@ struct TargetCells {
     next: OnceLock<NextPass>,
 }
 
-/// `f(cell)` for every critic share, on the rayon pool when there are several, in share order.
-fn over_cells<T: Send>(
-    cells: &[TargetCells],
-    f: impl Fn(&TargetCells) -> Result<T, SacError> + Sync,
-) -> Result<Vec<T>, SacError> {
-    use rayon::prelude::*;
-    if let [c] = cells {
-        return Ok(vec![f(c)?]);
-    }
-    cells.par_iter().map(&f).collect()
-}
-
 /// One agent's critic weights and their optimiser.
 struct CriticState<'a> {
     w: &'a mut Vec<f32>,
@@ -340,17 +328,17 @@ pub(crate) fn row_shares(b: usize, threads: usize) -> Vec<(usize, usize)> {
     (0..n).map(|i| (i * b / n, (i + 1) * b / n)).collect()
 }
 
-/// `f(r0, r1)` for every share `r0..r1`, on the rayon pool when there are several, in share
-/// order.
-fn over_shares<T: Send>(
-    shares: &[(usize, usize)],
-    f: impl Fn(usize, usize) -> Result<T, SacError> + Sync,
+/// `f(item)` for every share (its rows, or a critic share's cells), on the rayon pool when
+/// there are several, in share order.
+fn over_shares<I: Sync, T: Send>(
+    shares: &[I],
+    f: impl Fn(&I) -> Result<T, SacError> + Sync,
 ) -> Result<Vec<T>, SacError> {
     use rayon::prelude::*;
-    if let [(r0, r1)] = shares {
-        return Ok(vec![f(*r0, *r1)?]);
+    if let [one] = shares {
+        return Ok(vec![f(one)?]);
     }
-    shares.par_iter().map(|&(r0, r1)| f(r0, r1)).collect()
+    shares.par_iter().map(&f).collect()
 }
 
 /// Rows `r0..r1` of each of the `e` agents of a stacked `[e, b, width]` array (borrowed when that

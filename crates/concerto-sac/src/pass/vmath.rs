@@ -1,7 +1,7 @@
 //! `exp`, `ln` and `tanh` over whole slices, eight lanes at a time: the `wide` crate's
 //! polynomial kernels instead of one scalar libm call per element. The head and the gate take
-//! about 2,000 `tanh`, 9,000 `exp` and 1,000 `ln` per update of the default preset; as scalar
-//! calls they were a sixth of it (docs/performance.md).
+//! about 2,000 `tanh`, 9,000 `exp` and 1,000 `ln` per update of the default preset (counted from
+//! the shapes); as scalar calls they were 14 % of it (docs/performance.md's profile).
 //!
 //! The kernels are accurate to a few ULP, not correctly rounded, and they round differently
 //! from libm: a run is reproducible bit for bit on one build (the same binary, the same
