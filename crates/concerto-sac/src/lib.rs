@@ -51,6 +51,7 @@ mod optim;
 mod pass;
 mod replay;
 mod rng;
+mod shared_grads;
 mod update;
 
 #[cfg(test)]
@@ -59,7 +60,7 @@ mod tests;
 mod tests_group;
 
 pub use agent::{Sac, UpdateStats};
-pub use bench::{BenchResult, bench_updates};
+pub use bench::{BenchResult, ScalingResult, bench_scaling, bench_updates};
 pub use config::{OptimizerKind, SacConfig, preset};
 // The actor's description, flat weight order and plain-f32 inference live in concerto-policy
 // (no burn: what a bench host links); re-exported so that `concerto_sac::Policy` etc. still work.

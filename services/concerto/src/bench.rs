@@ -39,6 +39,12 @@ pub struct SacBench {
     /// Experiments of this shape updated together as one group (a leading experiment axis).
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=1024))]
     pub experiments: u32,
+    /// Instead: one experiment on 1 and on `--threads` threads, and `--threads` one-thread
+    /// experiments at once on their own threads (work that shares nothing: the ceiling of any
+    /// split), taking turns in short blocks for `--seconds` in all, so that a noisy machine's slow
+    /// spells fall on all three alike.
+    #[arg(long, conflicts_with = "experiments")]
+    pub scaling: bool,
     #[arg(long)]
     pub json: bool,
 }
@@ -58,6 +64,53 @@ pub fn run(b: BenchCommand) -> Result<()> {
         BenchCommand::Sac(a) => sac(a),
         BenchCommand::Ingest(a) => crate::ingest_bench::run(a),
     }
+}
+
+fn scaling(
+    a: &SacBench,
+    cfg: &concerto_sac::SacConfig,
+    layout: concerto_sac::ObsLayout,
+) -> Result<()> {
+    anyhow::ensure!(
+        a.threads >= 2,
+        "--scaling compares one thread with --threads N >= 2"
+    );
+    let r = concerto_sac::bench_scaling(cfg, layout, a.seconds, a.threads as usize)?;
+    let (many, apart) = (r.many / r.one, r.apart / r.one);
+    if a.json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "threads": r.threads,
+                "batch_size": cfg.batch_size,
+                "critic_hidden": cfg.critic_hidden,
+                "obs_dim": layout.obs_dim(),
+                "one_thread_updates_per_second": r.one,
+                "threads_updates_per_second": r.many,
+                "apart_updates_per_second": r.apart,
+                "threads_over_one": many,
+                "apart_over_one": apart,
+                "blocks": r.blocks,
+            })
+        );
+    } else {
+        println!(
+            "sac scaling ({:?} actor, critics {:?}, obs {}, batch {}; {} blocks of each): one thread {:.0} updates/s; {} threads {:.0} ({many:.2}× one); {} one-thread experiments at once {:.0} in all ({apart:.2}× one: the cores' ceiling), so {} threads reach {:.0} % of it",
+            cfg.actor,
+            cfg.critic_hidden,
+            layout.obs_dim(),
+            cfg.batch_size,
+            r.blocks,
+            r.one,
+            r.threads,
+            r.many,
+            r.threads,
+            r.apart,
+            r.threads,
+            100.0 * many / apart,
+        );
+    }
+    Ok(())
 }
 
 fn sac(a: SacBench) -> Result<()> {
@@ -80,6 +133,9 @@ fn sac(a: SacBench) -> Result<()> {
     };
     if let Some(actor) = a.actor {
         cfg.actor = actor;
+    }
+    if a.scaling {
+        return scaling(&a, &cfg, layout);
     }
     let r = concerto_sac::bench_updates(
         &cfg,
