@@ -1,7 +1,8 @@
 //! Throughput benchmark the CLI calls.
 //!
-//! **Exception to the crate's no-I/O rule:** this module, and only this function, reads the
-//! clock (`std::time::Instant`). Everything else in the crate is clock-free.
+//! **Exception to the crate's no-I/O rule:** this module, and only its two benchmarks, read the
+//! clock (`std::time::Instant`); [`bench_scaling`] also starts threads of its own. Everything
+//! else in the crate is clock-free.
 
 use std::time::Instant;
 

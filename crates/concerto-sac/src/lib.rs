@@ -51,7 +51,6 @@ mod optim;
 mod pass;
 mod replay;
 mod rng;
-mod shared_grads;
 mod update;
 
 #[cfg(test)]

@@ -17,7 +17,6 @@ use crate::pass::mlp::{MlpTape, StackedMlp};
 use crate::pass::squash::{LogStdRange, Squashed, squash, squash_backward};
 use crate::pass::stack::{CriticShape, stack_actor, unstack_actor};
 use crate::rng::{STREAM_UPDATE, stream_rng};
-use crate::shared_grads::{CloseOnDrop, SharedGrads};
 use crate::{ActorSpec, SacError};
 
 fn normals(rng: &mut impl Rng, n: usize) -> Vec<f32> {
@@ -113,11 +112,13 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
         .concat();
     let actor_w: Vec<&[f32]> = group.iter().map(|s| s.actor_w.as_slice()).collect();
     let critic_w: Vec<&[f32]> = group.iter().map(|s| s.critic_w.as_slice()).collect();
+    let target_w: Vec<&[f32]> = group.iter().map(|s| s.target_w.as_slice()).collect();
     let actor = stack_actor(&spec, &actor_w);
     let critic = critic_shape.stack(&critic_w);
+    let target = critic_shape.stack(&target_w);
 
-    // What the critic half reads of each agent (its rewards and target critics) and the one
-    // thing it changes (its critic weights and their optimiser).
+    // What the critic half reads of each agent (its rewards) and the one thing it changes (its
+    // critic weights and their optimiser).
     let (mut critics, rew): (Vec<CriticState>, Vec<&[f32]>) = group
         .iter_mut()
         .map(|s| {
@@ -126,8 +127,6 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
                 CriticState {
                     w: &mut s.critic_w,
                     opt: &mut s.critic_opt,
-                    target: &s.target_w,
-                    tau: s.cfg.tau as f32,
                 },
                 s.batch.rew.as_slice(),
             )
@@ -165,59 +164,42 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
     let fill = |c: &TargetCells| {
         c.next.get_or_init(|| next_of(c.rows.0, c.rows.1));
     };
-    // With two threads the one share's weight gradients are `shared`: the actor half takes
-    // over, once its own work is done, those this half has not started (`shared_grads.rs`).
-    // So the target critics are stacked here and the Polyak average is taken here
-    // (`step_critics`), not before or after both halves: what this half adds, the other can
-    // take back.
-    let critic_half =
-        |cells: &[TargetCells], critics: &[CriticState], shared: Option<&SharedGrads>| {
-            let target_w: Vec<&[f32]> = critics.iter().map(|c| c.target).collect();
-            let target = critic_shape.stack(&target_w);
-            let sums = over_shares(cells, |c| {
-                let (r0, r1) = c.rows;
-                let n = r1 - r0;
-                let x = twin_input(
-                    &rows_of(&obs, e, b, od, r0, r1),
-                    &rows_of(&act, e, b, ad, r0, r1),
-                    n,
-                    od,
-                    ad,
-                );
-                let (q, tape) = critic.forward(x, n);
+    let critic_half = |cells: &[TargetCells]| {
+        let sums = over_shares(cells, |c| {
+            let (r0, r1) = c.rows;
+            let n = r1 - r0;
+            let x = twin_input(
+                &rows_of(&obs, e, b, od, r0, r1),
+                &rows_of(&act, e, b, ad, r0, r1),
+                n,
+                od,
+                ad,
+            );
+            let (q, tape) = critic.forward(x, n);
 
-                // 1. Soft TD target, no gradient:
-                //    y = r + γ (1 − d) [ min_j Q̄_j(s', a') − α log π(a'|s') ],  a' ~ π(·|s').
-                let next = c.next.get_or_init(|| next_of(r0, r1));
-                let (q_next, _) = target.forward(next.x.clone(), n);
-                let y: Vec<Vec<f32>> = (0..e)
-                    .map(|k| {
-                        let d = &draws[k];
-                        (0..n)
-                            .map(|r| {
-                                let min_q = q_next[2 * k * n + r].min(q_next[(2 * k + 1) * n + r]);
-                                let next_v = min_q - d.alpha * next.next[k].logp[r];
-                                rew[k][r0 + r] + d.not_done_gamma[r0 + r] * next_v
-                            })
-                            .collect()
-                    })
-                    .collect();
+            // 1. Soft TD target, no gradient:
+            //    y = r + γ (1 − d) [ min_j Q̄_j(s', a') − α log π(a'|s') ],  a' ~ π(·|s').
+            let next = c.next.get_or_init(|| next_of(r0, r1));
+            let (q_next, _) = target.forward(next.x.clone(), n);
+            let y: Vec<Vec<f32>> = (0..e)
+                .map(|k| {
+                    let d = &draws[k];
+                    (0..n)
+                        .map(|r| {
+                            let min_q = q_next[2 * k * n + r].min(q_next[(2 * k + 1) * n + r]);
+                            let next_v = min_q - d.alpha * next.next[k].logp[r];
+                            rew[k][r0 + r] + d.not_done_gamma[r0 + r] * next_v
+                        })
+                        .collect()
+                })
+                .collect();
 
-                // 2. Critic loss J_Q(θ) = Σ_j E[(Q_θj(s, a) − y)²]; one optimiser step on θ per
-                //    agent (below, on the shares' summed gradient).
-                let own;
-                let grads = match shared {
-                    Some(g) => g,
-                    None => {
-                        own = SharedGrads::new(&critic);
-                        &own
-                    }
-                };
-                let dims = Dims { b: n, ..dims };
-                critic_loss_gradients(&critic_shape, q, tape, &y, &dims, (&critic, grads))
-            })?;
-            Ok::<_, SacError>(add_shares(sums))
-        };
+            // 2. Critic loss J_Q(θ) = Σ_j E[(Q_θj(s, a) − y)²]; one optimiser step on θ per
+            //    agent (below, on the shares' summed gradient).
+            critic_loss_gradients(&critic, &critic_shape, q, &tape, &y, &Dims { b: n, ..dims })
+        })?;
+        Ok::<_, SacError>(add_shares(sums))
+    };
 
     // 3. Actor loss J_π(φ) = E[α log π_φ(ã|s) − min_j Q_θj(s, ã)], ã = tanh(μ + σ ε), through
     //    the critics `scorer` held constant; one optimiser step on φ per agent (below).
@@ -231,11 +213,11 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
         Ok::<_, SacError>(ActorSums::of(sums))
     };
 
-    let (critic_loss, out, ap) = match threads {
+    let (critic_loss, mut out, ap) = match threads {
         // One thread: the actor is scored by the critics this update just stepped (the order
         // of CleanRL and Spinning Up), the whole minibatch in one share.
         1 => {
-            let (loss, grads) = critic_half(&[critic_share_of((0, b))], &critics, None)?;
+            let (loss, grads) = critic_half(&[critic_share_of((0, b))])?;
             let out = step_critics(&mut critics, &loss, &grads);
             let critic_w: Vec<&[f32]> = critics.iter().map(|c| c.w.as_slice()).collect();
             let ap = actor_half(&[(0, b)], &critic_shape.stack(&critic_w))?;
@@ -251,21 +233,15 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
                 .into_iter()
                 .map(critic_share_of)
                 .collect();
-            let shared = (n == 2).then(|| SharedGrads::new(&critic));
             let (critic_sums, actor_sums) = rayon::join(
                 || {
-                    let _close = shared.as_ref().map(CloseOnDrop);
-                    let (loss, grads) = critic_half(&cells, &critics, shared.as_ref())?;
+                    let (loss, grads) = critic_half(&cells)?;
                     let out = step_critics(&mut critics, &loss, &grads);
                     Ok::<_, SacError>((loss, out))
                 },
                 || {
                     cells.iter().for_each(fill);
-                    let sums = actor_half(&row_shares(b, n / 2), &critic);
-                    if let Some(g) = &shared {
-                        g.help(&critic);
-                    }
-                    sums
+                    actor_half(&row_shares(b, n / 2), &critic)
                 },
             );
             let (loss, out) = critic_sums?;
@@ -273,17 +249,12 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
         }
     };
 
-    let mut results = Vec::with_capacity(e);
-    for ((k, s), polyak) in group.iter_mut().enumerate().zip(out) {
-        let polyak = match polyak {
-            Ok(p) => p,
-            Err(e) => {
-                results.push(Err(e));
-                continue;
-            }
-        };
+    for (k, s) in group.iter_mut().enumerate() {
+        if out[k].is_err() {
+            continue;
+        }
         let alpha = draws[k].alpha;
-        results.push((|| {
+        out[k] = (|| {
             diverged("actor", ap.loss[k], &ap.grads[k])?;
             s.actor_opt.step(&mut s.actor_w, &ap.grads[k]);
             s.policy = None;
@@ -297,9 +268,11 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
                 s.alpha_opt.step(&mut s.log_alpha, &[g]);
             }
 
-            // 5. Polyak averaging θ̄ ← τ θ + (1 − τ) θ̄ (computed in the critic half,
-            //    `step_critics`; it takes effect only now, with the actor's step).
-            s.target_w = polyak;
+            // 5. Polyak averaging θ̄ ← τ θ + (1 − τ) θ̄.
+            let tau = s.cfg.tau as f32;
+            for (t, c) in s.target_w.iter_mut().zip(&s.critic_w) {
+                *t = (1.0 - tau) * *t + tau * c;
+            }
             Ok(UpdateStats {
                 critic_loss: critic_loss[k],
                 actor_loss: ap.loss[k],
@@ -307,9 +280,9 @@ pub(crate) fn step(group: &mut [&mut Sac]) -> Result<Vec<Result<UpdateStats, Sac
                 entropy: -mean_logp,
                 q_mean: ap.q_mean[k],
             })
-        })());
+        })();
     }
-    Ok(results)
+    Ok(out)
 }
 
 /// A share's next-state actor pass: `a' ~ π(·|s')` with `log π(a'|s')`, and the target critics'
@@ -325,37 +298,28 @@ struct TargetCells {
     next: OnceLock<NextPass>,
 }
 
-/// One agent's critic weights and their optimiser, and its target critics with their τ.
+/// One agent's critic weights and their optimiser.
 struct CriticState<'a> {
     w: &'a mut Vec<f32>,
     opt: &'a mut FlatOptimizer,
-    target: &'a [f32],
-    tau: f32,
 }
 
-/// One optimiser step of each agent's critics on the summed gradient, then step 5's Polyak
-/// average of its targets with the stepped critics, `θ̄' = τ θ + (1 − τ) θ̄`, returned, not
-/// stored: it takes effect only if the actor's step goes through too. `Err(Diverged)` and
-/// nothing stepped if the loss or gradient is not finite.
+/// One optimiser step of each agent's critics on the summed gradient, unless its loss or
+/// gradient is not finite (then `Err(Diverged)` and nothing stepped).
 fn step_critics(
     critics: &mut [CriticState],
     loss: &[f32],
     grads: &[Vec<f32>],
-) -> Vec<Result<Vec<f32>, SacError>> {
-    critics
-        .iter_mut()
-        .enumerate()
-        .map(|(k, c)| {
-            diverged("critic", loss[k], &grads[k])?;
+) -> Vec<Result<UpdateStats, SacError>> {
+    let mut out = Vec::with_capacity(critics.len());
+    for (k, c) in critics.iter_mut().enumerate() {
+        let ok = diverged("critic", loss[k], &grads[k]);
+        if ok.is_ok() {
             c.opt.step(c.w, &grads[k]);
-            let tau = c.tau;
-            Ok(c.target
-                .iter()
-                .zip(c.w.iter())
-                .map(|(t, w)| (1.0 - tau) * *t + tau * w)
-                .collect())
-        })
-        .collect()
+        }
+        out.push(ok.map(|_| UpdateStats::default()));
+    }
+    out
 }
 
 /// Rows `0..b` in `threads` contiguous shares (at most `b`, at least one).
@@ -483,18 +447,17 @@ pub(crate) fn critic_gradients(
     dims: &Dims,
 ) -> Result<(Vec<f32>, Vec<Vec<f32>>), SacError> {
     let (q, tape) = critic.forward(x, dims.b);
-    critic_loss_gradients(shape, q, tape, y, dims, (critic, &SharedGrads::new(critic)))
+    critic_loss_gradients(critic, shape, q, &tape, y, dims)
 }
 
-/// [`critic_gradients`] from the critics' forward pass `(q, tape)`, the weight gradients
-/// computed through `grads` (with whichever thread helps: `shared_grads.rs`).
+/// [`critic_gradients`] from the critics' forward pass `(q, tape)`.
 fn critic_loss_gradients(
+    critic: &StackedMlp,
     shape: &CriticShape,
     q: Vec<f32>,
-    tape: MlpTape,
+    tape: &MlpTape,
     y: &[Vec<f32>],
     dims: &Dims,
-    (critic, grads): (&StackedMlp, &SharedGrads),
 ) -> Result<(Vec<f32>, Vec<Vec<f32>>), SacError> {
     let (e, b) = (y.len(), dims.b);
     // The mean is over the whole minibatch even when these are only some of its rows.
@@ -512,7 +475,8 @@ fn critic_loss_gradients(
         }
         loss[k] /= scale;
     }
-    let grads = grads.compute(critic, tape, dq);
+    let (grads, _) = critic.backward(tape, dq, true, None);
+    let grads = grads.ok_or_else(|| SacError::Internal("no critic gradients".into()))?;
     Ok((loss, shape.unstack(grads, e)?))
 }
 

@@ -87,33 +87,20 @@ pub(crate) fn layer_grads(
     let mut gw = Vec::with_capacity(n * i * o);
     let mut gb = vec![0.0f32; n * o];
     for k in 0..n {
-        network_layer_grads(x, dz, k, rows, (i, o), &mut gw, &mut gb[k * o..(k + 1) * o]);
-    }
-    (gw, gb)
-}
-
-/// Network `k`'s share of [`layer_grads`]: appends its `∂L/∂W` to `gw` and adds its bias
-/// gradient into `gb` (`[out]`, zero to start).
-fn network_layer_grads(
-    x: &[f32],
-    dz: &[f32],
-    k: usize,
-    rows: usize,
-    (i, o): (usize, usize),
-    gw: &mut Vec<f32>,
-    gb: &mut [f32],
-) {
-    let dz_k = &dz[k * rows * o..(k + 1) * rows * o];
-    push_product(
-        gw,
-        Mat::rows(&x[k * rows * i..], rows, i).t(),
-        Mat::rows(dz_k, rows, o),
-    );
-    for row in dz_k.chunks_exact(o) {
-        for (s, d) in gb.iter_mut().zip(row) {
-            *s += d;
+        let dz_k = &dz[k * rows * o..(k + 1) * rows * o];
+        push_product(
+            &mut gw,
+            Mat::rows(&x[k * rows * i..], rows, i).t(),
+            Mat::rows(dz_k, rows, o),
+        );
+        let gb_k = &mut gb[k * o..(k + 1) * o];
+        for row in dz_k.chunks_exact(o) {
+            for (s, d) in gb_k.iter_mut().zip(row) {
+                *s += d;
+            }
         }
     }
+    (gw, gb)
 }
 
 /// `∂L/∂x = dz Wᵀ` of `n` stacked layers (`dz [n, rows, o]`, `w [n, i, o]`) restricted to the
@@ -168,42 +155,6 @@ impl StackedMlp {
             inputs.push(std::mem::replace(&mut a, z));
         }
         (a, MlpTape { rows, inputs })
-    }
-
-    /// The backward pass's chain from `dout = ∂L/∂z_last`: `∂L/∂z_l` of every layer `l`, in
-    /// layer order, the same values [`StackedMlp::backward`] computes on its way. No step of the
-    /// chain waits for a weight gradient, so those ([`StackedMlp::weight_grads`], one
-    /// product per layer and network) can follow in any order, on any thread.
-    pub(crate) fn backward_dz(&self, tape: &MlpTape, dout: Vec<f32>) -> Vec<Vec<f32>> {
-        let n = self.w.len();
-        let mut dzs = Vec::with_capacity(n);
-        let mut dz = dout;
-        for l in (1..n).rev() {
-            let (i, o) = self.layer(l);
-            let mask = Some(tape.inputs[l].as_slice());
-            let below = input_grads(&dz, &self.w[l], self.n, tape.rows, (i, o), (0, i), mask);
-            dzs.push(std::mem::replace(&mut dz, below));
-        }
-        dzs.push(dz);
-        dzs.reverse();
-        dzs
-    }
-
-    /// Network `k`'s `(∂L/∂W_l, ∂L/∂b_l)` of layer `l` from that layer's `dz = ∂L/∂z_l`
-    /// ([`StackedMlp::backward_dz`]): `[in, out]` and `[out]`, the values of its slice of
-    /// [`StackedMlp::backward`]'s.
-    pub(crate) fn weight_grads(
-        &self,
-        tape: &MlpTape,
-        dz: &[f32],
-        l: usize,
-        k: usize,
-    ) -> (Vec<f32>, Vec<f32>) {
-        let (i, o) = self.layer(l);
-        let mut gw = Vec::with_capacity(i * o);
-        let mut gb = vec![0.0f32; o];
-        network_layer_grads(&tape.inputs[l], dz, k, tape.rows, (i, o), &mut gw, &mut gb);
-        (gw, gb)
     }
 
     /// Backward pass from `dout = ∂L/∂output`: the weight gradients (if `weights`) and
