@@ -65,7 +65,8 @@ pub struct ScalingResult {
     /// One experiment on `threads` threads (`[learner] threads`).
     pub many: f64,
     /// `threads` experiments of one thread each, updating at once on their own OS threads,
-    /// summed: work that shares nothing, so what the machine's cores give any split of an update.
+    /// summed: work that shares nothing (no join, no weight read by two threads), the reference
+    /// a split of one update over the same cores is measured against.
     pub apart: f64,
     /// Blocks of each kind timed.
     pub blocks: usize,

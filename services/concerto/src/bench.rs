@@ -40,9 +40,9 @@ pub struct SacBench {
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=1024))]
     pub experiments: u32,
     /// Instead: one experiment on 1 and on `--threads` threads, and `--threads` one-thread
-    /// experiments at once on their own threads (work that shares nothing: the ceiling of any
-    /// split), taking turns in short blocks for `--seconds` in all, so that a noisy machine's slow
-    /// spells fall on all three alike.
+    /// experiments at once on their own threads (work that shares nothing: what the cores give
+    /// any work, the reference for a split of one update), taking turns in short blocks for
+    /// `--seconds` in all, so that a noisy machine's slow spells fall on all three alike.
     #[arg(long, conflicts_with = "experiments")]
     pub scaling: bool,
     #[arg(long)]
@@ -95,7 +95,7 @@ fn scaling(
         );
     } else {
         println!(
-            "sac scaling ({:?} actor, critics {:?}, obs {}, batch {}; {} blocks of each): one thread {:.0} updates/s; {} threads {:.0} ({many:.2}× one); {} one-thread experiments at once {:.0} in all ({apart:.2}× one: the cores' ceiling), so {} threads reach {:.0} % of it",
+            "sac scaling ({:?} actor, critics {:?}, obs {}, batch {}; {} blocks of each): one thread {:.0} updates/s; {} threads {:.0} ({many:.2}× one); {} one-thread experiments at once {:.0} in all ({apart:.2}× one: what the cores give work that shares nothing), so {} threads reach {:.0} % of that",
             cfg.actor,
             cfg.critic_hidden,
             layout.obs_dim(),
