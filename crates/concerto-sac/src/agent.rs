@@ -61,10 +61,9 @@ pub struct Sac {
 const MAGIC: &[u8; 8] = b"CSAC\0\0\0\x03";
 
 /// `f()` on one of rayon's pool threads when an update runs on several (`threads > 1`), on the
-/// calling thread otherwise. On a pool thread the update's join of its two halves stays inside
-/// the pool, the other half taken by a thread still awake from the last one, instead of a
-/// hand-over from the caller to the pool and back per update, each a sleep and a wake-up.
-/// Nested calls run inline (already on the pool).
+/// calling thread otherwise. All the owed updates of one call then take one hand-over from the
+/// caller to the pool and back (a sleep and a wake-up), and each update's join of its two halves
+/// stays inside the pool. Nested calls run inline (already on the pool).
 fn on_pool<R: Send>(threads: usize, f: impl FnOnce() -> R + Send) -> R {
     if threads > 1 {
         rayon::scope(|_| f())
